@@ -1,0 +1,55 @@
+"""Simulator options: SMAC's observation, state and reward flags plus our own.
+
+Defaults are SMAC's (pymarl's sc2.yaml) so results compare with the papers.
+Unknown option names are rejected by :func:`make_options` with the closest name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from coma_dist.registry import closest
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    # observation flags (SMAC)
+    obs_all_health: bool = True
+    obs_own_health: bool = True
+    obs_last_action: bool = False  # SMAC's env flag: allies' last actions inside the obs
+    obs_pathing_grid: bool = False
+    obs_terrain_height: bool = False
+    obs_timestep_number: bool = False
+    # state flags (SMAC)
+    state_last_action: bool = True
+    state_timestep_number: bool = False
+    obs_instead_of_state: bool = False
+    # reward (SMAC)
+    reward_kind: str = "smac"  # 'smac' (SMAC's shaped reward) or 'coma' (the COMA paper's)
+    reward_sparse: bool = False
+    reward_only_positive: bool = True
+    reward_scale: bool = True
+    reward_scale_rate: float = 20.0
+    reward_death_value: float = 10.0
+    reward_win: float = 200.0
+    reward_defeat: float = 0.0
+    reward_negative_scale: float = 0.5
+    # ours
+    invalid_action: str = "error"  # 'error': reject unavailable actions; 'noop': replace them by stop/no-op
+    spawn_jitter: float = 0.0  # uniform +-jitter (map units) added to spawn positions, per episode
+
+
+def make_options(**kwargs) -> SimOptions:
+    """SimOptions from keyword arguments, with a clear error for unknown names or values."""
+    names = [f.name for f in fields(SimOptions)]
+    for key in kwargs:
+        if key not in names:
+            hint = closest(key, names)
+            near = f" (did you mean {hint!r}?)" if hint else ""
+            raise ValueError(f"unknown simulator option {key!r}{near}; valid: {', '.join(names)}")
+    opts = SimOptions(**kwargs)
+    if opts.reward_kind not in ("smac", "coma"):
+        raise ValueError(f"reward_kind must be 'smac' or 'coma', got {opts.reward_kind!r}")
+    if opts.invalid_action not in ("error", "noop"):
+        raise ValueError(f"invalid_action must be 'error' or 'noop', got {opts.invalid_action!r}")
+    return opts
