@@ -12,7 +12,14 @@ before any work starts.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+import types
+import typing
 from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
 
 ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv")
 
@@ -98,3 +105,212 @@ class Config:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+
+# ---------------------------------------------------------------- loading
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+SHORTCUTS = {"map": "env.map", "n_envs": "env.n_envs"}
+
+
+class ConfigError(ValueError):
+    """A configuration problem, reported before any work starts."""
+
+
+def load_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    """Recursive merge: mappings combine, everything else in ``over`` replaces."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "args":
+            out[key] = deep_merge(out[key], value)
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
+
+
+def parse_override(text: str) -> tuple[list[str], object]:
+    """``a.b=value`` -> (['a', 'b'], value) with the value parsed as YAML."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"override {text!r} must look like key=value")
+    key = SHORTCUTS.get(key, key)
+    try:
+        value = yaml.safe_load(raw) if raw != "" else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.split("."), value
+
+
+def overrides_to_dict(overrides: list[str]) -> dict:
+    tree: dict = {}
+    for text in overrides:
+        path, value = parse_override(text)
+        node = tree
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {text!r}: {part!r} is not a section")
+        node[path[-1]] = value
+    return tree
+
+
+def _check_type(where: str, value: object, hint: object) -> object:
+    """Coerce ints to floats where a float is expected; reject other mismatches."""
+    origin = typing.get_origin(hint)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint is float and isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    if hint in (int, str, bool, float):
+        if isinstance(value, hint) and not (hint is int and isinstance(value, bool)):
+            return value
+        raise ConfigError(f"{where}: expected {hint.__name__}, got {type(value).__name__} {value!r}")
+    if hint is dict or origin is dict:
+        if isinstance(value, dict):
+            return value
+        raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
+    if origin in (typing.Union, types.UnionType):
+        return value
+    return value
+
+
+def build_dataclass(cls: type, data: dict, where: str = ""):
+    """Instantiate dataclass ``cls`` from a mapping, rejecting unknown keys and wrong types."""
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in data.items():
+        path = f"{where}{key}"
+        if key not in known:
+            near = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
+            hint = f"; did you mean '{where}{near[0]}'?" if near else ""
+            raise ConfigError(f"unknown config key {path!r}{hint} (valid in this section: {', '.join(known)})")
+        hint_t = hints[key]
+        if dataclasses.is_dataclass(hint_t):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{path}: expected a section (mapping), got {type(value).__name__}")
+            kwargs[key] = build_dataclass(hint_t, value, f"{path}.")
+        else:
+            kwargs[key] = _check_type(path, value, hint_t)
+    return cls(**kwargs)
+
+
+def validate(cfg: Config) -> Config:
+    """Reject impossible values before any work starts."""
+    problems = []
+    if cfg.algo not in ALGOS:
+        near = difflib.get_close_matches(cfg.algo, ALGOS, n=1)
+        problems.append(f"algo {cfg.algo!r} is not one of {', '.join(ALGOS)}"
+                        + (f" (did you mean {near[0]!r}?)" if near else ""))
+    lr = cfg.learner
+    checks = [
+        (0.0 <= lr.td_lambda <= 1.0, f"learner.td_lambda must be in [0, 1], got {lr.td_lambda}"),
+        (0.0 <= lr.gamma <= 1.0, f"learner.gamma must be in [0, 1], got {lr.gamma}"),
+        (lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}"),
+        (lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}"),
+        (lr.batch_episodes > 0, f"learner.batch_episodes must be > 0, got {lr.batch_episodes}"),
+        (lr.critic_updates > 0, f"learner.critic_updates must be > 0, got {lr.critic_updates}"),
+        (lr.target_update_interval > 0, "learner.target_update_interval must be > 0"),
+        (0.0 <= lr.target_tau <= 1.0, f"learner.target_tau must be in [0, 1], got {lr.target_tau}"),
+        (lr.grad_norm_clip > 0, f"learner.grad_norm_clip must be > 0, got {lr.grad_norm_clip}"),
+        (lr.entropy_coef >= 0, f"learner.entropy_coef must be >= 0, got {lr.entropy_coef}"),
+        (lr.optimizer in ("rmsprop", "adam"), f"learner.optimizer must be rmsprop or adam, got {lr.optimizer!r}"),
+        (lr.critic_train_mode in ("batched", "sequential"),
+         f"learner.critic_train_mode must be batched or sequential, got {lr.critic_train_mode!r}"),
+        (lr.max_nonfinite_updates > 0, "learner.max_nonfinite_updates must be > 0"),
+        (cfg.env.n_envs > 0, f"env.n_envs must be > 0, got {cfg.env.n_envs}"),
+        (cfg.t_max > 0, f"t_max must be > 0, got {cfg.t_max}"),
+        (cfg.actor.hidden_dim > 0 and cfg.critic.hidden_dim > 0, "hidden_dim must be > 0"),
+        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
+         f"device must be auto, cpu or cuda[:N], got {cfg.device!r}"),
+        (cfg.torch_threads > 0, "torch_threads must be > 0"),
+        (cfg.eval.interval >= 0 and cfg.eval.episodes > 0, "eval.interval must be >= 0 and eval.episodes > 0"),
+    ]
+    ex = cfg.exploration
+    checks += [
+        (0.0 <= ex.epsilon_finish <= 1.0 and 0.0 <= ex.epsilon_start <= 1.0, "epsilon values must be in [0, 1]"),
+        (ex.epsilon_anneal_time >= 0, "exploration.epsilon_anneal_time must be >= 0"),
+        (ex.epsilon_anneal_unit in ("episodes", "steps"),
+         f"exploration.epsilon_anneal_unit must be episodes or steps, got {ex.epsilon_anneal_unit!r}"),
+    ]
+    problems += [msg for ok, msg in checks if not ok]
+    problems += check_env(cfg.env)
+    if problems:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
+    return cfg
+
+
+def check_env(env: EnvConfig) -> list[str]:
+    """The env must exist before any work starts: a known map, an importable class, valid options."""
+    from coma_dist.registry import import_object
+
+    if ":" in env.name:
+        try:
+            import_object(env.name)
+        except ValueError as exc:
+            return [f"env.name: {exc}"]
+        return []
+    if env.name == "smac_sim":
+        from coma_dist.sim.maps import get_scenario
+        from coma_dist.sim.options import make_options
+
+        try:
+            get_scenario(env.map)
+            make_options(**env.args)
+        except (KeyError, ValueError) as exc:
+            return [f"env: {exc}"]
+        return []
+    from coma_dist.envs import ENVS
+
+    return [] if env.name in ENVS else [f"env.name {env.name!r} is not one of {', '.join(ENVS.names())} "
+                                        "and not an import path 'package.module:Class'"]
+
+
+def layer_paths(algo: str, map_name: str, config_dir: Path = CONFIG_DIR) -> list[Path]:
+    """The default, algorithm and map layers that exist for this run."""
+    paths = [config_dir / "default.yaml", config_dir / "algs" / f"{algo}.yaml",
+             config_dir / "envs" / f"{map_name}.yaml"]
+    return [p for p in paths if p.is_file()]
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
+                config_dir: Path = CONFIG_DIR) -> Config:
+    """Resolve defaults <- algorithm <- map <- file <- overrides into a validated Config."""
+    user = load_yaml(path) if path else {}
+    cli = overrides_to_dict(overrides or [])
+    top = deep_merge(user, cli)
+    algo = top.get("algo", Config.algo)
+    map_name = top.get("env", {}).get("map", EnvConfig.map) if isinstance(top.get("env"), dict) else EnvConfig.map
+    if not isinstance(algo, str) or not isinstance(map_name, str):
+        raise ConfigError("algo and env.map must be strings")
+    merged: dict = {}
+    for layer in layer_paths(algo, map_name, config_dir):
+        merged = deep_merge(merged, load_yaml(layer))
+    merged = deep_merge(merged, top)
+    return validate(build_dataclass(Config, merged))
+
+
+def config_to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def save_config(cfg: Config, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(config_to_dict(cfg), sort_keys=False))

@@ -1,0 +1,1 @@
+"""The learner daemon (coma-learner) and the DE coordinator: arrive with the distributed service."""

@@ -1,0 +1,1 @@
+"""The rollout worker daemon (coma-worker): arrives with the distributed service."""

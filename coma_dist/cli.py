@@ -1,0 +1,95 @@
+"""The ``coma`` command: ``train``, ``eval`` and ``sim``.
+
+Errors a user can fix (bad config, unknown map, missing file) print one clear
+message on stderr and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from coma_dist.registry import UnknownNameError
+
+
+def _train(args: argparse.Namespace) -> int:
+    from coma_dist.config import load_config
+    from coma_dist.train.inline import train_inline
+
+    if not args.inline:
+        print("distributed training (coma-learner + coma-worker) is not available yet; "
+              "run with --inline", file=sys.stderr)
+        return 2
+    cfg = load_config(args.config, args.overrides)
+    summary = train_inline(cfg, resume=args.resume, quiet=args.quiet)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"done: {summary['env_steps']:,} env steps in {summary['wall_s']:.0f}s "
+              f"({summary['env_steps_per_s']:,.0f}/s); final {summary['curve_mode']} win rate "
+              f"{summary['final_win_rate']}; run dir {summary['run_dir']}")
+    return 1 if summary.get("error") else 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from coma_dist.train.evaluate_cli import run_eval
+
+    result = run_eval(args.checkpoint, map_name=args.map, episodes=args.episodes, greedy=args.greedy,
+                      render=args.render, seed=args.seed)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(" ".join(f"{k}={v}" for k, v in result.items()))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coma", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    train = sub.add_parser("train", help="train from a YAML config")
+    train.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
+    train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. algo=central_v t_max=200000")
+    train.add_argument("--inline", action="store_true", help="simulator, actor and learner in one process")
+    train.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
+    train.add_argument("--quiet", action="store_true", help="no progress lines")
+    train.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+    ev = sub.add_parser("eval", help="evaluate a checkpoint")
+    ev.add_argument("checkpoint", help="a checkpoint file or a run directory (latest checkpoint)")
+    ev.add_argument("--map", default=None, help="evaluate on another map with the same sizes")
+    ev.add_argument("--episodes", type=int, default=32)
+    ev.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled, epsilon 0)")
+    ev.add_argument("--render", default=None, metavar="FILE.gif", help="also write a replay of one battle")
+    ev.add_argument("--seed", type=int, default=12345)
+    ev.add_argument("--json", action="store_true")
+
+    try:
+        from coma_dist.sim.cli import add_sim_commands
+    except ImportError:  # the simulator CLI is optional at import time
+        add_sim_commands = None
+    if add_sim_commands is not None:
+        add_sim_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from coma_dist.config import ConfigError
+
+    try:
+        if args.command == "train":
+            return _train(args)
+        if args.command == "eval":
+            return _eval(args)
+        from coma_dist.sim.cli import run_sim
+
+        return run_sim(args)
+    except (ConfigError, UnknownNameError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

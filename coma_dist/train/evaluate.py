@@ -1,0 +1,63 @@
+"""Evaluation: win rate and return of the shared actor over N battles, greedy or sampled."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from coma_dist.algo.action_selection import greedy_actions, masked_policy, sample_actions
+from coma_dist.config import ActorConfig
+from coma_dist.envs.protocol import MultiAgentEnv
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.inputs import build_actor_inputs
+from coma_dist.train.rollout import RolloutCollector
+
+
+def evaluate(collector: RolloutCollector, episodes: int, greedy: bool) -> dict[str, float]:
+    """Play at least ``episodes`` battles (whole batches) with epsilon 0 and average the first ``episodes``."""
+    rounds = math.ceil(episodes / collector.n_envs)
+    returns, lengths, wins = [], [], []
+    for _ in range(rounds):
+        _, stats = collector.collect(epsilon=0.0, record=False, greedy=greedy)
+        returns.append(stats.returns)
+        lengths.append(stats.lengths)
+        wins.append(stats.won)
+    ret, length, won = (np.concatenate(x)[:episodes] for x in (returns, lengths, wins))
+    return {"win_rate": float(won.mean()), "mean_return": float(ret.mean()), "mean_length": float(length.mean()),
+            "episodes": int(len(won))}
+
+
+class ActorPolicy:
+    """The trained actor as a simulator policy (``policy(sim) -> actions``), for replays.
+
+    Keeps the GRU state and the last actions between calls; both reset when a
+    battle starts (``step_count == 0``).
+    """
+
+    def __init__(self, actor: RNNActor, actor_cfg: ActorConfig, env: MultiAgentEnv, greedy: bool, seed: int) -> None:
+        info = env.get_env_info()
+        self.actor, self.cfg = actor, actor_cfg
+        self.n, self.a, self.b = info["n_agents"], info["n_actions"], info["n_envs"]
+        self.greedy = greedy
+        self.generator = torch.Generator().manual_seed(seed)
+        self.hidden = actor.init_hidden(self.b * self.n)
+        self.last = torch.zeros(self.b, self.n, self.a)
+
+    @torch.no_grad()
+    def __call__(self, env: MultiAgentEnv) -> np.ndarray:
+        state = getattr(env, "state", None)
+        if state is not None and hasattr(state, "step_count"):
+            fresh = torch.from_numpy(state.step_count == 0)
+            self.hidden = self.hidden.reshape(self.b, self.n, -1).masked_fill(fresh[:, None, None], 0.0)
+            self.hidden = self.hidden.reshape(self.b * self.n, -1)
+            self.last = self.last.masked_fill(fresh[:, None, None], 0.0)
+        obs = torch.from_numpy(env.get_obs())
+        avail = torch.from_numpy(env.get_avail_actions())
+        inputs = build_actor_inputs(obs, self.last, self.n, self.cfg).reshape(self.b * self.n, -1)
+        logits, self.hidden = self.actor(inputs, self.hidden)
+        probs = masked_policy(logits.reshape(self.b, self.n, self.a), avail, 0.0)
+        actions = greedy_actions(probs, avail) if self.greedy else sample_actions(probs, self.generator)
+        self.last = torch.eye(self.a)[actions]
+        return actions.numpy()

@@ -1,0 +1,45 @@
+"""``coma eval``: rebuild the actor from a checkpoint and measure it, optionally with a replay GIF."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from coma_dist.config import Config, build_dataclass
+from coma_dist.envs import make_env
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.train.evaluate import ActorPolicy, evaluate
+from coma_dist.train.rollout import RolloutCollector
+from coma_dist.train.run_dir import load_checkpoint
+
+
+def run_eval(checkpoint: str, map_name: str | None, episodes: int, greedy: bool, render: str | None,
+             seed: int) -> dict:
+    ckpt = load_checkpoint(checkpoint)
+    cfg: Config = build_dataclass(Config, ckpt["config"])
+    if map_name:
+        cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, map=map_name))
+    env = make_env(cfg.env, seed=seed, n_envs=min(episodes, 32))
+    info = env.get_env_info()
+    trained = ckpt["env_info"]
+    for key in ("n_agents", "n_actions", "obs_shape"):
+        if info[key] != trained[key]:
+            raise ValueError(f"map {cfg.env.map!r} has {key}={info[key]} but the checkpoint was trained "
+                             f"with {key}={trained[key]}")
+    actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+    actor.load_state_dict(ckpt["learner"]["actor"])
+    actor.eval()
+    collector = RolloutCollector(env, actor, cfg.actor, info, torch.device("cpu"),
+                                 torch.Generator().manual_seed(seed))
+    result = evaluate(collector, episodes, greedy=greedy)
+    result.update({"map": cfg.env.map, "greedy": greedy, "t_env": int(ckpt["counters"]["t_env"])})
+    if render:
+        from coma_dist.sim.render import record_episode
+
+        one = make_env(cfg.env, seed=seed, n_envs=1)
+        replay = record_episode(one, ActorPolicy(actor, cfg.actor, one, greedy=greedy, seed=seed))
+        replay.save_gif(render)
+        result["render"] = render
+    return result

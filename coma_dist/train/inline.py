@@ -1,0 +1,218 @@
+"""The inline trainer: batched simulator + shared actor + learner in one process.
+
+Reads top to bottom like the algorithm: seed -> env -> learner -> [collect a batch
+of episodes -> train critic and actor -> log -> evaluate -> checkpoint] until the
+env-step budget is spent. Deterministic for a seed: the policy's sampling uses its
+own torch.Generator, battles are seeded per slot, and a checkpoint holds every
+counter and RNG state so ``resume`` continues bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from coma_dist.algo.learner import NonFiniteError, make_learner
+from coma_dist.algo.schedules import epsilon_at
+from coma_dist.config import Config, config_to_dict, save_config
+from coma_dist.envs import make_env
+from coma_dist.train.evaluate import evaluate
+from coma_dist.train.plots import plot_curves
+from coma_dist.train.progress import Progress
+from coma_dist.train.rollout import RolloutCollector
+from coma_dist.train.run_dir import RunDir, load_checkpoint
+
+EVAL_SEED_OFFSET = 1_000_003  # eval battles never share seeds with training battles
+
+
+def default_run_dir(cfg: Config) -> str:
+    return cfg.run_dir or f"runs/{cfg.env.map}_{cfg.algo}_s{cfg.seed}"
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise RuntimeError(f"device {name!r} requested but CUDA is not available")
+    return torch.device(name)
+
+
+def env_state_dict(env) -> dict:
+    """Everything needed to continue an env's battles identically (seeds, episode counters, state)."""
+    if hasattr(env, "state_dict"):
+        return env.state_dict()
+    state = getattr(env, "state", None)
+    if state is not None and dataclasses.is_dataclass(state):
+        return {f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name)))
+                for f in dataclasses.fields(state)}
+    return {}
+
+
+def load_env_state(env, saved: dict) -> None:
+    if hasattr(env, "load_state_dict"):
+        env.load_state_dict(saved)
+    elif saved and getattr(env, "state", None) is not None:
+        for name, value in saved.items():
+            setattr(env.state, name, value.numpy().copy())
+
+
+class InlineTrainer:
+    """Owns one run: env, eval env, learner, collectors, counters and the run directory."""
+
+    def __init__(self, cfg: Config, quiet: bool = False) -> None:
+        self.cfg, self.quiet = cfg, quiet
+        torch.set_num_threads(cfg.torch_threads)
+        self.device = resolve_device(cfg.device)
+        self.run = RunDir(default_run_dir(cfg))
+        self.env = make_env(cfg.env, seed=cfg.seed)
+        self.info = self.env.get_env_info()
+        if cfg.learner.batch_episodes != self.info["n_envs"]:
+            raise ValueError(f"learner.batch_episodes ({cfg.learner.batch_episodes}) must equal env.n_envs "
+                             f"({self.info['n_envs']}) for the inline trainer")
+        eval_envs = min(cfg.eval.episodes, 32)
+        self.eval_env = make_env(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, n_envs=eval_envs)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.learner = make_learner(cfg, self.info, self.device)
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.eval_generator = torch.Generator().manual_seed(cfg.seed + EVAL_SEED_OFFSET)
+        self.collector = RolloutCollector(self.env, self.learner.actor, cfg.actor, self.info, self.device,
+                                          self.generator)
+        self.eval_collector = RolloutCollector(self.eval_env, self.learner.actor, cfg.actor,
+                                               self.eval_env.get_env_info(), self.device, self.eval_generator)
+        self.t_env, self.episodes, self.updates, self.next_eval = 0, 0, 0, 0
+        self.last_test_win: float | None = None
+        self.wall_s = 0.0
+
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint_payload(self) -> dict:
+        return {
+            "learner": self.learner.state_dict(),
+            "counters": {"t_env": self.t_env, "episodes": self.episodes, "updates": self.updates,
+                         "next_eval": self.next_eval, "wall_s": self.wall_s},
+            "rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
+            "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
+            "config": config_to_dict(self.cfg), "env_info": dict(self.info),
+        }
+
+    def save_checkpoint(self) -> None:
+        path = self.run.save_checkpoint(self.checkpoint_payload(), self.t_env, self.cfg.logging.keep_checkpoints)
+        if path is None:
+            self._say("refusing to write a checkpoint with non-finite values; the previous one is kept")
+
+    def resume(self, path: str | Path | None = None) -> None:
+        ckpt = load_checkpoint(path or self.run.root)
+        self.learner.load_state_dict(ckpt["learner"])
+        c = ckpt["counters"]
+        self.t_env, self.episodes, self.updates = int(c["t_env"]), int(c["episodes"]), int(c["updates"])
+        self.next_eval, self.wall_s = int(c["next_eval"]), float(c["wall_s"])
+        self.generator.set_state(ckpt["rng"]["policy"])
+        self.eval_generator.set_state(ckpt["rng"]["eval"])
+        load_env_state(self.env, ckpt["env"])
+        load_env_state(self.eval_env, ckpt["eval_env"])
+        self.run.truncate_metrics(self.t_env)
+        evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
+        self.last_test_win = evals[-1].get("greedy_win_rate", evals[-1].get("sampled_win_rate")) if evals else None
+        self._say(f"resumed from t_env {self.t_env:,} ({self.updates:,} updates)")
+
+    # ------------------------------------------------------------ the loop
+    def run_evaluation(self, final: bool = False) -> dict:
+        record: dict = {"kind": "eval", "t_env": self.t_env, "episodes": self.episodes, "final": final}
+        modes = [m for m, on in (("greedy", self.cfg.eval.greedy), ("sampled", self.cfg.eval.sampled)) if on]
+        for mode in modes:
+            result = evaluate(self.eval_collector, self.cfg.eval.episodes, greedy=mode == "greedy")
+            record[f"{mode}_win_rate"], record[f"{mode}_return"] = result["win_rate"], result["mean_return"]
+            record[f"{mode}_length"] = result["mean_length"]
+        self.last_test_win = record.get(f"{modes[0]}_win_rate") if modes else None
+        self.run.log(record)
+        return record
+
+    def train(self) -> dict:
+        cfg = self.cfg
+        if not self.run.config_path.exists() or self.t_env == 0:
+            save_config(cfg, self.run.config_path)
+        progress = Progress(cfg.t_max, cfg.logging.progress_interval_s, self.t_env)
+        next_ckpt = self._next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+        started = time.monotonic() - self.wall_s
+        try:
+            while self.t_env < cfg.t_max:
+                if cfg.eval.interval and self.t_env >= self.next_eval:
+                    self.run_evaluation()
+                    self.next_eval = self._next_multiple(self.t_env, cfg.eval.interval)
+                epsilon = epsilon_at(cfg.exploration, self.t_env, self.episodes)
+                batch, stats = self.collector.collect(epsilon)
+                self.t_env += stats.env_steps
+                self.episodes += len(stats.lengths)
+                train_stats = self.learner.train(batch.to(self.device), self.t_env, self.episodes)
+                self.updates += 1
+                self.wall_s = time.monotonic() - started
+                self.run.log({"kind": "train", "t_env": self.t_env, "episodes": self.episodes, "epsilon": epsilon,
+                              "train_win_rate": float(stats.won.mean()), "train_return": float(stats.returns.mean()),
+                              "train_length": float(stats.lengths.mean()),
+                              "steps_per_s": self.t_env / max(self.wall_s, 1e-9), **train_stats})
+                if not self.quiet:
+                    progress.update(self.t_env, self.episodes, float(stats.won.mean()), float(stats.returns.mean()),
+                                    epsilon, self.last_test_win)
+                if cfg.logging.checkpoint_interval and self.t_env >= next_ckpt:
+                    self.save_checkpoint()
+                    next_ckpt = self._next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+        except KeyboardInterrupt:
+            self._say("interrupted: saving a checkpoint")
+            self.save_checkpoint()
+            return self.finish(interrupted=True)
+        except NonFiniteError as exc:
+            self._say(f"stopping: {exc}")
+            return self.finish(interrupted=True, error=str(exc))
+        self.save_checkpoint()  # before the final evaluation, so a resumed run replays the same evals
+        self.run_evaluation(final=True)
+        return self.finish()
+
+    def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
+        records = self.run.read_metrics()
+        plot_curves(records, self.run.curves_path, f"{self.cfg.env.map} {self.cfg.algo}")
+        summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
+        summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
+                        "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed})
+        self.run.write_summary(summary)
+        return summary
+
+    @staticmethod
+    def _next_multiple(t: int, interval: int) -> int:
+        return (t // interval + 1) * interval if interval else 1 << 62
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            print(text, flush=True)
+
+
+def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall_s: float) -> dict:
+    """Final figures plus the DE-COMA paper's statistic: mean/std/max/min of the test win-rate curve."""
+    evals = [r for r in records if r.get("kind") == "eval"]
+    mode = "greedy" if evals and "greedy_win_rate" in evals[-1] else "sampled"
+    curve = np.array([r[f"{mode}_win_rate"] for r in evals if f"{mode}_win_rate" in r], dtype=np.float64)
+    last = evals[-1] if evals else {}
+    train = [r for r in records if r.get("kind") == "train"]
+    return {
+        "env_steps": t_env, "episodes": episodes, "updates": updates, "wall_s": wall_s,
+        "env_steps_per_s": t_env / wall_s if wall_s > 0 else 0.0,
+        "curve_mode": mode,
+        "final_win_rate": last.get(f"{mode}_win_rate"), "final_return": last.get(f"{mode}_return"),
+        "final_greedy_win_rate": last.get("greedy_win_rate"), "final_sampled_win_rate": last.get("sampled_win_rate"),
+        "curve_mean_win_rate": float(curve.mean()) if curve.size else None,
+        "curve_std_win_rate": float(curve.std()) if curve.size else None,
+        "curve_max_win_rate": float(curve.max()) if curve.size else None,
+        "curve_min_win_rate": float(curve.min()) if curve.size else None,
+        "mean_return": float(np.mean([r[f"{mode}_return"] for r in evals])) if evals else None,
+        "nonfinite_skips": int(train[-1].get("nonfinite_skips", 0)) if train else 0,
+    }
+
+
+def train_inline(cfg: Config, resume: bool = False, quiet: bool = False) -> dict:
+    trainer = InlineTrainer(cfg, quiet=quiet)
+    if resume:
+        trainer.resume()
+    return trainer.train()

@@ -1,0 +1,1 @@
+algo: central_v

@@ -1,0 +1,61 @@
+# Defaults for every run. Layers merged over this, later winning:
+#   configs/algs/<algo>.yaml <- configs/envs/<map>.yaml <- the experiment file <- key=value overrides
+algo: coma              # coma | iac_v | iac_q | central_v | central_qv
+t_max: 1000000          # env-step budget (agent-steps counted once per battle step)
+seed: 0
+run_dir: ""             # default runs/<map>_<algo>_s<seed>
+device: auto            # auto (cuda when present) | cpu | cuda
+torch_threads: 1        # intra-op threads of the inline trainer
+
+env:
+  name: smac_sim        # registered env, or package.module:Class implementing coma_dist/envs/protocol.py
+  map: 3m               # `coma sim maps` lists them
+  n_envs: 8             # battles stepped together = episodes per batch
+  args:                 # simulator options (coma_dist/sim/options.py)
+    state_last_action: false   # the COMA critic adds u_{t-1} itself
+
+actor:
+  hidden_dim: 64        # GRU width (COMA paper: 128)
+  obs_last_action: true # actor input: own previous action one-hot
+  obs_agent_id: true    # actor input: agent id one-hot
+
+critic:
+  hidden_dim: 128       # MLP 128-128
+  obs_individual_obs: true
+  obs_last_action: true
+
+exploration:
+  epsilon_start: 0.5    # bounded softmax floor, annealed linearly (COMA paper: 0.5 -> 0.02 over 750 episodes)
+  epsilon_finish: 0.02
+  epsilon_anneal_time: 750
+  epsilon_anneal_unit: episodes   # episodes | steps
+
+learner:
+  batch_episodes: 8     # must equal env.n_envs inline
+  gamma: 0.99
+  td_lambda: 0.8
+  critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)
+  critic_updates: 1
+  target_update_interval: 200     # critic steps between hard target copies
+  target_tau: 0.0                 # > 0: soft target update instead
+  optimizer: rmsprop              # rmsprop | adam
+  actor_lr: 0.0005
+  critic_lr: 0.0005
+  optim_alpha: 0.99
+  optim_eps: 0.00001
+  grad_norm_clip: 10.0
+  entropy_coef: 0.0
+  standardise_rewards: false
+  timeout_bootstrap: true         # false: time-outs are terminal (SMAC practice)
+  max_nonfinite_updates: 10
+
+eval:
+  interval: 10000       # env steps between evaluations
+  episodes: 32
+  greedy: true
+  sampled: true
+
+logging:
+  progress_interval_s: 5.0
+  checkpoint_interval: 100000
+  keep_checkpoints: 3

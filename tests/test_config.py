@@ -1,0 +1,67 @@
+"""Config layering, overrides, type checks and early rejection of impossible values."""
+
+from __future__ import annotations
+
+import pytest
+
+from coma_dist.config import Config, ConfigError, load_config, overrides_to_dict, save_config
+
+
+def test_defaults_load_and_layers_apply(tmp_path):
+    cfg = load_config()
+    assert isinstance(cfg, Config)
+    assert cfg.algo == "coma" and cfg.env.map == "3m"
+    assert cfg.env.args == {"state_last_action": False}  # from configs/default.yaml
+    exp = tmp_path / "exp.yaml"
+    exp.write_text("env:\n  map: 8m\n  args:\n    reward_only_positive: false\nlearner:\n  gamma: 0.9\n")
+    cfg = load_config(exp, ["learner.gamma=0.95", "seed=3"])
+    assert cfg.env.map == "8m" and cfg.learner.gamma == 0.95 and cfg.seed == 3
+    # env.args merges key by key: the file adds an option, the default one stays
+    assert cfg.env.args == {"state_last_action": False, "reward_only_positive": False}
+
+
+def test_stable_top_level_names():
+    cfg = load_config("configs/3m.yaml", ["algo=central_v", "t_max=200000", "run_dir=runs/cv"])
+    assert (cfg.algo, cfg.t_max, cfg.run_dir) == ("central_v", 200000, "runs/cv")
+
+
+def test_shortcut_and_float_parsing():
+    assert overrides_to_dict(["map=8m", "learner.actor_lr=1e-4"]) == {"env": {"map": "8m"},
+                                                                      "learner": {"actor_lr": "1e-4"}}
+    assert load_config(None, ["learner.actor_lr=1e-4"]).learner.actor_lr == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("learner.actor_lrr=0.1", "did you mean 'learner.actor_lr'"),
+    ("learner.td_lambda=1.5", "td_lambda must be in [0, 1]"),
+    ("learner.actor_lr=-0.001", "actor_lr must be > 0"),
+    ("learner.batch_episodes=0", "batch_episodes must be > 0"),
+    ("algo=comma", "did you mean 'coma'"),
+    ("t_max=many", "t_max: expected int"),
+    ("learner=3", "expected a section"),
+    ("env.map=no_such_map", "no_such_map"),
+    ("env.name=nowhere.module:Env", "cannot import module"),
+    ("env.name=gym", "not one of"),
+    ("env.args={obs_all_healht: true}", "obs_all_health"),
+    ("learner.optimizer=sgd", "rmsprop or adam"),
+    ("seed", "key=value"),
+])
+def test_bad_values_fail_with_the_key(override, fragment):
+    with pytest.raises(ConfigError) as err:
+        load_config(None, [override])
+    assert fragment in str(err.value)
+
+
+def test_malformed_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("env: [unclosed\n")
+    with pytest.raises(ConfigError, match="bad.yaml"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_resolved_config_round_trips(tmp_path):
+    cfg = load_config(None, ["map=2s3z", "learner.td_lambda=0.6"])
+    save_config(cfg, tmp_path / "config.yaml")
+    assert load_config(tmp_path / "config.yaml") == cfg
