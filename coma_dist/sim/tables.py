@@ -8,9 +8,19 @@ whether i can target j) are precomputed [U, U] matrices.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from coma_dist.sim.maps import Scenario
+
+SPLASH_CODES = {"none": 0, "line": 1, "suicide": 2}
+
+
+def _empty(dtype=np.float32):
+    return field(default_factory=lambda: np.zeros(0, dtype=dtype))
 
 
 @dataclass(frozen=True)
@@ -40,3 +50,76 @@ class UnitTables:
     shoot_range: float  # attack/heal availability radius (SMAC: 6 for every agent)
     map_size: tuple[float, float]  # (width, height), 32 x 32 for SMAC maps
     pathable: np.ndarray  # [H, W] bool grid, pathable[y, x]
+    # added by the engine work (defaults keep hand-built tables valid)
+    energy_start: np.ndarray = _empty()  # [U] float32, energy at spawn
+    heal_rate: np.ndarray = _empty()  # [U] float32, HP healed per second (healers)
+    heal_per_energy: np.ndarray = _empty()  # [U] float32, HP healed per energy point
+    heal_mask: np.ndarray = _empty(bool)  # [U, U] bool, i may heal j (same team, j not a healer, j != i)
+    hp_regen: np.ndarray = _empty()  # [U] float32, HP regenerated per second (zerg)
+    scan_range: np.ndarray = _empty()  # [U] float32, enemy AI acquisition radius
+    splash_kind: np.ndarray = _empty(np.int8)  # [U] int8, 0 none, 1 line (colossus), 2 suicide (baneling)
+    splash_radius: np.ndarray = _empty()  # [U] float32, suicide burst radius
+    splash_length: np.ndarray = _empty()  # [U] float32, line beam length (perpendicular to the shot)
+    splash_width: np.ndarray = _empty()  # [U] float32, line beam width (along the shot)
+    max_reward: float = 1.0  # SMAC: n_enemies*death_value + win + sum enemy (hp_max + shield_max)
+    max_reward_coma: float = 1.0  # COMA reward: max_reward + sum ally (hp_max + shield_max)
+
+
+def build_tables(scenario: Scenario, death_value: float = 10.0, win: float = 200.0) -> UnitTables:
+    """Gather the per-slot stats of a scenario once, so the step never looks up a unit type."""
+    names = scenario.ally_units + scenario.enemy_units
+    types = [scenario.units[u] for u in names]
+    n, m = scenario.n_agents, scenario.n_enemies
+    col = lambda attr, dt=np.float32: np.array([getattr(t, attr) for t in types], dtype=dt)  # noqa: E731
+    team = np.array([0] * n + [1] * m, dtype=np.int8)
+    enemy_pair = team[:, None] != team[None, :]
+    damage = np.array([[a.damage_against(b) for b in types] for a in types], dtype=np.float32) * enemy_pair
+    healer = col("healer", bool)
+    heal_mask = healer[:, None] & ~enemy_pair & ~healer[None, :] & ~np.eye(n + m, dtype=bool)
+    order = {u: k for k, u in enumerate(scenario.unit_type_order)}
+    enemy_order = {u: k for k, u in enumerate(scenario.enemy_unit_type_order)}
+    bits = scenario.unit_type_bits
+    ids = [order[u] for u in scenario.ally_units] + [enemy_order[u] for u in scenario.enemy_units] if bits else []
+    type_id = np.array(ids if bits else [0] * (n + m), dtype=np.int64)
+    hp_max, sh_max = col("hp"), col("shield")
+    enemy_total = float((hp_max + sh_max)[n:].sum())
+    max_reward = m * death_value + win + enemy_total
+    return UnitTables(
+        n_agents=n,
+        n_enemies=m,
+        unit_names=names,
+        team=team,
+        type_id=type_id,
+        unit_type_bits=bits,
+        ally_shields=any(t.shield > 0 for t in types[:n]),
+        enemy_shields=any(t.shield > 0 for t in types[n:]),
+        health_max=hp_max,
+        shield_max=sh_max,
+        energy_max=col("energy_max"),
+        armor=col("armor"),
+        damage=damage,
+        hits=col("hits", np.int32),
+        attack_range=col("range"),
+        cooldown=col("cooldown"),
+        speed=col("speed"),
+        radius=col("radius"),
+        flying=col("flying", bool),
+        healer=healer,
+        max_cd_norm=col("max_cd"),
+        sight_range=float(scenario.sight_range),
+        shoot_range=float(scenario.shoot_range),
+        map_size=scenario.map_size,
+        pathable=scenario.pathable_grid(),
+        energy_start=col("energy_start"),
+        heal_rate=col("heal_rate"),
+        heal_per_energy=col("heal_per_energy"),
+        heal_mask=heal_mask,
+        hp_regen=col("hp_regen"),
+        scan_range=col("scan_range"),
+        splash_kind=np.array([SPLASH_CODES[t.splash] for t in types], dtype=np.int8),
+        splash_radius=col("splash_radius"),
+        splash_length=col("splash_length"),
+        splash_width=col("splash_width"),
+        max_reward=max_reward,
+        max_reward_coma=max_reward + float((hp_max + sh_max)[:n].sum()),
+    )
