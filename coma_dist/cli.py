@@ -75,7 +75,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    # key=value overrides may come after options (`train cfg.yaml --inline algo=central_v`)
+    if args.command == "train":
+        args.overrides = [*args.overrides, *[e for e in extra if "=" in e and not e.startswith("-")]]
+        extra = [e for e in extra if e not in args.overrides]
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     from coma_dist.config import ConfigError
 
     try:

@@ -1,0 +1,67 @@
+"""Masked bounded-softmax policy, sampling and greedy selection (used by rollouts and the learner).
+
+pi(u) = (1 - eps) softmax(z masked)_u + eps / |avail| on available actions, exactly 0 on
+unavailable ones. Masking happens on the logits (-inf) BEFORE the softmax, so the
+policy never depends on the logits of unavailable actions and an available action can
+never lose all its mass to an unavailable one (pymarl's mask-after-softmax with an
+underflowing softmax picked the unavailable no-op, coma-reference.md §6.1). The floor
+divides by the number of available actions, so the result sums to 1 without a
+renormalisation step.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def _check_avail(avail: torch.Tensor) -> torch.Tensor:
+    avail = avail.bool()
+    if not bool(avail.any(dim=-1).all()):
+        raise ValueError("a row has no available action; every agent needs at least one (e.g. no-op)")
+    return avail
+
+
+def masked_policy(logits: torch.Tensor, avail: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """logits [..., A], avail [..., A] bool -> probs [..., A]; exactly 0 where unavailable."""
+    avail = _check_avail(avail)
+    soft = torch.softmax(logits.masked_fill(~avail, float("-inf")), dim=-1)
+    if epsilon == 0:
+        return soft
+    n_avail = avail.sum(dim=-1, keepdim=True).to(soft.dtype)
+    return (1 - epsilon) * soft + epsilon * avail.to(soft.dtype) / n_avail
+
+
+def masked_log_policy(logits: torch.Tensor, avail: torch.Tensor, epsilon: float) -> torch.Tensor:
+    """log of ``masked_policy`` [..., A], computed stably (-inf where unavailable, NaN-free grads).
+
+    log pi = logaddexp(log(1 - eps) + log_softmax(z), log(eps / |avail|)), so a hugely negative
+    available logit gives log(eps / |avail|) rather than log(0).
+    """
+    avail = _check_avail(avail)
+    log_soft = torch.log_softmax(logits.masked_fill(~avail, float("-inf")), dim=-1)
+    if epsilon > 0:
+        n_avail = avail.sum(dim=-1, keepdim=True).to(log_soft.dtype)
+        safe = log_soft.masked_fill(~avail, 0.0)  # keep -inf out of logaddexp's backward
+        floor = torch.log(epsilon / n_avail).expand_as(safe)
+        log_soft = torch.logaddexp(safe + torch.log1p(torch.tensor(-epsilon, dtype=safe.dtype)), floor)
+    return log_soft.masked_fill(~avail, float("-inf"))
+
+
+def sample_actions(probs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """probs [..., A] -> actions [...] int64; a zero-probability action is never drawn."""
+    flat = probs.reshape(-1, probs.shape[-1])
+    actions = torch.multinomial(flat, 1, generator=generator).squeeze(-1)
+    if not bool((flat.gather(1, actions.unsqueeze(1)) > 0).all()):  # defensive: torch guarantees this
+        raise RuntimeError("sampled a zero-probability action")
+    return actions.reshape(probs.shape[:-1])
+
+
+def greedy_actions(scores: torch.Tensor, avail: torch.Tensor) -> torch.Tensor:
+    """scores (probs or logits) [..., A], avail [..., A] -> argmax over available actions [...]."""
+    avail = _check_avail(avail)
+    return scores.masked_fill(~avail, float("-inf")).argmax(dim=-1)
+
+
+def entropy(pi: torch.Tensor, log_pi: torch.Tensor) -> torch.Tensor:
+    """H(pi) [...] = -sum_u pi log pi over available actions (0 log 0 := 0, NaN-free grads)."""
+    return -(pi * log_pi.masked_fill(pi == 0, 0.0)).sum(dim=-1)

@@ -1,0 +1,286 @@
+"""The actor-critic learner shared by COMA and its ablations (pymarl's ``COMALearner``, as a plain class).
+
+One ``train(batch, t_env, episode)`` call:
+
+1. **Targets.** The target critic scores every row of the batch, including the
+   bootstrap row (the +1 row holds the final observation and a bootstrap action), and
+   ``td_lambda_targets`` turns Qhat of the taken actions into G^lambda [B, T, N].
+2. **Critic.** ``critic_train_mode='batched'``: ``cfg.learner.critic_updates`` gradient
+   steps on the whole batch. The actor's advantage uses the critic output of the
+   *first* of those forward passes, i.e. from before this batch's critic update (as
+   epymarl): it costs no extra forward pass and is the critic the targets were
+   computed against. ``'sequential'``: pymarl's sweep, t from the last row to 0, one
+   optimiser step per timestep, recording each row's output just before its own step
+   (so it reflects the updates at t' > t). Recurrent critics (iac_*) support only
+   'batched'.
+3. **Actor.** The actor is unrolled over the batch with the same epsilon-floored masked
+   policy the behaviour used (epsilon from ``schedules.epsilon_at``); the advantage the
+   critic's ``advantage`` attribute names is formed and detached; masked mean loss, step.
+
+Non-finite handling: a batch whose TD targets are not finite (e.g. a NaN reward) is
+skipped whole; any optimiser step whose loss or gradient norm is not finite is
+skipped (no step, no parameter change). Each skip is counted; after
+``cfg.learner.max_nonfinite_updates`` consecutive skips ``NonFiniteError`` is raised.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from coma_dist.algo.action_selection import entropy, masked_log_policy, masked_policy
+from coma_dist.algo.baseline import coma_advantages, counterfactual_baseline
+from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.algo.losses import coma_actor_loss, critic_td_loss
+from coma_dist.algo.normalise import RunningMeanStd
+from coma_dist.algo.returns import td_lambda_targets
+from coma_dist.algo.schedules import epsilon_at
+from coma_dist.config import ALGOS, Config
+from coma_dist.envs.protocol import EnvInfo
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.critics import CriticOutput, make_critic
+from coma_dist.nn.inputs import actor_input_dim, build_actor_inputs, shift_in_time
+from coma_dist.registry import Registry
+
+NAN = float("nan")
+
+
+class NonFiniteError(RuntimeError):
+    """Too many consecutive updates had a non-finite loss, gradient or target."""
+
+
+def make_optimizer(params, lr: float, cfg) -> torch.optim.Optimizer:
+    if cfg.optimizer == "rmsprop":
+        return torch.optim.RMSprop(params, lr=lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps)
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=lr, eps=cfg.optim_eps)
+    raise ValueError(f"optimizer must be 'rmsprop' or 'adam', got {cfg.optimizer!r}")
+
+
+def value_taken(out: CriticOutput, actions: torch.Tensor) -> torch.Tensor:
+    """The critic's value of the taken actions [B, T, N]: Q(u) when it has a Q head, else V."""
+    if out.q is not None:
+        return out.q.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    return out.v
+
+
+def advantages_for(kind: str, out: CriticOutput, pi, actions, targets) -> tuple[torch.Tensor, torch.Tensor]:
+    """(advantage, baseline) [B, T, N], both detached, for the critic's ``advantage`` kind."""
+    if kind == "counterfactual":
+        return coma_advantages(out.q, pi, actions), counterfactual_baseline(out.q, pi).detach()
+    if kind == "q_minus_v":
+        return (value_taken(out, actions) - out.v).detach(), out.v.detach()
+    if kind == "lambda_return":
+        return (targets - out.v).detach(), out.v.detach()
+    raise ValueError(f"unknown advantage kind {kind!r}")
+
+
+class ActorCriticLearner:
+    def __init__(self, cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> None:
+        self.cfg, self.lcfg, self.env_info = cfg, cfg.learner, env_info
+        self.device = torch.device(device)
+        self.n_agents, self.n_actions = env_info["n_agents"], env_info["n_actions"]
+        self.actor = RNNActor(actor_input_dim(env_info, cfg.actor), cfg.actor.hidden_dim, self.n_actions)
+        self.actor.to(self.device)
+        self.critic = make_critic(cfg.algo, env_info, cfg).to(self.device)
+        self.target_critic = copy.deepcopy(self.critic)
+        self.target_critic.requires_grad_(False)
+        if self.lcfg.critic_train_mode not in ("batched", "sequential"):
+            mode = self.lcfg.critic_train_mode
+            raise ValueError(f"critic_train_mode must be 'batched' or 'sequential', got {mode!r}")
+        if self.lcfg.critic_train_mode == "sequential" and self.critic.recurrent:
+            raise ValueError(f"critic {cfg.algo!r} is recurrent; use learner.critic_train_mode='batched'")
+        self.actor_opt = make_optimizer(self.actor.parameters(), self.lcfg.actor_lr, self.lcfg)
+        self.critic_opt = make_optimizer(self.critic.parameters(), self.lcfg.critic_lr, self.lcfg)
+        self.reward_norm = RunningMeanStd()
+        self.counters = {"critic_steps": 0, "actor_steps": 0, "last_target_update": 0, "target_updates": 0,
+                         "nonfinite_skips": 0, "consecutive_nonfinite": 0, "train_calls": 0}
+
+    # ---------------------------------------------------------------- bookkeeping
+    def _nonfinite(self) -> None:
+        self.counters["nonfinite_skips"] += 1
+        self.counters["consecutive_nonfinite"] += 1
+        if self.counters["consecutive_nonfinite"] >= self.lcfg.max_nonfinite_updates:
+            raise NonFiniteError(
+                f"{self.counters['consecutive_nonfinite']} consecutive non-finite updates "
+                f"(learner.max_nonfinite_updates={self.lcfg.max_nonfinite_updates}); check rewards, "
+                "inputs and learning rates"
+            )
+
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> float:
+        """Backward, clip, step; returns the pre-clip grad norm, or NaN when skipped as non-finite."""
+        if not torch.isfinite(loss):
+            self._nonfinite()
+            return NAN
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        norm = float(nn.utils.clip_grad_norm_(params, self.lcfg.grad_norm_clip))
+        if not math.isfinite(norm):
+            opt.zero_grad(set_to_none=True)
+            self._nonfinite()
+            return NAN
+        opt.step()
+        self.counters["consecutive_nonfinite"] = 0
+        return norm
+
+    def _after_critic_step(self) -> None:
+        c = self.counters
+        c["critic_steps"] += 1
+        if self.lcfg.target_tau > 0:
+            with torch.no_grad():
+                for tp, p in zip(self.target_critic.parameters(), self.critic.parameters(), strict=True):
+                    tp.lerp_(p, self.lcfg.target_tau)
+            c["target_updates"] += 1
+        elif c["critic_steps"] - c["last_target_update"] >= self.lcfg.target_update_interval:
+            self.target_critic.load_state_dict(self.critic.state_dict())
+            c["last_target_update"] = c["critic_steps"]
+            c["target_updates"] += 1
+
+    # ---------------------------------------------------------------- critic
+    def _critic_loss(self, out: CriticOutput, actions, targets, mask) -> tuple[torch.Tensor, torch.Tensor]:
+        taken = value_taken(out, actions)
+        loss = critic_td_loss(taken, targets, mask)
+        if out.q is not None and out.v is not None:  # central_qv: the V head regresses on the same targets
+            loss = loss + critic_td_loss(out.v, targets, mask)
+        return loss, taken
+
+    def _train_critic(self, inputs, actions, targets, mask) -> tuple[CriticOutput, dict[str, float]]:
+        """inputs: tuple of [B, T+1, N, in]; actions, targets, mask [B, T, N]."""
+        t_len = actions.shape[1]
+        params = list(self.critic.parameters())
+        losses, norms = [], []
+        if self.lcfg.critic_train_mode == "batched":
+            rows = tuple(x[:, :t_len] for x in inputs)
+            recorded = None
+            for _ in range(self.lcfg.critic_updates):
+                out = self.critic(rows)
+                loss, _ = self._critic_loss(out, actions, targets, mask)
+                recorded = out.detach() if recorded is None else recorded
+                norm = self._step(self.critic_opt, loss, params)
+                losses.append(float(loss.detach()))
+                norms.append(norm)
+                if math.isfinite(norm):
+                    self._after_critic_step()
+            return recorded, {"critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
+        q_rows, v_rows = [None] * t_len, [None] * t_len
+        for t in reversed(range(t_len)):
+            out = self.critic(tuple(x[:, t : t + 1] for x in inputs))
+            q_rows[t] = out.q.detach() if out.q is not None else None
+            v_rows[t] = out.v.detach() if out.v is not None else None
+            m = mask[:, t : t + 1]
+            if m.sum() == 0:
+                continue
+            loss, _ = self._critic_loss(out, actions[:, t : t + 1], targets[:, t : t + 1], m)
+            norm = self._step(self.critic_opt, loss, params)
+            losses.append(float(loss.detach()))
+            norms.append(norm)
+            if math.isfinite(norm):
+                self._after_critic_step()
+        cat = (lambda xs: torch.cat(xs, dim=1) if xs[0] is not None else None)  # noqa: E731
+        return CriticOutput(q=cat(q_rows), v=cat(v_rows)), {
+            "critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
+
+    # ---------------------------------------------------------------- actor
+    def _train_actor(self, batch: EpisodeBatch, u_onehot, out: CriticOutput, targets, mask, eps: float):
+        t_len = batch.max_t
+        actions = batch.actions[:, :t_len]
+        last_u = shift_in_time(u_onehot)[:, :t_len]
+        inputs = build_actor_inputs(batch.obs[:, :t_len], last_u, self.n_agents, self.cfg.actor)
+        logits = self.actor.unroll(inputs)  # [B, T, N, A]
+        # padding rows may have no available action; give them all actions (they are masked anyway)
+        avail = batch.avail_actions[:, :t_len].bool() | ~batch.filled[:, :, None, None].bool()
+        pi = masked_policy(logits, avail, eps)
+        log_pi = masked_log_policy(logits, avail, eps)
+        log_pi_taken = log_pi.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        adv, baseline = advantages_for(self.critic.advantage, out, pi.detach(), actions, targets)
+        ent = entropy(pi, log_pi)
+        loss = coma_actor_loss(log_pi_taken, adv, mask, ent, self.lcfg.entropy_coef)
+        norm = self._step(self.actor_opt, loss, list(self.actor.parameters()))
+        if math.isfinite(norm):
+            self.counters["actor_steps"] += 1
+        m = mask.bool()
+        a_valid = adv[m]
+        return {
+            "actor_loss": float(loss.detach()), "actor_grad_norm": norm,
+            "baseline_mean": float(baseline[m].mean()), "advantage_mean": float(a_valid.mean()),
+            "advantage_std": float(a_valid.std()) if a_valid.numel() > 1 else 0.0,
+            "pi_max": float(pi.detach().max(-1).values[m].mean()), "entropy": float(ent.detach()[m].mean()),
+        }
+
+    # ---------------------------------------------------------------- public
+    @torch.enable_grad()  # a caller's no_grad() must not silently turn training off
+    def train(self, batch: EpisodeBatch, t_env: int, episode: int) -> dict[str, float]:
+        """One critic phase and one actor step on ``batch``; returns stats (never logs)."""
+        b = batch.to(self.device)
+        self.counters["train_calls"] += 1
+        t_len = b.max_t
+        mask = b.filled.float().unsqueeze(-1).expand(-1, -1, self.n_agents)  # [B, T, N]
+        rewards = b.reward.float()
+        if self.lcfg.standardise_rewards and bool(torch.isfinite(rewards).all()):
+            self.reward_norm.update(rewards[b.filled.bool()])
+            rewards = self.reward_norm.normalise(rewards) * b.filled.float()
+        u_onehot = F.one_hot(b.actions.long(), self.n_actions).float()  # [B, T+1, N, A]
+        inputs = self.critic.build_inputs(b.state, b.obs, u_onehot)
+        with torch.no_grad():
+            target_taken = value_taken(self.target_critic(inputs), b.actions.long())  # [B, T+1, N]
+            targets = td_lambda_targets(rewards, target_taken, b.terminated, b.truncated, b.filled,
+                                        self.lcfg.gamma, self.lcfg.td_lambda, self.lcfg.timeout_bootstrap)
+        stats = dict.fromkeys(STAT_NAMES, NAN)
+        if not bool(torch.isfinite(targets).all()):
+            self._nonfinite()
+            return self._with_counters(stats)
+        actions = b.actions[:, :t_len].long()
+        out, critic_stats = self._train_critic(inputs, actions, targets, mask)
+        stats.update(critic_stats)
+        taken = value_taken(out, actions)
+        m = mask.bool()
+        stats["td_error_abs"] = float((taken - targets).abs()[m].mean())
+        stats["q_taken_mean"] = float(taken[m].mean())
+        eps = epsilon_at(self.cfg.exploration, t_env, episode)
+        stats.update(self._train_actor(b, u_onehot, out, targets, mask, eps))
+        return self._with_counters(stats)
+
+    def _with_counters(self, stats: dict[str, float]) -> dict[str, float]:
+        for k in ("target_updates", "critic_steps", "nonfinite_skips"):
+            stats[k] = float(self.counters[k])
+        return stats
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(), "counters": dict(self.counters),
+            "reward_norm": self.reward_norm.state_dict(),
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.actor.load_state_dict(sd["actor"])
+        self.critic.load_state_dict(sd["critic"])
+        self.target_critic.load_state_dict(sd["target_critic"])
+        self.actor_opt.load_state_dict(sd["actor_opt"])
+        self.critic_opt.load_state_dict(sd["critic_opt"])
+        self.counters = dict(sd["counters"])
+        self.reward_norm.load_state_dict(sd["reward_norm"])
+
+
+STAT_NAMES = ("critic_loss", "actor_loss", "td_error_abs", "q_taken_mean", "baseline_mean", "advantage_mean",
+              "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm")
+
+
+def _mean(xs: list[float]) -> float:
+    finite = [x for x in xs if math.isfinite(x)]
+    return sum(finite) / len(finite) if finite else NAN
+
+
+LEARNERS: Registry[type[ActorCriticLearner]] = Registry("algorithm")
+for _name in ALGOS:
+    LEARNERS.add(_name, ActorCriticLearner)
+
+
+def make_learner(cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> ActorCriticLearner:
+    """The learner for ``cfg.algo``; an unknown name raises an error listing the valid ones."""
+    return LEARNERS.get(cfg.algo)(cfg, env_info, device)

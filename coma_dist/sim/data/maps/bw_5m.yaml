@@ -1,0 +1,20 @@
+# bw_5m: generated once from smac-reference §1, §8; edit as data.
+name: bw_5m
+roster: bw
+allies:
+  - {unit: marine, count: 5, at: [9, 16]}
+enemies:
+  - {unit: marine, count: 5, at: [23, 16]}
+episode_limit: 70
+attack_point: [9, 16]   # enemy attack-move target (null: no order)
+unit_type_bits: 0
+unit_type_order: [marine]   # type-id order of the one-hot
+map_type: marines
+map_size: [32, 32]
+walkable: [[0, 32, 8, 24]]   # [x0, x1, y0, y1) cell rectangles; 3m-style band y in [8, 24) [M]
+sight_range: 4
+shoot_range: 4
+options:
+  reward_kind: coma
+notes: >-
+  COMA paper 5m; not a SMAC map. Episode limit 70 is our choice (SMAC 3m 60, 5m_vs_6m 70).

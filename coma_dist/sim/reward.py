@@ -1,0 +1,75 @@
+"""Episode outcome (smac-reference §6) and the per-step team reward.
+
+Outcome, in SMAC's order: lost (no ally alive while an enemy lives, or on healer maps
+no non-healer ally alive), then won (an ally alive and no enemy, or on healer maps only
+enemy healers left), then draw (both sides dead). Reaching the episode limit is a
+truncation, kept apart from termination.
+
+Rewards, both computed from health + shield at the start and end of the step (dead
+units count 0, so a death yields its previous health + shield):
+
+* ``smac``: delta_enemy + 10 per kill; with reward_only_positive the absolute value
+  (SMAC's quirk: net shield regeneration pays), otherwise minus 0.5 x ally damage
+  (and 5 per ally death); +200 on a win, +reward_defeat on a loss; scaled by
+  max_reward / 20 so a perfect win returns 20. reward_sparse: +1 win / -1 loss, unscaled.
+* ``coma`` (the COMA paper): damage dealt - 0.5 x damage taken + 10 per kill, plus
+  (remaining ally health + shield + 200) on a win; scaled by max_reward_coma / 20, where
+  max_reward_coma adds every ally's full health + shield, so a flawless win returns 20.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from coma_dist.sim.engine import Consts, Scratch
+    from coma_dist.sim.options import SimOptions
+    from coma_dist.sim.state import SimState
+
+
+def outcome(k: Consts, st: SimState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """([B] won, [B] lost, [B] draw: both sides dead and not already counted as lost)."""
+    alive = st.unit_alive.astype(np.float32)
+    allies = alive @ k.ally_w > 0
+    enemies = alive @ k.enemy_w > 0
+    if k.healer_rules:
+        lost = alive @ k.ally_fighter_w == 0
+        enemy_fighters = alive @ k.enemy_fighter_w > 0
+        won = ~lost & (~enemies | ~enemy_fighters)
+    else:
+        lost = ~allies & enemies
+        won = allies & ~enemies
+    return won, lost, ~allies & ~enemies & ~lost
+
+
+def team_reward(
+    k: Consts, opts: SimOptions, st: SimState, sc: Scratch, won: np.ndarray, lost: np.ndarray
+) -> np.ndarray:
+    """[B] float32 reward of this step (zero for battles that were already done)."""
+    if opts.reward_sparse:
+        r = won.astype(np.float32) - lost.astype(np.float32)
+        return (r * sc.active).astype(np.float32)
+    now = st.unit_health + st.unit_shield
+    loss = (st.prev_hp_shield - now) * sc.alive0
+    died = (sc.alive0 & ~st.unit_alive).astype(np.float32)
+    dealt = loss @ k.enemy_w
+    taken = loss @ k.ally_w
+    kills = died @ k.enemy_w
+    if opts.reward_kind == "coma":
+        r = dealt - opts.reward_negative_scale * taken + opts.reward_death_value * kills
+        r = r + won * (now @ k.ally_w + opts.reward_win)
+        scale = k.max_reward_coma
+    else:
+        r = dealt + opts.reward_death_value * kills
+        if opts.reward_only_positive:
+            r = np.abs(r)
+        else:
+            deaths = died @ k.ally_w
+            r = r - opts.reward_negative_scale * (taken + opts.reward_death_value * deaths)
+        r = r + won * opts.reward_win + lost * opts.reward_defeat
+        scale = k.max_reward
+    if opts.reward_scale:
+        r = r / np.float32(scale / opts.reward_scale_rate)
+    return (r * sc.active).astype(np.float32)

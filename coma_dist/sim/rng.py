@@ -1,0 +1,43 @@
+"""Counter-based random numbers: a splitmix64 hash of (seed, episode, slot, purpose).
+
+A stateful generator shared by the batch would make battle i's randomness depend on
+how many battles sit beside it. Hashing the counters instead makes every number a
+pure function of its battle's own seed and episode index, so battle i of a batch
+replays exactly when run alone with seed + i, whatever the batch size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+# purposes (one stream each)
+SPAWN_X = 1
+SPAWN_Y = 2
+
+
+def splitmix64(x: np.ndarray) -> np.ndarray:
+    """The splitmix64 finaliser, elementwise over uint64 (wrapping arithmetic)."""
+    with np.errstate(over="ignore"):
+        z = x + _GOLDEN
+        z = (z ^ (z >> np.uint64(30))) * _M1
+        z = (z ^ (z >> np.uint64(27))) * _M2
+        return z ^ (z >> np.uint64(31))
+
+
+def hash_counters(seed: np.ndarray, episode: np.ndarray, slot: np.ndarray, purpose: int) -> np.ndarray:
+    """uint64 hash of the broadcast counters; each is folded in through its own splitmix round."""
+    with np.errstate(over="ignore"):
+        h = splitmix64(np.asarray(seed).astype(np.uint64))
+        h = splitmix64(h ^ np.asarray(episode).astype(np.uint64))
+        h = splitmix64(h ^ np.asarray(slot).astype(np.uint64))
+        return splitmix64(h ^ np.uint64(purpose))
+
+
+def uniform(seed: np.ndarray, episode: np.ndarray, slot: np.ndarray, purpose: int) -> np.ndarray:
+    """Uniform float32 in [0, 1) per broadcast (seed, episode, slot) for one purpose."""
+    bits = hash_counters(seed, episode, slot, purpose) >> np.uint64(40)  # top 24 bits
+    return (bits.astype(np.float32) * np.float32(1.0 / (1 << 24))).astype(np.float32)

@@ -1,0 +1,168 @@
+"""Unit types as data: rosters loaded from ``data/units/<roster>.yaml``.
+
+A unit type is a frozen record of engine stats (normal-speed seconds, edge-to-edge
+ranges). The engine never reads these records in the step: :func:`build_tables`
+gathers them once into per-slot arrays. A malformed roster file raises an error
+naming the file and the field, so a typo in the data is found at load time.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import MISSING, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from coma_dist.registry import unknown_name_message
+
+DATA_DIR = Path(__file__).parent / "data" / "units"
+SPLASH_KINDS = ("none", "line", "suicide")
+
+
+class DataError(ValueError):
+    """A malformed data file; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class UnitType:
+    name: str
+    race: str  # terran / protoss / zerg (zerg regenerates HP, protoss has shields)
+    hp: float
+    shield: float
+    armor: float
+    attributes: tuple[str, ...]  # light, armored, bio, mech, massive, structure, small, medium, large
+    damage: float  # per hit against ground targets
+    hits: int  # hits per attack (zealot 2); 0 for units without a weapon
+    range: float  # weapon (or heal) range, edge to edge
+    cooldown: float  # seconds between attacks
+    speed: float  # distance per second
+    radius: float
+    max_cd: float  # SMAC's cooldown normaliser (loops) for the state feature
+    sight: float
+    bonus: tuple[tuple[str, float], ...] = ()  # per-hit bonus by target attribute (ground)
+    damage_air: float | None = None  # per hit against flying targets (None: same as damage)
+    bonus_air: tuple[tuple[str, float], ...] | None = None  # None: same as bonus
+    targets_ground: bool = True
+    targets_air: bool = False
+    flying: bool = False
+    healer: bool = False
+    energy_start: float = 0.0
+    energy_max: float = 0.0
+    heal_rate: float = 0.0  # HP per second
+    heal_per_energy: float = 3.0
+    splash: str = "none"  # none / line (colossus beam) / suicide (baneling burst)
+    splash_radius: float = 0.0  # suicide: burst radius (+ target radius)
+    splash_length: float = 0.0  # line: beam length, perpendicular to the shot
+    splash_width: float = 0.0  # line: beam width, along the shot
+    hp_regen: float = 0.0  # HP per second (zerg)
+    scan_range: float = 5.0  # enemy AI acquisition radius
+
+    def damage_against(self, other: UnitType) -> float:
+        """Damage per hit of self against other incl. bonuses; 0 when it cannot hit other."""
+        if self.healer or self.hits <= 0:
+            return 0.0
+        if other.flying and not self.targets_air or not other.flying and not self.targets_ground:
+            return 0.0
+        base = self.damage_air if other.flying and self.damage_air is not None else self.damage
+        bonus = self.bonus_air if other.flying and self.bonus_air is not None else self.bonus
+        extra = sum(v for attr, v in bonus if attr in other.attributes)
+        return max(float(base + extra), 0.0)
+
+
+_NUMBER_FIELDS = {f.name for f in fields(UnitType) if f.type in ("float", "int", "float | None")}
+_BOOL_FIELDS = {f.name for f in fields(UnitType) if f.type == "bool"}
+_REQUIRED = [f.name for f in fields(UnitType) if f.default is MISSING and f.name != "name"]
+
+
+def _check_bonus(where: str, value: Any) -> tuple[tuple[str, float], ...]:
+    if not isinstance(value, dict) or not all(
+        isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) for k, v in value.items()
+    ):
+        raise DataError(f"{where}: must be a mapping attribute -> number, got {value!r}")
+    return tuple((k, float(v)) for k, v in value.items())
+
+
+def parse_unit(name: str, raw: Any, source: str) -> UnitType:
+    """One unit record from its YAML mapping; errors name ``source`` and the field."""
+    where = f"{source}: units.{name}"
+    if not isinstance(raw, dict):
+        raise DataError(f"{where}: must be a mapping of stats, got {type(raw).__name__}")
+    known = {f.name for f in fields(UnitType)}
+    kw: dict[str, Any] = {"name": name}
+    for key, value in raw.items():
+        if key == "splash":
+            if not isinstance(value, dict) or value.get("kind") not in SPLASH_KINDS:
+                raise DataError(f"{where}.splash: must be a mapping with kind in {SPLASH_KINDS}, got {value!r}")
+            kw["splash"] = value["kind"]
+            for sub in ("radius", "length", "width"):
+                if sub in value:
+                    if not isinstance(value[sub], (int, float)):
+                        raise DataError(f"{where}.splash.{sub}: must be a number, got {value[sub]!r}")
+                    kw[f"splash_{sub}"] = float(value[sub])
+            continue
+        if key not in known or key == "name":
+            raise DataError(f"{where}.{key}: unknown field; valid: {', '.join(sorted(known - {'name'}))}")
+        if key in ("bonus", "bonus_air"):
+            kw[key] = _check_bonus(f"{where}.{key}", value)
+        elif key == "attributes":
+            if not isinstance(value, list) or not all(isinstance(a, str) for a in value):
+                raise DataError(f"{where}.attributes: must be a list of names, got {value!r}")
+            kw[key] = tuple(value)
+        elif key in _BOOL_FIELDS:
+            if not isinstance(value, bool):
+                raise DataError(f"{where}.{key}: must be true or false, got {value!r}")
+            kw[key] = value
+        elif key in _NUMBER_FIELDS:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise DataError(f"{where}.{key}: must be a number, got {value!r}")
+            if value < 0 and key != "damage_air":
+                raise DataError(f"{where}.{key}: must be >= 0, got {value!r}")
+            kw[key] = int(value) if key == "hits" else float(value)
+        elif key == "race":
+            if not isinstance(value, str):
+                raise DataError(f"{where}.race: must be a name, got {value!r}")
+            kw[key] = value
+    missing = [k for k in _REQUIRED if k not in kw]
+    if missing:
+        raise DataError(f"{where}: missing field(s) {', '.join(missing)}")
+    unit = UnitType(**kw)
+    if unit.radius <= 0:
+        raise DataError(f"{where}.radius: must be > 0, got {unit.radius}")
+    if unit.hits > 0 and not unit.healer and unit.cooldown <= 0:
+        raise DataError(f"{where}.cooldown: must be > 0 for a unit with a weapon, got {unit.cooldown}")
+    return unit
+
+
+def load_roster_file(path: Path | str) -> dict[str, UnitType]:
+    """All unit types in one roster file."""
+    path = Path(path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise DataError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict) or not isinstance(raw.get("units"), dict) or not raw["units"]:
+        raise DataError(f"{path}: units: must be a non-empty mapping name -> stats")
+    return {name: parse_unit(str(name), stats, str(path)) for name, stats in raw["units"].items()}
+
+
+def list_rosters() -> list[str]:
+    return sorted(p.stem for p in DATA_DIR.glob("*.yaml"))
+
+
+@functools.cache
+def load_roster(name: str) -> dict[str, UnitType]:
+    """A built-in roster by name (``sc2`` or ``bw``)."""
+    path = DATA_DIR / f"{name}.yaml"
+    if not path.exists():
+        raise DataError(unknown_name_message("roster", name, list_rosters()))
+    return load_roster_file(path)
+
+
+def get_unit(name: str, roster: str | dict[str, UnitType] = "sc2") -> UnitType:
+    """A unit type; an unknown name raises an error listing the valid ones."""
+    units = load_roster(roster) if isinstance(roster, str) else roster
+    if name not in units:
+        raise DataError(unknown_name_message("unit type", name, list(units)))
+    return units[name]

@@ -1,0 +1,185 @@
+"""Tiny worlds for combat: build a sim, place a few units, step once, assert exact numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coma_dist.sim.engine import BatchedSim
+from coma_dist.sim.maps import load_map_file
+
+pytest.importorskip("coma_dist.sim.features")
+
+
+def world(map_name, place: dict[int, tuple[float, float]], **options) -> BatchedSim:
+    """One battle with only the units in ``place`` alive, at those positions."""
+    sim = BatchedSim(map_name, n_envs=1, seed=0, **options)
+    st = sim.state
+    for u in range(sim.k.u):
+        if u in place:
+            st.unit_pos[0, u] = place[u]
+        else:
+            st.unit_alive[0, u] = False
+            st.unit_health[0, u] = st.unit_shield[0, u] = 0.0
+            st.unit_pos[0, u] = (1.0 + u, 9.0)
+    return sim
+
+
+def act(sim: BatchedSim, *actions: int):
+    a = np.ones((1, sim.n_agents), np.int64)
+    a[0, : len(actions)] = actions
+    a[0, ~sim.state.unit_alive[0, : sim.n_agents]] = 0
+    return sim.step(a)
+
+
+def test_stalker_vs_stalker_shield_then_armour() -> None:
+    # 2s3z: allies 0-1 stalkers, enemies 5-6 stalkers; 6 apart (reach 6 + 2 * 0.625)
+    sim = world("2s3z", {0: (10, 16), 5: (16, 16)})
+    act(sim, 6)
+    st = sim.state
+    assert st.unit_shield[0, 5] == 80 - 18 and st.unit_health[0, 5] == 80  # 13 + 5 armored, all absorbed
+    assert st.unit_shield[0, 0] == 80  # 6 away is outside the enemy's scan range (5 + 0.625) ...
+    st.unit_shield[0, 5] = 10
+    st.unit_cooldown[0, [0, 5]] = 0
+    act(sim, 6)
+    assert st.unit_shield[0, 0] == 80 - 18  # ... but it retaliates against its attacker
+    assert st.unit_shield[0, 5] == 0 and st.unit_health[0, 5] == 80 - (18 - 10 - 1)  # rest 8, armour 1
+
+
+def test_two_attackers_share_one_shield_in_slot_order() -> None:
+    sim = world("2s3z", {0: (10, 15.5), 1: (10, 16.5), 5: (15, 16)})
+    st = sim.state
+    st.unit_shield[0, 5] = 10
+    act(sim, 6, 6)
+    # slot 0: 10 absorbed, 8 - 1 = 7 hp; slot 1: no shield left, 18 - 1 = 17 hp
+    assert st.unit_shield[0, 5] == 0 and st.unit_health[0, 5] == 80 - 24
+
+
+def test_zealot_two_hits_armour_per_hit() -> None:
+    # 2s3z enemy zealot (slot 7) on ally stalker 0, touching (reach 0.1 + 0.5 + 0.625)
+    sim = world("2s3z", {0: (10, 16), 7: (11.1, 16)})
+    st = sim.state
+    st.unit_shield[0, 0] = 5
+    act(sim, 1)
+    # hit 1: 5 absorbed, 3 - 1 armour = 2 hp; hit 2: 8 - 1 = 7 hp
+    assert st.unit_shield[0, 0] == 0 and st.unit_health[0, 0] == 80 - 9
+
+
+def test_half_point_minimum_after_armour() -> None:
+    sim = world("3m", {0: (10, 16), 3: (15, 16)})
+    sim.k.armor = np.full_like(sim.k.armor, 10.0)  # marine 6 damage vs armour 10 still does 0.5
+    act(sim, 6)
+    assert sim.state.unit_health[0, 3] == 45 - 0.5
+
+
+def test_marine_fire_rate_matches_sc2_period() -> None:
+    sim = world("3m", {0: (10, 16), 3: (15, 16)})
+    st = sim.state
+    st.unit_health[0, [0, 3]] = 1e6
+    shots = 0
+    for _ in range(200):
+        st.step_count[0] = 0  # stay clear of the episode limit
+        act(sim, 6)
+        shots += int(st.unit_shot[0, 0] == 3)
+    assert shots == pytest.approx(200 * 0.5 / 0.861, abs=1)  # one shot every 1.72 steps
+    assert st.unit_health[0, 3] == 1e6 - 6 * shots
+
+
+@pytest.mark.parametrize(("gap", "moved"), [(5.74, 0.0), (5.9, 0.15)])
+def test_ranges_edge_to_edge(gap: float, moved: float) -> None:
+    # marine reach = 5 + 0.375 + 0.375 = 5.75; beyond it the attacker walks to the edge and fires
+    sim = world("3m", {0: (10, 16), 3: (10 + gap, 16)})
+    act(sim, 6)
+    st = sim.state
+    assert st.unit_pos[0, 0, 0] == pytest.approx(10 + moved, abs=1e-5)
+    assert st.unit_health[0, 3] == 45 - 6
+
+
+def test_simultaneous_deaths_both_sides() -> None:
+    sim = world("3m", {0: (10, 16), 3: (15, 16)})
+    sim.state.unit_health[0, [0, 3]] = 3
+    res = act(sim, 6)
+    assert not sim.state.unit_alive[0, [0, 3]].any()
+    assert res.terminated[0] and not res.battle_won[0]  # a draw
+
+
+def test_shield_regen_after_ten_seconds() -> None:
+    sim = world("2s3z", {0: (10, 16), 5: (28, 16)})
+    st = sim.state
+    st.unit_shield[0, 0] = 10
+    st.unit_since_hit[0, 0] = 9.8
+    act(sim, 1)
+    assert st.unit_shield[0, 0] == pytest.approx(10 + 2 * 0.3)  # 10.3 s unhurt: 0.3 s of 2/s
+    act(sim, 1)
+    assert st.unit_shield[0, 0] == pytest.approx(10.6 + 1.0)
+
+
+def test_zerg_regen_and_static_spine() -> None:
+    sim = world("2s_vs_1sc", {0: (13.9, 11.0), 2: (13.92, 20.04)})
+    st = sim.state
+    st.unit_health[0, 2] = 100
+    act(sim, 1)
+    assert st.unit_health[0, 2] == pytest.approx(100 + 0.2734 * 0.5)
+    np.testing.assert_allclose(st.unit_pos[0, 2], (13.92, 20.04), atol=1e-5)
+
+
+def test_spine_crawler_reach() -> None:
+    # spine reach 7 + 1.125 + 0.625 = 8.75 centre to centre; scan 10
+    sim = world("2s_vs_1sc", {0: (13.92, 20.04 - 8.7), 2: (13.92, 20.04)})
+    act(sim, 1)
+    assert sim.state.unit_health[0, 0] == 80 and sim.state.unit_shield[0, 0] == 80 - 30
+
+
+def test_medivac_heals_with_energy() -> None:
+    # MMM: ally 2 marine, ally 9 medivac (heal ally j = action 6 + j)
+    sim = world("MMM", {2: (10, 16), 9: (11, 16), 12: (28, 16)})
+    st = sim.state
+    st.unit_health[0, 2] = 20
+    act(sim, 0, 0, 1, 0, 0, 0, 0, 0, 0, 6 + 2)
+    assert st.unit_health[0, 2] == pytest.approx(20 + 9 * 0.5)
+    assert st.unit_energy[0, 9] == pytest.approx(50 - 4.5 / 3 + 0.5625 * 0.5)
+
+
+def _splash_map(tmp_path, enemy: str, radius_note: str = "") -> str:
+    text = f"""name: splash
+roster: sc2
+allies:
+  - {{unit: colossus, count: 1, at: [9, 16]}}
+  - {{unit: baneling, count: 1, at: [9, 12]}}
+enemies:
+  - {{unit: {enemy}, count: 3, at: [23, 16]}}
+episode_limit: 10
+attack_point: null
+unit_type_bits: 0
+unit_type_order: [colossus]
+map_size: [32, 32]
+walkable: [[0, 32, 0, 32]]
+sight_range: 9
+shoot_range: 9
+"""
+    path = tmp_path / "splash.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_colossus_line_splash(tmp_path) -> None:
+    sc = load_map_file(_splash_map(tmp_path, "zergling"))
+    # colossus at x 10 shoots east at ling 2 (x 17); lings 3 and 4 sit on the beam (perpendicular) / off it
+    sim = world(sc, {0: (10, 16), 2: (17, 16), 3: (17, 17.2), 4: (17.9, 16)})
+    act(sim, 6, 0)
+    hp = sim.state.unit_health[0]
+    regen = 0.2734 * 0.5
+    # 2 hits x 15 (10 + 5 vs light) on the target and on the ling 1.2 to its side (beam 2.8 long)
+    assert hp[2] == pytest.approx(35 - 30 + regen) and hp[3] == pytest.approx(35 - 30 + regen)
+    assert hp[4] == 35  # 0.9 along the shot: outside the 0.3 wide beam
+
+
+def test_baneling_burst_and_suicide(tmp_path) -> None:
+    sc = load_map_file(_splash_map(tmp_path, "marine"))
+    sim = world(sc, {1: (10, 16), 2: (10.9, 16), 3: (12.0, 16), 4: (13.5, 16)})
+    act(sim, 0, 6)
+    st = sim.state
+    assert not st.unit_alive[0, 1]  # the baneling is spent
+    assert st.unit_shot[0, 1] == 2
+    # burst radius 2.2 + 0.375 around the baneling: marines at 0.9 and 2.0 are hit (16 + 19 light)
+    assert st.unit_health[0, 2:5].tolist() == [10, 10, 45]

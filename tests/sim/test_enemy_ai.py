@@ -1,0 +1,99 @@
+"""Tiny worlds for the built-in enemy (SMAClite's attack-move approximation, smac-reference §7)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coma_dist.sim.engine import BatchedSim
+
+pytest.importorskip("coma_dist.sim.features")
+
+
+def world(map_name: str, place: dict[int, tuple[float, float]], **options) -> BatchedSim:
+    sim = BatchedSim(map_name, n_envs=1, seed=0, **options)
+    st = sim.state
+    for u in range(sim.k.u):
+        if u in place:
+            st.unit_pos[0, u] = place[u]
+        else:
+            st.unit_alive[0, u] = False
+            st.unit_health[0, u] = st.unit_shield[0, u] = 0.0
+            st.unit_pos[0, u] = (1.0 + u, 9.0)
+    return sim
+
+
+def step(sim: BatchedSim, *actions: int) -> None:
+    a = np.zeros((1, sim.n_agents), np.int64)
+    a[0, : len(actions)] = actions
+    a[0, : len(actions)][~sim.state.unit_alive[0, : len(actions)]] = 0
+    sim.step(a)
+
+
+def test_attack_move_toward_ally_spawn() -> None:
+    sim = world("3m", {0: (2, 20), 3: (23, 16)})
+    step(sim, 1)
+    np.testing.assert_allclose(sim.state.unit_pos[0, 3], (23 - 1.125, 16), atol=1e-5)
+    assert sim.state.unit_target[0, 3] == -1
+
+
+def test_acquires_closest_in_scan_range() -> None:
+    sim = world("3m", {0: (10, 16), 1: (10.5, 20), 3: (15, 16)})
+    step(sim, 1, 1)
+    assert sim.state.unit_target[0, 3] == 0
+    assert sim.state.unit_health[0, 0] == 45 - 6  # in reach (5 <= 5.75): fires at once
+
+
+def test_keeps_target_while_in_range() -> None:
+    sim = world("3m", {0: (10, 16), 1: (12, 16), 3: (15, 16)})
+    st = sim.state
+    st.unit_target[0, 3] = 0  # already fighting ally 0, though ally 1 is closer
+    step(sim, 1, 1)
+    assert st.unit_target[0, 3] == 0
+    st.unit_pos[0, 0] = (2, 16)  # out of range and not attacking: dropped for the closest
+    step(sim, 1, 1)
+    assert st.unit_target[0, 3] == 1
+
+
+def test_retaliates_from_outside_scan_range() -> None:
+    # 5.6 apart: outside the scan radius (5 + 0.375) but inside the ally's reach (5.75)
+    sim = world("3m", {0: (10, 16), 3: (15.6, 16)})
+    sim.state.unit_pos[0, 3] = (15.6, 16)
+    step(sim, 6)
+    assert sim.state.unit_target[0, 3] == -1  # not yet: it learns who shot it from the last step
+    step(sim, 6)
+    assert sim.state.unit_target[0, 3] == 0
+
+
+def test_medivac_priority_and_marauder_ground_only() -> None:
+    # MMM allies: 0-1 marauders, 2-8 marines, 9 medivac; enemies +10
+    sim = world("MMM", {2: (10, 16), 9: (12, 16), 10: (14, 17), 12: (15, 16)})
+    step(sim, 0, 0, 1, 0, 0, 0, 0, 0, 0, 1)
+    st = sim.state
+    assert st.unit_target[0, 12] == 9  # the enemy marine picks the medivac over the nearer marine
+    assert st.unit_target[0, 10] == 2  # the marauder cannot hit air: the marine
+
+
+def test_spine_crawler_static_and_long_scan() -> None:
+    sim = world("2s_vs_1sc", {0: (13.92, 11.0), 2: (13.92, 20.04)})
+    step(sim, 1)
+    st = sim.state
+    assert st.unit_target[0, 2] == 0  # 9.04 away: inside scan 10 + 0.625
+    np.testing.assert_allclose(st.unit_pos[0, 2], (13.92, 20.04), atol=1e-6)
+
+
+def test_enemy_medivac_heals_damaged_friend() -> None:
+    sim = world("MMM", {2: (2, 20), 12: (23, 16), 19: (24, 16)})
+    st = sim.state
+    st.unit_health[0, 12] = 30
+    step(sim, 0, 0, 1)
+    assert st.unit_target[0, 19] == 12
+    assert st.unit_health[0, 12] == pytest.approx(30 + 4.5)
+
+
+def test_enemy_targets_are_per_battle() -> None:
+    sim = BatchedSim("3m", n_envs=3, seed=0)
+    st = sim.state
+    st.unit_pos[1, :3, 0] += 9  # only battle 1 brings its allies into range
+    sim.step(np.ones((3, 3), np.int64))
+    assert (st.unit_target[[0, 2], 3:] == -1).all() and (st.unit_target[1, 3:] >= 0).all()

@@ -1,0 +1,100 @@
+"""The inline trainer end to end on tiny budgets: run directory, resume, interruption, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from coma_dist.config import load_config
+from coma_dist.train.inline import InlineTrainer, train_inline
+from coma_dist.train.run_dir import load_checkpoint
+
+TINY = ["map=3m", "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=400", "eval.episodes=4",
+        "logging.checkpoint_interval=400", "logging.progress_interval_s=0"]
+
+
+def tiny_cfg(tmp_path, *extra):
+    return load_config(None, [*TINY, f"run_dir={tmp_path / 'run'}", *extra])
+
+
+def test_run_directory_is_complete(tmp_path):
+    summary = train_inline(tiny_cfg(tmp_path, "t_max=600"), quiet=True)
+    root = tmp_path / "run"
+    for name in ("config.yaml", "metrics.jsonl", "curves.png", "summary.json"):
+        assert (root / name).is_file(), name
+    assert list((root / "checkpoints").glob("ckpt_*.pt"))
+    records = [json.loads(line) for line in (root / "metrics.jsonl").read_text().splitlines()]
+    kinds = {r["kind"] for r in records}
+    assert kinds == {"train", "eval"}
+    train = [r for r in records if r["kind"] == "train"]
+    assert all(r["t_env"] > 0 and 0 <= r["train_win_rate"] <= 1 for r in train)
+    assert summary["env_steps"] >= 600 and summary["updates"] == len(train)
+    assert json.loads((root / "summary.json").read_text())["env_steps"] == summary["env_steps"]
+    assert load_config(root / "config.yaml").t_max == 600
+
+
+def test_same_seed_same_run_and_resume_is_bit_exact(tmp_path):
+    full = InlineTrainer(tiny_cfg(tmp_path / "a", "t_max=1200"), quiet=True)
+    full.train()
+    first = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=600"), quiet=True)
+    first.train()
+    resumed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=1200"), quiet=True)
+    resumed.resume()
+    resumed.train()
+    assert resumed.t_env == full.t_env and resumed.episodes == full.episodes
+    for (name, p_full), (_, p_res) in zip(full.learner.actor.state_dict().items(),
+                                          resumed.learner.actor.state_dict().items(), strict=True):
+        assert torch.equal(p_full, p_res), name
+    for p_full, p_res in zip(full.learner.critic.parameters(), resumed.learner.critic.parameters(), strict=True):
+        assert torch.equal(p_full, p_res)
+    train_a = [r for r in full.run.read_metrics() if r["kind"] == "train"]
+    train_b = [r for r in resumed.run.read_metrics() if r["kind"] == "train"]
+    drop = ("steps_per_s",)
+    assert [{k: v for k, v in r.items() if k not in drop} for r in train_a] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in train_b]
+
+
+def test_ctrl_c_saves_a_checkpoint(tmp_path, monkeypatch):
+    trainer = InlineTrainer(tiny_cfg(tmp_path, "t_max=100000", "logging.checkpoint_interval=0"), quiet=True)
+    calls = {"n": 0}
+    original = trainer.learner.train
+
+    def interrupt_on_third(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(trainer.learner, "train", interrupt_on_third)
+    summary = trainer.train()
+    assert summary["interrupted"] and summary["updates"] == 2
+    ckpt = load_checkpoint(tmp_path / "run")
+    assert int(ckpt["counters"]["updates"]) == 2
+
+
+def test_persistent_nonfinite_loss_stops_cleanly_and_keeps_the_checkpoint(tmp_path, monkeypatch):
+    trainer = InlineTrainer(tiny_cfg(tmp_path, "t_max=3000", "learner.max_nonfinite_updates=3"), quiet=True)
+    trainer.train()  # a good run leaves a finite checkpoint
+    before = load_checkpoint(tmp_path / "run")
+    bad = InlineTrainer(tiny_cfg(tmp_path, "t_max=6000", "learner.max_nonfinite_updates=3"), quiet=True)
+    bad.resume()
+    original = bad.collector.collect
+
+    def poisoned(*args, **kwargs):
+        batch, stats = original(*args, **kwargs)
+        batch.reward[:] = float("nan")
+        return batch, stats
+
+    monkeypatch.setattr(bad.collector, "collect", poisoned)
+    summary = bad.train()
+    assert summary["error"] and "non-finite" in summary["error"].lower()
+    after = load_checkpoint(tmp_path / "run")
+    for key, value in before["learner"]["actor"].items():
+        assert torch.equal(value, after["learner"]["actor"][key])
+
+
+def test_batch_size_must_match_envs(tmp_path):
+    with pytest.raises(ValueError, match="batch_episodes"):
+        InlineTrainer(tiny_cfg(tmp_path, "learner.batch_episodes=8"), quiet=True)
