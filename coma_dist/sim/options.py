@@ -36,7 +36,9 @@ class SimOptions:
     reward_negative_scale: float = 0.5
     # ours
     invalid_action: str = "error"  # 'error': reject unavailable actions; 'noop': replace them by stop/no-op
-    spawn_jitter: float = 0.0  # uniform +-jitter (map units) added to spawn positions, per episode
+    # Uniform +-jitter (map units) on each spawn position, drawn per episode. SC2 battles differ run to run
+    # (placement, cooldown jitter); without it 3m is an exact mirror that always ends in a draw.
+    spawn_jitter: float = 0.5
 
 
 def make_options(**kwargs) -> SimOptions:

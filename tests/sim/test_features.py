@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from tests.helpers.tiny_worlds import make_state, make_tables, marines, mmm, random_state, scenario, stalkers_zealots
 
 from coma_dist.sim.features import FeatureBuilder, offsets
 from coma_dist.sim.options import make_options
+from tests.helpers.tiny_worlds import make_state, make_tables, marines, mmm, random_state, scenario, stalkers_zealots
 
 # map -> (hand-built tables, SMAC obs size, SMAC state size), §1a with SMAC default flags
 MAPS = {
