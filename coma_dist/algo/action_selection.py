@@ -11,6 +11,8 @@ renormalisation step.
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -43,7 +45,7 @@ def masked_log_policy(logits: torch.Tensor, avail: torch.Tensor, epsilon: float)
         n_avail = avail.sum(dim=-1, keepdim=True).to(log_soft.dtype)
         safe = log_soft.masked_fill(~avail, 0.0)  # keep -inf out of logaddexp's backward
         floor = torch.log(epsilon / n_avail).expand_as(safe)
-        log_soft = torch.logaddexp(safe + torch.log1p(torch.tensor(-epsilon, dtype=safe.dtype)), floor)
+        log_soft = torch.logaddexp(safe + math.log1p(-epsilon) if epsilon < 1 else safe - math.inf, floor)
     return log_soft.masked_fill(~avail, float("-inf"))
 
 

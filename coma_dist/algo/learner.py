@@ -214,7 +214,12 @@ class ActorCriticLearner:
     # ---------------------------------------------------------------- public
     @torch.enable_grad()  # a caller's no_grad() must not silently turn training off
     def train(self, batch: EpisodeBatch, t_env: int, episode: int) -> dict[str, float]:
-        """One critic phase and one actor step on ``batch``; returns stats (never logs)."""
+        """One critic phase and one actor step on ``batch``; returns stats (never logs).
+
+        A skipped (non-finite) batch returns NaN for the loss/diagnostic stats; the counters
+        (``critic_steps``, ``target_updates``, ``nonfinite_skips``) are cumulative over the learner's life.
+        ``batch.behaviour_probs`` is not used (the learner is on-policy, as in pymarl).
+        """
         b = batch.to(self.device)
         self.counters["train_calls"] += 1
         t_len = b.max_t

@@ -21,9 +21,15 @@ drowned in the others' noise. COMA's centralised critic sees the state and u^{-a
 once it has learned the (additive) expected Q, the counterfactual advantage
 Q(s, u) - sum_u' pi(u') Q(s, (u^{-a}, u')) removes every other agent's term and all
 of the xi noise, leaving each agent only its own [right] - pi(right) signal.
-Measured in tests/algo/test_credit_assignment.py: with the same seeds, batch,
-learning rates and number of updates, COMA's greedy return reaches the optimum while
-IAC-V's stays clearly below it.
+
+**What was measured** (tests/algo/test_credit_assignment.py, N=10, |U|=3, noise 1,
+32 episodes per update, 60 critic updates under a fixed policy): COMA's advantage
+separates right from wrong agents with d' 1.6-2.9 (sign correct for 73-88% of agents),
+IAC-V's with d' 0.4-0.7 (56-61%). A *learning race* does not show the same ordering at
+small budgets: with a parameter-shared actor IAC-V pools B*N samples per update and
+reached the optimum within 100-150 updates in every setting tried (N 10-20, |U| 2-5,
+noise 0-3, 1-4 rounds), while COMA first has to learn its counterfactual Q and its actor
+follows a biased advantage meanwhile (with an oracle Q, COMA's actor matches IAC-V).
 
 Protocol: ``coma_dist/envs/protocol.py``. Battle i's k-th episode draws its cues and
 noise from ``default_rng([seed + i, k])`` only.

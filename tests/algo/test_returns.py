@@ -39,8 +39,6 @@ def brute_lambda_return(rewards, target_q, term, trunc, filled, gamma, lam, boot
                 ret = sum(gamma**k * r[i, t + k] for k in range(n))
                 if t + n < length or boot_end:  # bootstrap inside the episode, or at a bootstrapped time-out
                     ret = ret + gamma**n * q[i, t + n]
-                else:
-                    ret = ret + 0 * q[i, t + n]
                 g_n.append(ret)
             lam_ret = sum((1 - lam) * lam ** (n - 1) * g_n[n - 1] for n in range(1, horizon))
             out[i, t] = lam_ret + lam ** (horizon - 1) * g_n[-1]

@@ -1,0 +1,182 @@
+"""The learner: updates, target schedule, both critic modes, non-finite handling, exact checkpoint resume."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import pytest
+import torch
+
+from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.algo.learner import NonFiniteError, make_learner
+from coma_dist.config import ALGOS, Config
+from coma_dist.registry import UnknownNameError
+
+B, T, N, A, O, S = 4, 5, 3, 4, 6, 7
+ENV_INFO = dict(n_agents=N, n_actions=A, obs_shape=O, state_shape=S, episode_limit=T, n_envs=B)
+
+
+def random_batch(seed: int = 0, lengths=(5, 3, 5, 2), ends=("term", "trunc", "trunc", "term")) -> EpisodeBatch:
+    g = torch.Generator().manual_seed(seed)
+    filled = torch.zeros(B, T, dtype=torch.bool)
+    term, trunc = torch.zeros_like(filled), torch.zeros_like(filled)
+    for i, (length, end) in enumerate(zip(lengths, ends, strict=True)):
+        filled[i, :length] = True
+        (term if end == "term" else trunc)[i, length - 1] = True
+    live = torch.cat([filled, torch.zeros(B, 1, dtype=torch.bool)], 1)
+    live[torch.arange(B), filled.sum(1)] = True  # the bootstrap row
+    avail = torch.rand(B, T + 1, N, A, generator=g) > 0.4
+    avail[..., 0] = True
+    avail &= live[:, :, None, None]  # padding rows: nothing available (zeros, as the contract says)
+    scores = torch.rand(B, T + 1, N, A, generator=g).masked_fill(~avail, -1.0)
+    actions = scores.argmax(-1) * live[:, :, None]
+    obs = torch.randn(B, T + 1, N, O, generator=g) * live[:, :, None, None]
+    state = torch.randn(B, T + 1, S, generator=g) * live[:, :, None]
+    return EpisodeBatch(obs=obs, state=state, avail_actions=avail, actions=actions,
+                        behaviour_probs=torch.full((B, T + 1, N), 0.5), reward=torch.randn(B, T, generator=g) * filled,
+                        terminated=term, truncated=trunc, filled=filled)
+
+
+def config(algo: str = "coma", **learner) -> Config:
+    cfg = Config(algo=algo)
+    return replace(cfg, actor=replace(cfg.actor, hidden_dim=16), critic=replace(cfg.critic, hidden_dim=32),
+                   learner=replace(cfg.learner, **learner))
+
+
+def params(module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def same(a, b) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_one_step_changes_parameters_and_reports_stats(algo: str) -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(algo, entropy_coef=0.01, standardise_rewards=True), ENV_INFO, "cpu")
+    actor0, critic0 = params(learner.actor), params(learner.critic)
+    stats = learner.train(random_batch(), t_env=100, episode=4)
+    assert not same(actor0, params(learner.actor)) and not same(critic0, params(learner.critic))
+    for key in ("critic_loss", "actor_loss", "td_error_abs", "q_taken_mean", "baseline_mean", "advantage_mean",
+                "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm"):
+        assert torch.isfinite(torch.tensor(stats[key])), key
+    assert stats["critic_steps"] == 1 and stats["nonfinite_skips"] == 0
+
+
+def test_unknown_algo_lists_names() -> None:
+    with pytest.raises(UnknownNameError, match="central_qv"):
+        make_learner(config("comma"), ENV_INFO)
+
+
+def test_recurrent_critic_rejects_sequential_mode() -> None:
+    with pytest.raises(ValueError, match="batched"):
+        make_learner(config("iac_v", critic_train_mode="sequential"), ENV_INFO)
+
+
+def test_hard_target_update_count() -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(critic_updates=2, target_update_interval=3), ENV_INFO)
+    batch = random_batch()
+    expected = []
+    for _ in range(4):
+        stats = learner.train(batch, 0, 0)
+        expected.append((stats["critic_steps"], stats["target_updates"]))  # copies at steps 3 and 6
+    assert expected == [(2, 0), (4, 1), (6, 2), (8, 2)]
+    learner.train(batch, 0, 0)  # steps 9, 10: copy at 9, then one more step -> target lags by one
+    assert learner.counters["last_target_update"] == 9
+    learner2 = make_learner(config(critic_updates=3, target_update_interval=3), ENV_INFO)
+    learner2.train(batch, 0, 0)  # exactly 3 steps -> copy after the last one
+    assert same(params(learner2.critic), params(learner2.target_critic))
+
+
+def test_soft_target_update() -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(target_tau=0.1), ENV_INFO)
+    target0 = params(learner.target_critic)
+    stats = learner.train(random_batch(), 0, 0)
+    want = [0.9 * t + 0.1 * c for t, c in zip(target0, params(learner.critic), strict=True)]
+    for got, w in zip(params(learner.target_critic), want, strict=True):
+        torch.testing.assert_close(got, w)
+    assert stats["target_updates"] == 1
+
+
+@pytest.mark.parametrize("mode", ["batched", "sequential"])
+@pytest.mark.parametrize("algo", ["coma", "central_qv"])
+def test_critic_loss_decreases_on_fixed_batch(mode: str, algo: str) -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(algo, critic_train_mode=mode, target_update_interval=10**6, actor_lr=0.0,
+                                  critic_lr=3e-3), ENV_INFO)
+    batch = random_batch(1)
+    first = learner.train(batch, 0, 0)
+    for _ in range(25):
+        last = learner.train(batch, 0, 0)
+    assert last["critic_loss"] < 0.3 * first["critic_loss"]
+    per_call = T if mode == "sequential" else 1  # one optimiser step per non-empty timestep
+    assert last["critic_steps"] == 26 * per_call
+
+
+def test_nan_reward_is_skipped_then_raises() -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(max_nonfinite_updates=3), ENV_INFO)
+    bad = random_batch()
+    bad.reward[0, 1] = float("nan")
+    before = [params(m) for m in (learner.actor, learner.critic, learner.target_critic)]
+    opt_state = copy.deepcopy(learner.critic_opt.state_dict())
+    stats = learner.train(bad, 0, 0)
+    assert stats["nonfinite_skips"] == 1 and stats["critic_steps"] == 0
+    after = [params(m) for m in (learner.actor, learner.critic, learner.target_critic)]
+    assert all(same(x, y) for x, y in zip(before, after, strict=True))
+    assert learner.critic_opt.state_dict()["state"] == opt_state["state"]
+    learner.train(random_batch(), 0, 0)  # a good update resets the consecutive count
+    assert learner.counters["consecutive_nonfinite"] == 0
+    learner.train(bad, 0, 0)
+    learner.train(bad, 0, 0)
+    with pytest.raises(NonFiniteError, match="max_nonfinite_updates"):
+        learner.train(bad, 0, 0)
+
+
+def test_nonfinite_gradient_skips_the_step() -> None:
+    torch.manual_seed(0)
+    learner = make_learner(config(), ENV_INFO)
+    batch = random_batch()
+    batch.obs[0, 0, 0, 0] = float("inf")  # targets stay finite only where the inf does not reach
+    actor0 = params(learner.actor)
+    stats = learner.train(batch, 0, 0)
+    assert stats["nonfinite_skips"] >= 1
+    assert same(actor0, params(learner.actor))  # the actor's loss was non-finite: no step
+
+
+@pytest.mark.parametrize("mode", ["batched", "sequential"])
+def test_state_dict_round_trip_is_bit_exact(mode: str) -> None:
+    torch.manual_seed(0)
+    a = make_learner(config(critic_train_mode=mode, target_update_interval=2, standardise_rewards=True), ENV_INFO)
+    a.train(random_batch(0), 10, 1)
+    a.train(random_batch(1), 20, 2)
+    sd = copy.deepcopy(a.state_dict())
+    torch.manual_seed(123)
+    b = make_learner(config(critic_train_mode=mode, target_update_interval=2, standardise_rewards=True), ENV_INFO)
+    b.load_state_dict(sd)
+    for k in range(2):
+        sa = a.train(random_batch(2 + k), 30, 3)
+        sb = b.train(random_batch(2 + k), 30, 3)
+        assert sa == sb or all(x == y or (x != x and y != y) for x, y in zip(sa.values(), sb.values(), strict=True))
+    for ma, mb in ((a.actor, b.actor), (a.critic, b.critic), (a.target_critic, b.target_critic)):
+        assert same(params(ma), params(mb))
+
+
+def test_running_mean_std_matches_concatenation() -> None:
+    from coma_dist.algo.normalise import RunningMeanStd
+
+    g = torch.Generator().manual_seed(0)
+    chunks = [torch.randn(n, generator=g) * 3 + 1 for n in (5, 17, 1, 40)]
+    rms = RunningMeanStd(epsilon=1e-12)
+    for c in chunks:
+        rms.update(c)
+    allx = torch.cat(chunks).double()
+    torch.testing.assert_close(rms.mean, allx.mean(), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(rms.var, allx.var(unbiased=False), rtol=1e-9, atol=1e-9)
+    clone = RunningMeanStd()
+    clone.load_state_dict(rms.state_dict())
+    torch.testing.assert_close(clone.normalise(allx), rms.normalise(allx))

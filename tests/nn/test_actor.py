@@ -1,0 +1,57 @@
+"""RNNActor: shapes, unroll == step loop, independent agents, flat-vector round trip and order."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters, parameter_layout
+
+
+def test_forward_shapes_and_zero_hidden() -> None:
+    actor = RNNActor(7, 16, 5)
+    h = actor.init_hidden(6)
+    assert h.shape == (6, 16) and (h == 0).all()
+    logits, h2 = actor(torch.randn(6, 7), h)
+    assert logits.shape == (6, 5) and h2.shape == (6, 16)
+
+
+def test_unroll_equals_step_loop() -> None:
+    torch.manual_seed(0)
+    actor = RNNActor(7, 16, 5)
+    x = torch.randn(2, 4, 3, 7)  # [B, T, N, in]
+    fast = actor.unroll(x)
+    h = actor.init_hidden(6)
+    slow = []
+    for t in range(4):
+        logits, h = actor(x[:, t].reshape(6, 7), h)
+        slow.append(logits.reshape(2, 3, 5))
+    torch.testing.assert_close(fast, torch.stack(slow, 1))
+
+
+def test_agents_do_not_share_memory() -> None:
+    torch.manual_seed(0)
+    actor = RNNActor(7, 16, 5)
+    x = torch.randn(1, 3, 2, 7)
+    y = x.clone()
+    y[:, 0, 1] += 1.0  # change agent 1's first input only
+    torch.testing.assert_close(actor.unroll(x)[:, :, 0], actor.unroll(y)[:, :, 0])
+    assert not torch.allclose(actor.unroll(x)[:, 2, 1], actor.unroll(y)[:, 2, 1])
+
+
+def test_flat_parameters_order_and_round_trip() -> None:
+    torch.manual_seed(0)
+    actor = RNNActor(7, 16, 5)
+    names = [n for n, _ in parameter_layout(actor)]
+    assert names == ["fc1.weight", "fc1.bias", "rnn.weight_ih", "rnn.weight_hh", "rnn.bias_ih", "rnn.bias_hh",
+                     "fc2.weight", "fc2.bias"]
+    vec = flat_parameters(actor)
+    assert vec.shape == (sum(p.numel() for p in actor.parameters()),)
+    torch.testing.assert_close(vec[: 16 * 7], actor.fc1.weight.reshape(-1))
+    torch.testing.assert_close(vec[-5:], actor.fc2.bias)
+    other = RNNActor(7, 16, 5)
+    load_flat_parameters(other, vec)
+    x, h = torch.randn(3, 7), torch.zeros(3, 16)
+    torch.testing.assert_close(other(x, h)[0], actor(x, h)[0])
+    with pytest.raises(ValueError, match="1-D vector"):
+        load_flat_parameters(other, vec[:-1])
