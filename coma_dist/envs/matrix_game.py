@@ -1,38 +1,37 @@
-"""A tiny batched cooperative game where multi-agent credit assignment decides the outcome.
+"""A tiny batched cooperative game where credit assignment decides who learns ("lucky hands").
 
-**The game ("many hands").** Each round every one of ``n_agents`` agents sees a private
-random cue c^a in {0..n_actions-1} and picks an action; agent a is "right" when
-u^a = perm(c^a) for a fixed permutation ``perm`` (drawn once from ``game_seed``). The
-whole team gets one shared reward per round,
+**The game.** Each round every one of ``n_agents`` agents sees a private random cue
+c^a in {0..n_actions-1} and picks an action; agent a is *right* when
+u^a = perm(c^a) for a fixed permutation ``perm`` (drawn once from ``game_seed``).
+The team also gets a *luck* term: a per-round sign sigma in {-1, +1}, drawn by the
+environment, written into the global state and hidden from every agent. The shared
+reward of a round is
 
-    r = (1 / N) * sum_a ( [u^a == perm(c^a)]  +  [u^a != perm(c^a)] * xi^a ),   xi^a ~ N(0, wrong_noise^2)
+    r = sum_a [u^a == perm(c^a)]  +  luck * sigma
 
-so a wrong action is worth 0 on average but its outcome is noisy. The episode
-terminates after ``n_rounds`` rounds (default 1: a one-step game); the optimal return
-is ``n_rounds``. Observation of agent a: its cue one-hot || the round one-hot; state:
-every cue || the round one-hot.
+The optimal decentralised policy is "answer perm(cue)" and the optimal expected return
+is ``n_agents * n_rounds``: sigma is zero-mean and no agent can see or influence it,
+so ``luck`` does not change the optimum (``optimal_return``). Observation of agent a:
+its cue one-hot || the round one-hot; state: every cue one-hot || the round one-hot ||
+sigma.
 
-**Why credit assignment matters here.** The right mapping cue -> action is the same
-for every agent, so the shared actor is easy to fit; what is hard is knowing who was
-right. Agent a's own contribution to r is +-1/N, while the N-1 other agents'
-exploration adds noise of order sqrt(N-1)/N * (p(1-p) + (1-p) wrong_noise^2)^(1/2)
-to the same scalar. An independent learner (IAC-V) uses r - V(tau^a): unbiased but
-drowned in the others' noise. COMA's centralised critic sees the state and u^{-a};
-once it has learned the (additive) expected Q, the counterfactual advantage
-Q(s, u) - sum_u' pi(u') Q(s, (u^{-a}, u')) removes every other agent's term and all
-of the xi noise, leaving each agent only its own [right] - pi(right) signal.
+**Why credit assignment decides it.** Both COMA and an independent actor-critic
+(IAC-V: r - V(tau^a)) follow *unbiased* estimates of the same policy gradient (neither
+baseline depends on u^a), so they can differ only in variance. The variance of any
+term that depends on agent a's own action lands in COMA's advantage too, so it cannot
+separate them; what separates them is reward that the agent's own history cannot
+explain but (s, u^{-a}) can: the other agents' right/wrong terms (variance
+(N-1) p (1-p)) and the luck term (variance luck^2). IAC-V's advantage carries both
+around an own signal of size 1 (per-sample SNR about 1 / luck). COMA's counterfactual
+advantage Q(s, u) - sum_u' pi(u') Q(s, (u^{-a}, u')) cancels every term that is the
+same for all of a's actions *whatever the critic has learnt about it*, so even an
+untrained critic removes most of the distractor, and a trained one removes all of it.
+(A central V(s) would remove the luck but not the others' terms.)
 
-**What was measured** (tests/algo/test_credit_assignment.py, N=10, |U|=3, noise 1,
-32 episodes per update, 60 critic updates under a fixed policy): COMA's advantage
-separates right from wrong agents with d' 1.6-2.9 (sign correct for 73-88% of agents),
-IAC-V's with d' 0.4-0.7 (56-61%). A *learning race* does not show the same ordering at
-small budgets: with a parameter-shared actor IAC-V pools B*N samples per update and
-reached the optimum within 100-150 updates in every setting tried (N 10-20, |U| 2-5,
-noise 0-3, 1-4 rounds), while COMA first has to learn its counterfactual Q and its actor
-follows a biased advantage meanwhile (with an oracle Q, COMA's actor matches IAC-V).
+**Measured** (tests/algo/test_credit_assignment.py; see the table there).
 
 Protocol: ``coma_dist/envs/protocol.py``. Battle i's k-th episode draws its cues and
-noise from ``default_rng([seed + i, k])`` only.
+signs from ``default_rng([seed + i, k])`` only.
 """
 
 from __future__ import annotations
@@ -42,34 +41,37 @@ import numpy as np
 from coma_dist.envs.protocol import EnvInfo, StepResult
 
 
-class ManyHandsGame:
+class LuckyHandsGame:
     def __init__(self, n_envs: int = 8, seed: int = 0, n_agents: int = 10, n_actions: int = 3,
-                 n_rounds: int = 1, wrong_noise: float = 1.0, game_seed: int = 0) -> None:
-        if n_agents < 1 or n_actions < 2 or n_rounds < 1 or wrong_noise < 0:
-            raise ValueError("need n_agents >= 1, n_actions >= 2, n_rounds >= 1, wrong_noise >= 0")
+                 n_rounds: int = 1, luck: float = 10.0, game_seed: int = 0) -> None:
+        if n_agents < 1 or n_actions < 2 or n_rounds < 1 or luck < 0:
+            raise ValueError("need n_agents >= 1, n_actions >= 2, n_rounds >= 1, luck >= 0")
         self.n_envs, self.seed = n_envs, seed
-        self.n_agents, self.n_actions, self.n_rounds = n_agents, n_actions, n_rounds
-        self.wrong_noise = wrong_noise
+        self.n_agents, self.n_actions, self.n_rounds, self.luck = n_agents, n_actions, n_rounds, luck
         self.perm = np.random.default_rng(game_seed).permutation(n_actions)
         self.episode_index = np.full(n_envs, -1, dtype=np.int64)
         self.rngs = [np.random.default_rng([seed + i, 0]) for i in range(n_envs)]
         self.t = np.zeros(n_envs, dtype=np.int64)
         self.done = np.zeros(n_envs, dtype=bool)
         self.cues = np.zeros((n_envs, n_agents), dtype=np.int64)
+        self.sign = np.ones(n_envs, dtype=np.float32)
 
     @property
     def optimal_return(self) -> float:
-        return float(self.n_rounds)
+        """Expected return of the optimal policy (the luck term averages to zero)."""
+        return float(self.n_agents * self.n_rounds)
 
     def get_env_info(self) -> EnvInfo:
         r1 = self.n_rounds + 1
         return EnvInfo(n_agents=self.n_agents, n_actions=self.n_actions, obs_shape=self.n_actions + r1,
-                       state_shape=self.n_agents * self.n_actions + r1, episode_limit=self.n_rounds,
+                       state_shape=self.n_agents * self.n_actions + r1 + 1, episode_limit=self.n_rounds,
                        n_envs=self.n_envs)
 
-    def _draw_cues(self, envs: np.ndarray) -> None:
+    def _draw(self, envs: np.ndarray) -> None:
+        """New cues and a new luck sign for the next round of battles ``envs``."""
         for i in envs:
             self.cues[i] = self.rngs[i].integers(0, self.n_actions, self.n_agents)
+            self.sign[i] = 1.0 if self.rngs[i].random() < 0.5 else -1.0
 
     def reset(self, env_mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.n_envs, dtype=bool) if env_mask is None else np.asarray(env_mask, dtype=bool)
@@ -78,7 +80,7 @@ class ManyHandsGame:
         for i in np.flatnonzero(mask):  # battle i's k-th episode depends only on (seed + i, k)
             self.episode_index[i] += 1
             self.rngs[i] = np.random.default_rng([self.seed + int(i), int(self.episode_index[i])])
-        self._draw_cues(np.flatnonzero(mask))
+        self._draw(np.flatnonzero(mask))
 
     def right_actions(self) -> np.ndarray:
         """[B, N]: the action each agent should take for its current cue."""
@@ -90,13 +92,12 @@ class ManyHandsGame:
             raise ValueError(f"actions must be [{self.n_envs}, {self.n_agents}], got {actions.shape}")
         active = ~self.done
         right = actions == self.right_actions()
-        noise = np.stack([rng.normal(0.0, self.wrong_noise, self.n_agents) for rng in self.rngs])
-        team = np.where(right, 1.0, noise).mean(axis=1)
+        team = right.sum(axis=1) + self.luck * self.sign
         reward = np.where(active, team, 0.0).astype(np.float32)
         self.t = self.t + active
         terminated = active & (self.t >= self.n_rounds)
         self.done = self.done | terminated
-        self._draw_cues(np.flatnonzero(active & ~terminated))
+        self._draw(np.flatnonzero(active & ~terminated))
         zeros = np.zeros(self.n_envs, dtype=np.int64)
         return StepResult(reward=reward, terminated=terminated, truncated=np.zeros(self.n_envs, dtype=bool),
                           battle_won=terminated & right.all(axis=1), dead_allies=zeros,
@@ -113,10 +114,11 @@ class ManyHandsGame:
 
     def get_state(self) -> np.ndarray:
         cue = np.eye(self.n_actions, dtype=np.float32)[self.cues].reshape(self.n_envs, -1)
-        return np.concatenate([cue, self._round_onehot()], axis=-1)
+        return np.concatenate([cue, self._round_onehot(), self.sign[:, None]], axis=-1)
 
     def get_avail_actions(self) -> np.ndarray:
         return np.ones((self.n_envs, self.n_agents, self.n_actions), dtype=bool)
 
 
-MatrixGame = ManyHandsGame  # the name the env registry may point at
+MatrixGame = LuckyHandsGame  # the name the env registry points at
+ManyHandsGame = LuckyHandsGame  # the previous name of this game

@@ -25,6 +25,7 @@ from coma_dist.train.plots import plot_curves
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.run_dir import RunDir, load_checkpoint
+from coma_dist.train.streaming import StreamingCollector
 
 EVAL_SEED_OFFSET = 1_000_003  # eval battles never share seeds with training battles
 
@@ -80,8 +81,8 @@ class InlineTrainer:
             self.learner = make_learner(cfg, self.info, self.device)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.eval_generator = torch.Generator().manual_seed(cfg.seed + EVAL_SEED_OFFSET)
-        self.collector = RolloutCollector(self.env, self.learner.actor, cfg.actor, self.info, self.device,
-                                          self.generator)
+        self.collector = StreamingCollector(self.env, self.learner.actor, cfg.actor, self.info, self.device,
+                                            self.generator)
         self.eval_collector = RolloutCollector(self.eval_env, self.learner.actor, cfg.actor,
                                                self.eval_env.get_env_info(), self.device, self.eval_generator)
         self.t_env, self.episodes, self.updates, self.next_eval = 0, 0, 0, 0
@@ -96,6 +97,7 @@ class InlineTrainer:
                          "next_eval": self.next_eval, "wall_s": self.wall_s},
             "rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
             "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
+            "collector": self.collector.state_dict(),
             "config": config_to_dict(self.cfg), "env_info": dict(self.info),
         }
 
@@ -113,6 +115,7 @@ class InlineTrainer:
         self.generator.set_state(ckpt["rng"]["policy"])
         self.eval_generator.set_state(ckpt["rng"]["eval"])
         load_env_state(self.env, ckpt["env"])
+        self.collector.load_state_dict(ckpt["collector"])
         load_env_state(self.eval_env, ckpt["eval_env"])
         self.run.truncate_metrics(self.t_env)
         evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]

@@ -1,0 +1,164 @@
+"""Streaming rollouts: B battles kept running; each call returns the next B finished episodes.
+
+The synchronous collector (``rollout.py``) plays one episode per battle and waits
+for the slowest, so on 3m about half of its battle-steps are spent on battles that
+have already ended. Here a battle that ends is reset right after the step that
+saw its final observation, so every battle-step is a real one. Episodes finish in
+a fixed order (step, then battle index), so runs stay deterministic; episodes that
+finish beyond the B needed wait in a queue for the next batch, and episodes in
+progress carry over, so no episode is ever dropped (short episodes are not
+favoured over the long run).
+
+Per step, for every battle: read obs/avail/state -> one actor forward -> record the
+row -> step. A battle whose episode ended at the previous step is frozen, so its
+row is the final observation and its sampled action the never-executed bootstrap
+action (``coma_dist/algo/episode.py``); it is then reset, with its GRU state and
+last action zeroed.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+
+from coma_dist.algo.action_selection import masked_policy, sample_actions
+from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.config import ActorConfig
+from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.inputs import build_actor_inputs
+from coma_dist.train.rollout import EpisodeStats
+
+ROW_FIELDS = ("obs", "state", "avail", "actions", "probs")  # T+1 rows per episode
+STEP_FIELDS = ("reward", "terminated", "truncated")  # T rows per episode
+
+
+class StreamingCollector:
+    def __init__(self, env: MultiAgentEnv, actor: RNNActor, actor_cfg: ActorConfig, env_info: EnvInfo,
+                 device: torch.device, generator: torch.Generator) -> None:
+        self.env, self.actor, self.actor_cfg, self.info = env, actor, actor_cfg, env_info
+        self.device, self.generator = device, generator
+        b, n, a = env_info["n_envs"], env_info["n_agents"], env_info["n_actions"]
+        rows = env_info["episode_limit"] + 1
+        self.n_envs, self.n_agents, self.n_actions = b, n, a
+        self.buf = {
+            "obs": np.zeros((b, rows, n, env_info["obs_shape"]), np.float32),
+            "state": np.zeros((b, rows, env_info["state_shape"]), np.float32),
+            "avail": np.zeros((b, rows, n, a), bool),
+            "actions": np.zeros((b, rows, n), np.int64),
+            "probs": np.ones((b, rows, n), np.float32),
+            "reward": np.zeros((b, rows - 1), np.float32),
+            "terminated": np.zeros((b, rows - 1), bool),
+            "truncated": np.zeros((b, rows - 1), bool),
+        }
+        self.t = np.zeros(b, np.int64)  # each battle's current row
+        self.ended = np.zeros(b, bool)  # the battle's episode ended at the previous step
+        self.returns = np.zeros(b, np.float64)
+        self.won = np.zeros(b, bool)
+        self.hidden = actor.init_hidden(b * n).to(device)
+        self.last_onehot = torch.zeros(b, n, a, device=device)
+        self.finished: deque[dict] = deque()
+        self.started = False
+
+    @torch.no_grad()
+    def collect(self, epsilon: float) -> tuple[EpisodeBatch, EpisodeStats]:
+        if not self.started:
+            self.env.reset()
+            self.started = True
+        while len(self.finished) < self.n_envs:
+            self._step(epsilon)
+        episodes = [self.finished.popleft() for _ in range(self.n_envs)]
+        stats = EpisodeStats(returns=np.array([e["return"] for e in episodes]),
+                             lengths=np.array([e["length"] for e in episodes], np.int64),
+                             won=np.array([e["won"] for e in episodes], bool))
+        return episodes_to_batch(episodes, self.n_actions), stats
+
+    def _step(self, epsilon: float) -> None:
+        env, buf, b, n, a = self.env, self.buf, self.n_envs, self.n_agents, self.n_actions
+        obs, avail = env.get_obs(), env.get_avail_actions()
+        obs_t, avail_t = torch.from_numpy(obs).to(self.device), torch.from_numpy(avail).to(self.device)
+        inputs = build_actor_inputs(obs_t, self.last_onehot, n, self.actor_cfg).reshape(b * n, -1)
+        logits, self.hidden = self.actor(inputs, self.hidden)
+        probs = masked_policy(logits.reshape(b, n, a), avail_t, epsilon)
+        actions_t = sample_actions(probs, self.generator)
+        actions = actions_t.cpu().numpy()
+        rows, envs = self.t, np.arange(b)
+        buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
+        buf["state"][envs, rows] = env.get_state()
+        buf["probs"][envs, rows] = probs.gather(-1, actions_t.unsqueeze(-1)).squeeze(-1).cpu().numpy()
+        done = self.ended
+        for i in np.flatnonzero(done):
+            self.finished.append(self._episode(i))
+        result = env.step(actions)
+        live = ~done
+        lr, lrows = envs[live], rows[live]
+        buf["reward"][lr, lrows] = result.reward[live]
+        buf["terminated"][lr, lrows] = result.terminated[live]
+        buf["truncated"][lr, lrows] = result.truncated[live]
+        self.returns[live] += result.reward[live]
+        self.won[live] |= result.battle_won[live]
+        self.t[live] += 1
+        ended_now = live & (result.terminated | result.truncated)
+        self.last_onehot = torch.eye(a, device=self.device)[actions_t]
+        if done.any():
+            env.reset(env_mask=done)
+            fresh = torch.from_numpy(done).to(self.device)
+            self.hidden = self.hidden.reshape(b, n, -1).masked_fill(fresh[:, None, None], 0.0).reshape(b * n, -1)
+            self.last_onehot = self.last_onehot.masked_fill(fresh[:, None, None], 0.0)
+            self.t[done], self.returns[done], self.won[done] = 0, 0.0, False
+        self.ended = ended_now
+
+    def _episode(self, i: int) -> dict:
+        length = int(self.t[i])
+        episode = {k: self.buf[k][i, : length + 1].copy() for k in ROW_FIELDS}
+        episode.update({k: self.buf[k][i, :length].copy() for k in STEP_FIELDS})
+        episode.update({"length": length, "return": float(self.returns[i]), "won": bool(self.won[i])})
+        return episode
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "buf": {k: torch.from_numpy(v.copy()) for k, v in self.buf.items()},
+            "t": torch.from_numpy(self.t.copy()), "ended": torch.from_numpy(self.ended.copy()),
+            "returns": torch.from_numpy(self.returns.copy()), "won": torch.from_numpy(self.won.copy()),
+            "hidden": self.hidden.cpu().clone(), "last_onehot": self.last_onehot.cpu().clone(),
+            "finished": [{k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in e.items()}
+                         for e in self.finished],
+            "started": self.started,
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.buf = {k: v.numpy().copy() for k, v in sd["buf"].items()}
+        self.t, self.ended = sd["t"].numpy().copy(), sd["ended"].numpy().copy()
+        self.returns, self.won = sd["returns"].numpy().copy(), sd["won"].numpy().copy()
+        self.hidden = sd["hidden"].to(self.device)
+        self.last_onehot = sd["last_onehot"].to(self.device)
+        self.finished = deque({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()}
+                              for e in sd["finished"])
+        self.started = bool(sd["started"])
+
+
+def episodes_to_batch(episodes: list[dict], n_actions: int) -> EpisodeBatch:
+    """Pad episodes to the longest: zeros, probability 1 and a no-op-only mask after each final row."""
+    t_max = max(e["length"] for e in episodes)
+
+    def stack(key: str, rows: int, fill) -> torch.Tensor:
+        first = episodes[0][key]
+        out = np.full((len(episodes), rows) + first.shape[1:], fill, dtype=first.dtype)
+        for j, e in enumerate(episodes):
+            out[j, : len(e[key])] = e[key]
+        return torch.from_numpy(out)
+
+    avail = stack("avail", t_max + 1, False)
+    lengths = torch.tensor([e["length"] for e in episodes])
+    after_end = torch.arange(t_max + 1)[None, :] > lengths[:, None]
+    avail[..., 0] |= after_end[:, :, None]
+    return EpisodeBatch(
+        obs=stack("obs", t_max + 1, 0), state=stack("state", t_max + 1, 0), avail_actions=avail,
+        actions=stack("actions", t_max + 1, 0), behaviour_probs=stack("probs", t_max + 1, 1),
+        reward=stack("reward", t_max, 0), terminated=stack("terminated", t_max, False),
+        truncated=stack("truncated", t_max, False),
+        filled=torch.arange(t_max)[None, :] < lengths[:, None],
+    )

@@ -1,0 +1,73 @@
+"""The streaming collector: complete, correctly padded, deterministic episodes, nothing dropped."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from coma_dist.config import ActorConfig, EnvConfig
+from coma_dist.envs import make_env
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.train.streaming import StreamingCollector
+
+
+def make_collector(n_envs: int = 4, seed: int = 0, map_name: str = "3m") -> StreamingCollector:
+    env = make_env(EnvConfig(map=map_name, n_envs=n_envs), seed=seed)
+    info = env.get_env_info()
+    torch.manual_seed(0)
+    actor = RNNActor(actor_input_dim(info, ActorConfig()), 16, info["n_actions"])
+    return StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"),
+                              torch.Generator().manual_seed(seed))
+
+
+def test_batches_are_complete_and_padded():
+    collector = make_collector()
+    for _ in range(3):
+        batch, stats = collector.collect(epsilon=0.3)
+        lengths = batch.filled.sum(1)
+        assert torch.equal(lengths, torch.as_tensor(stats.lengths))
+        for j, length in enumerate(lengths.tolist()):
+            ended = batch.terminated[j] | batch.truncated[j]
+            assert ended[length - 1] and not ended[: length - 1].any()  # ends exactly at its last row
+            assert float(batch.reward[j, :length].sum()) == pytest.approx(stats.returns[j], rel=1e-5, abs=1e-5)
+            # the bootstrap action at row L is one the final state allows
+            final_avail = batch.avail_actions[j, length]
+            assert final_avail.gather(-1, batch.actions[j, length].unsqueeze(-1)).all()
+            # padding rows: zeros, probability 1, only no-op available
+            assert not batch.obs[j, length + 1 :].any()
+            assert batch.avail_actions[j, length + 1 :, :, 0].all()
+            assert not batch.avail_actions[j, length + 1 :, :, 1:].any()
+            assert (batch.behaviour_probs[j, length + 1 :] == 1).all()
+        taken = batch.avail_actions.gather(-1, batch.actions.unsqueeze(-1)).squeeze(-1)
+        assert taken.all()  # every recorded action was available where it was taken
+        assert ((batch.behaviour_probs > 0) & (batch.behaviour_probs <= 1)).all()
+
+
+def test_deterministic_and_resumable():
+    a, b = make_collector(seed=3), make_collector(seed=3)
+    a.collect(0.2)
+    b.collect(0.2)
+    saved = b.state_dict()
+    env_saved = b.env.state.copy()
+    batch_a, _ = a.collect(0.2)
+    c = make_collector(seed=3)
+    c.load_state_dict(saved)
+    c.env.state = env_saved
+    c.generator.set_state(b.generator.get_state())
+    batch_c, _ = c.collect(0.2)
+    for name in ("obs", "state", "actions", "reward", "filled", "behaviour_probs"):
+        assert torch.equal(getattr(batch_a, name), getattr(batch_c, name)), name
+
+
+def test_no_episode_is_dropped():
+    collector = make_collector(n_envs=3)
+    before = int(collector.env.state.episode_index.sum())
+    total = 0
+    for _ in range(4):
+        _, stats = collector.collect(0.5)
+        total += len(stats.lengths)
+    in_queue = len(collector.finished)
+    started = int(collector.env.state.episode_index.sum()) - before  # episodes begun since
+    in_progress = 3  # one per battle slot (an ended one is queued at the next step)
+    assert total + in_queue + in_progress == started
