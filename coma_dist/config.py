@@ -56,7 +56,7 @@ class ExplorationConfig:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    batch_episodes: int = 8  # episodes per update (must equal env.n_envs for the inline trainer)
+    batch_episodes: int = 8  # episodes per update (may be fewer than env.n_envs: battles stream)
     gamma: float = 0.99
     td_lambda: float = 0.8
     critic_train_mode: str = "batched"  # 'batched' (one step per batch) or 'sequential' (pymarl sweep)

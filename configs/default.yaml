@@ -31,7 +31,7 @@ exploration:
   epsilon_anneal_unit: episodes   # episodes | steps
 
 learner:
-  batch_episodes: 8     # must equal env.n_envs inline
+  batch_episodes: 8     # episodes per update; may be fewer than env.n_envs (battles stream episodes)
   gamma: 0.99
   td_lambda: 0.8
   critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)

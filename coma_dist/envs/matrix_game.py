@@ -22,13 +22,15 @@ term that depends on agent a's own action lands in COMA's advantage too, so it c
 separate them; what separates them is reward that the agent's own history cannot
 explain but (s, u^{-a}) can: the other agents' right/wrong terms (variance
 (N-1) p (1-p)) and the luck term (variance luck^2). IAC-V's advantage carries both
-around an own signal of size 1 (per-sample SNR about 1 / luck). COMA's counterfactual
-advantage Q(s, u) - sum_u' pi(u') Q(s, (u^{-a}, u')) cancels every term that is the
-same for all of a's actions *whatever the critic has learnt about it*, so even an
-untrained critic removes most of the distractor, and a trained one removes all of it.
-(A central V(s) would remove the luck but not the others' terms.)
+around an own signal of size 1 (per-sample SNR about 1 / luck). COMA's actor never
+sees the reward itself, only the critic's differences across its own actions,
+Q(s, u) - sum_u' pi(u') Q(s, (u^{-a}, u')); the luck and the others' terms are the
+same for all of a's actions, so they cancel there up to the critic's per-action
+fitting error.
 
-**Measured** (tests/algo/test_credit_assignment.py; see the table there).
+**Measured** (table in tests/algo/test_credit_assignment.py): N=10, |U|=3, luck 30, 32
+episodes per update: COMA at the optimum on seeds 0-4 by 150 updates, IAC-V at
+0.31-0.36 of it then and 0.31-0.83 after 600; with luck 0 both solve it by 50.
 
 Protocol: ``coma_dist/envs/protocol.py``. Battle i's k-th episode draws its cues and
 signs from ``default_rng([seed + i, k])`` only.
@@ -43,7 +45,7 @@ from coma_dist.envs.protocol import EnvInfo, StepResult
 
 class LuckyHandsGame:
     def __init__(self, n_envs: int = 8, seed: int = 0, n_agents: int = 10, n_actions: int = 3,
-                 n_rounds: int = 1, luck: float = 10.0, game_seed: int = 0) -> None:
+                 n_rounds: int = 1, luck: float = 30.0, game_seed: int = 0) -> None:
         if n_agents < 1 or n_actions < 2 or n_rounds < 1 or luck < 0:
             raise ValueError("need n_agents >= 1, n_actions >= 2, n_rounds >= 1, luck >= 0")
         self.n_envs, self.seed = n_envs, seed
@@ -121,4 +123,3 @@ class LuckyHandsGame:
 
 
 MatrixGame = LuckyHandsGame  # the name the env registry points at
-ManyHandsGame = LuckyHandsGame  # the previous name of this game

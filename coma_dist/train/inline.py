@@ -71,9 +71,6 @@ class InlineTrainer:
         self.run = RunDir(default_run_dir(cfg))
         self.env = make_env(cfg.env, seed=cfg.seed)
         self.info = self.env.get_env_info()
-        if cfg.learner.batch_episodes != self.info["n_envs"]:
-            raise ValueError(f"learner.batch_episodes ({cfg.learner.batch_episodes}) must equal env.n_envs "
-                             f"({self.info['n_envs']}) for the inline trainer")
         eval_envs = min(cfg.eval.episodes, 32)
         self.eval_env = make_env(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, n_envs=eval_envs)
         with torch.random.fork_rng(devices=[]):
@@ -82,7 +79,7 @@ class InlineTrainer:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.eval_generator = torch.Generator().manual_seed(cfg.seed + EVAL_SEED_OFFSET)
         self.collector = StreamingCollector(self.env, self.learner.actor, cfg.actor, self.info, self.device,
-                                            self.generator)
+                                            self.generator, batch_episodes=cfg.learner.batch_episodes)
         self.eval_collector = RolloutCollector(self.eval_env, self.learner.actor, cfg.actor,
                                                self.eval_env.get_env_info(), self.device, self.eval_generator)
         self.t_env, self.episodes, self.updates, self.next_eval = 0, 0, 0, 0

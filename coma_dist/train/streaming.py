@@ -1,13 +1,15 @@
-"""Streaming rollouts: B battles kept running; each call returns the next B finished episodes.
+"""Streaming rollouts: B battles kept running; each call returns the next K finished episodes.
 
 The synchronous collector (``rollout.py``) plays one episode per battle and waits
 for the slowest, so on 3m about half of its battle-steps are spent on battles that
 have already ended. Here a battle that ends is reset right after the step that
 saw its final observation, so every battle-step is a real one. Episodes finish in
 a fixed order (step, then battle index), so runs stay deterministic; episodes that
-finish beyond the B needed wait in a queue for the next batch, and episodes in
+finish beyond the K needed wait in a queue for the next batch, and episodes in
 progress carry over, so no episode is ever dropped (short episodes are not
-favoured over the long run).
+favoured over the long run). K (``batch_episodes``) may be smaller than B: more
+battles amortise the per-step cost while updates stay frequent; an episode then
+spans a few updates, a small policy lag of the kind the distributed learner has.
 
 Per step, for every battle: read obs/avail/state -> one actor forward -> record the
 row -> step. A battle whose episode ended at the previous step is frozen, so its
@@ -37,8 +39,9 @@ STEP_FIELDS = ("reward", "terminated", "truncated")  # T rows per episode
 
 class StreamingCollector:
     def __init__(self, env: MultiAgentEnv, actor: RNNActor, actor_cfg: ActorConfig, env_info: EnvInfo,
-                 device: torch.device, generator: torch.Generator) -> None:
+                 device: torch.device, generator: torch.Generator, batch_episodes: int | None = None) -> None:
         self.env, self.actor, self.actor_cfg, self.info = env, actor, actor_cfg, env_info
+        self.batch_episodes = batch_episodes or env_info["n_envs"]
         self.device, self.generator = device, generator
         b, n, a = env_info["n_envs"], env_info["n_agents"], env_info["n_actions"]
         rows = env_info["episode_limit"] + 1
@@ -67,9 +70,9 @@ class StreamingCollector:
         if not self.started:
             self.env.reset()
             self.started = True
-        while len(self.finished) < self.n_envs:
+        while len(self.finished) < self.batch_episodes:
             self._step(epsilon)
-        episodes = [self.finished.popleft() for _ in range(self.n_envs)]
+        episodes = [self.finished.popleft() for _ in range(self.batch_episodes)]
         stats = EpisodeStats(returns=np.array([e["return"] for e in episodes]),
                              lengths=np.array([e["length"] for e in episodes], np.int64),
                              won=np.array([e["won"] for e in episodes], bool))

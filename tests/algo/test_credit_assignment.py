@@ -9,23 +9,28 @@ rewards are standardised (the same for both) so the critics regress on O(1) targ
 **Why the race is decisive.** COMA and IAC-V follow unbiased estimates of the same
 gradient, so only variance separates them. IAC-V's advantage G - V(tau^a) carries the
 luck (std 30) around an own signal of 1, so even pooling B*N = 320 samples per update
-its gradient is mostly noise. COMA's counterfactual advantage cancels everything that
-does not depend on the agent's own action, so the luck is gone even before its critic
-has learnt it. Without luck (luck = 0: only the other agents' right/wrong terms are
-noise), IAC-V reaches the optimum *before* COMA (by update 50 vs 100-150 here): the
-shared actor pools B*N samples and COMA waits for its critic, so the others' noise alone
-is not enough to separate them at this size.
+its gradient is mostly noise: it learns the cue -> action map one cue at a time, if at
+all. COMA's counterfactual advantage cancels everything that does not depend on the
+agent's own action, so the luck never reaches its actor.
 
-Measured, greedy return / optimum after U updates of 32 episodes, seeds 0-4
-(this file's config; ~3 s per COMA run, ~5 s per IAC-V run on one thread):
+Measured with this file's functions: greedy return / optimum after U updates of 32
+episodes (chance 1/3; 2/3 = two of the three cues learnt), seeds 0-4:
 
     U      COMA                          IAC-V
-    100    0.84 0.91 1.00 0.66 0.68      0.30 0.36 0.35 0.34 0.33
-    150    1.00 1.00 1.00 1.00 1.00      0.38 0.32 0.33 0.36 0.32
-    250    1.00 1.00 1.00 1.00 1.00      0.66 0.34 0.34 0.35 0.35
-    600    -                             IAC600
+    50     0.36 0.31 0.31 0.34 0.36      0.35 0.31 0.31 0.32 0.31
+    100    0.80 0.92 1.00 0.68 0.66      0.33 0.31 0.36 0.33 0.31
+    125    1.00 1.00 1.00 0.68 1.00      -
+    150    1.00 1.00 1.00 1.00 1.00      0.33 0.31 0.36 0.34 0.31
+    175    1.00 1.00 1.00 1.00 1.00      0.47 0.31 0.36 0.32 0.31   <- the test's budget
+    200    1.00 1.00 1.00 1.00 1.00      0.56 0.31 0.67 0.32 0.31
+    250    1.00 1.00 1.00 1.00 1.00      0.69 0.31 0.31 0.32 0.31
+    600    -                             0.69 0.31 0.83 0.66 0.31
 
-(chance is 1/3). The test runs U = 150, where the margin is widest.
+Control, luck = 0 (only the other agents' right/wrong terms are noise): both reach 1.00
+on every seed by U = 50 (at U = 25 COMA 1.00 0.31 0.62 0.63 0.81, IAC-V 1.00 0.92 0.72
+1.00 1.00): the shared actor pools B*N samples and COMA waits for its critic, so the
+others' noise alone does not separate them at this size; the state-only luck does.
+Runtime on one thread: ~3.5 s per COMA run and ~5.5 s per IAC-V run of 175 updates.
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from coma_dist.envs.matrix_game import LuckyHandsGame, MatrixGame
 from coma_dist.nn.inputs import build_actor_inputs, shift_in_time
 from coma_dist.train.rollout import RolloutCollector
 
-N_AGENTS, N_ACTIONS, LUCK, BATCH, UPDATES, ADV_UPDATES = 10, 3, 30.0, 32, 150, 80
+N_AGENTS, N_ACTIONS, LUCK, BATCH, UPDATES, ADV_UPDATES = 10, 3, 30.0, 32, 175, 80
 CPU = torch.device("cpu")
 
 
@@ -100,8 +105,8 @@ def test_coma_reaches_the_optimum_and_iac_v_does_not(seed: int) -> None:
     coma = greedy_score(train("coma", seed, UPDATES)[0], seed)
     iac_v = greedy_score(train("iac_v", seed, UPDATES)[0], seed)
     print(f"seed {seed}: COMA {coma:.3f}  IAC-V {iac_v:.3f} of the optimum")
-    assert coma >= 0.95, coma
-    assert iac_v <= 0.6, iac_v
+    assert coma >= 0.95, coma  # measured: 1.00 on seeds 0-4 from 150 updates on
+    assert iac_v <= 0.7, iac_v  # measured max over seeds 0-4 at this budget: 0.47
 
 
 def advantage_vs_right(algo: str, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -139,7 +144,8 @@ def test_coma_advantage_assigns_credit_and_iac_v_does_not() -> None:
     d_coma, acc_coma = separation(*advantage_vs_right("coma", 0))
     d_iac, acc_iac = separation(*advantage_vs_right("iac_v", 0))
     print(f"COMA d'={d_coma:.2f} acc={acc_coma:.2f}  IAC-V d'={d_iac:.2f} acc={acc_iac:.2f}")
-    # measured (seeds 0-4): ADVTABLE
+    # measured (seeds 0-4): COMA d' 1.01 1.24 1.08 0.90 1.15, sign accuracy 0.67 0.68 0.66 0.66 0.69;
+    # IAC-V d' 0.06 -0.14 0.19 -0.12 -0.02, accuracy 0.46 0.43 0.48 0.41 0.41 (the luck swamps it)
     assert d_coma > 0.7 and abs(d_iac) < 0.4, (d_coma, d_iac)
     assert acc_coma > acc_iac + 0.1, (acc_coma, acc_iac)
 

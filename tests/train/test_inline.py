@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 import torch
 
 from coma_dist.config import load_config
@@ -93,8 +92,3 @@ def test_persistent_nonfinite_loss_stops_cleanly_and_keeps_the_checkpoint(tmp_pa
     after = load_checkpoint(tmp_path / "run")
     for key, value in before["learner"]["actor"].items():
         assert torch.equal(value, after["learner"]["actor"][key])
-
-
-def test_batch_size_must_match_envs(tmp_path):
-    with pytest.raises(ValueError, match="batch_episodes"):
-        InlineTrainer(tiny_cfg(tmp_path, "learner.batch_episodes=8"), quiet=True)

@@ -71,3 +71,14 @@ def test_no_episode_is_dropped():
     started = int(collector.env.state.episode_index.sum()) - before  # episodes begun since
     in_progress = 3  # one per battle slot (an ended one is queued at the next step)
     assert total + in_queue + in_progress == started
+
+
+def test_fewer_episodes_per_batch_than_battles():
+    env = make_env(EnvConfig(map="3m", n_envs=6), seed=1)
+    info = env.get_env_info()
+    actor = RNNActor(actor_input_dim(info, ActorConfig()), 16, info["n_actions"])
+    collector = StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"),
+                                   torch.Generator().manual_seed(1), batch_episodes=2)
+    for _ in range(5):
+        batch, stats = collector.collect(0.5)
+        assert batch.batch_size == 2 and len(stats.lengths) == 2
