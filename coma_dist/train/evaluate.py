@@ -7,11 +7,10 @@ import math
 import numpy as np
 import torch
 
-from coma_dist.algo.action_selection import greedy_actions, masked_policy, sample_actions
 from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import build_actor_inputs
+from coma_dist.train.acting import act
 from coma_dist.train.rollout import RolloutCollector
 
 
@@ -53,11 +52,8 @@ class ActorPolicy:
             self.hidden = self.hidden.reshape(self.b, self.n, -1).masked_fill(fresh[:, None, None], 0.0)
             self.hidden = self.hidden.reshape(self.b * self.n, -1)
             self.last = self.last.masked_fill(fresh[:, None, None], 0.0)
-        obs = torch.from_numpy(env.get_obs())
-        avail = torch.from_numpy(env.get_avail_actions())
-        inputs = build_actor_inputs(obs, self.last, self.n, self.cfg).reshape(self.b * self.n, -1)
-        logits, self.hidden = self.actor(inputs, self.hidden)
-        probs = masked_policy(logits.reshape(self.b, self.n, self.a), avail, 0.0)
-        actions = greedy_actions(probs, avail) if self.greedy else sample_actions(probs, self.generator)
+        actions, _, self.hidden = act(self.actor, self.cfg, torch.from_numpy(env.get_obs()),
+                                      torch.from_numpy(env.get_avail_actions()), self.last, self.hidden, 0.0,
+                                      self.generator, self.greedy)
         self.last = torch.eye(self.a)[actions]
         return actions.numpy()

@@ -25,16 +25,12 @@ from collections import deque
 import numpy as np
 import torch
 
-from coma_dist.algo.action_selection import masked_policy, sample_actions
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import build_actor_inputs
-from coma_dist.train.rollout import EpisodeStats
-
-ROW_FIELDS = ("obs", "state", "avail", "actions", "probs")  # T+1 rows per episode
-STEP_FIELDS = ("reward", "terminated", "truncated")  # T rows per episode
+from coma_dist.train.acting import act
+from coma_dist.train.episodes import ROW_FIELDS, STEP_FIELDS, EpisodeStats, episode_buffers, episodes_to_batch
 
 
 class StreamingCollector:
@@ -44,18 +40,8 @@ class StreamingCollector:
         self.batch_episodes = batch_episodes or env_info["n_envs"]
         self.device, self.generator = device, generator
         b, n, a = env_info["n_envs"], env_info["n_agents"], env_info["n_actions"]
-        rows = env_info["episode_limit"] + 1
         self.n_envs, self.n_agents, self.n_actions = b, n, a
-        self.buf = {
-            "obs": np.zeros((b, rows, n, env_info["obs_shape"]), np.float32),
-            "state": np.zeros((b, rows, env_info["state_shape"]), np.float32),
-            "avail": np.zeros((b, rows, n, a), bool),
-            "actions": np.zeros((b, rows, n), np.int64),
-            "probs": np.ones((b, rows, n), np.float32),
-            "reward": np.zeros((b, rows - 1), np.float32),
-            "terminated": np.zeros((b, rows - 1), bool),
-            "truncated": np.zeros((b, rows - 1), bool),
-        }
+        self.buf = episode_buffers(env_info, b)
         self.t = np.zeros(b, np.int64)  # each battle's current row
         self.ended = np.zeros(b, bool)  # the battle's episode ended at the previous step
         self.returns = np.zeros(b, np.float64)
@@ -76,21 +62,19 @@ class StreamingCollector:
         stats = EpisodeStats(returns=np.array([e["return"] for e in episodes]),
                              lengths=np.array([e["length"] for e in episodes], np.int64),
                              won=np.array([e["won"] for e in episodes], bool))
-        return episodes_to_batch(episodes, self.n_actions), stats
+        return episodes_to_batch(episodes), stats
 
     def _step(self, epsilon: float) -> None:
         env, buf, b, n, a = self.env, self.buf, self.n_envs, self.n_agents, self.n_actions
         obs, avail = env.get_obs(), env.get_avail_actions()
-        obs_t, avail_t = torch.from_numpy(obs).to(self.device), torch.from_numpy(avail).to(self.device)
-        inputs = build_actor_inputs(obs_t, self.last_onehot, n, self.actor_cfg).reshape(b * n, -1)
-        logits, self.hidden = self.actor(inputs, self.hidden)
-        probs = masked_policy(logits.reshape(b, n, a), avail_t, epsilon)
-        actions_t = sample_actions(probs, self.generator)
+        actions_t, chosen_p, self.hidden = act(self.actor, self.actor_cfg, torch.from_numpy(obs).to(self.device),
+                                               torch.from_numpy(avail).to(self.device), self.last_onehot,
+                                               self.hidden, epsilon, self.generator)
         actions = actions_t.cpu().numpy()
         rows, envs = self.t, np.arange(b)
         buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
         buf["state"][envs, rows] = env.get_state()
-        buf["probs"][envs, rows] = probs.gather(-1, actions_t.unsqueeze(-1)).squeeze(-1).cpu().numpy()
+        buf["probs"][envs, rows] = chosen_p.cpu().numpy()
         done = self.ended
         for i in np.flatnonzero(done):
             self.finished.append(self._episode(i))
@@ -141,27 +125,3 @@ class StreamingCollector:
         self.finished = deque({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()}
                               for e in sd["finished"])
         self.started = bool(sd["started"])
-
-
-def episodes_to_batch(episodes: list[dict], n_actions: int) -> EpisodeBatch:
-    """Pad episodes to the longest: zeros, probability 1 and a no-op-only mask after each final row."""
-    t_max = max(e["length"] for e in episodes)
-
-    def stack(key: str, rows: int, fill) -> torch.Tensor:
-        first = episodes[0][key]
-        out = np.full((len(episodes), rows) + first.shape[1:], fill, dtype=first.dtype)
-        for j, e in enumerate(episodes):
-            out[j, : len(e[key])] = e[key]
-        return torch.from_numpy(out)
-
-    avail = stack("avail", t_max + 1, False)
-    lengths = torch.tensor([e["length"] for e in episodes])
-    after_end = torch.arange(t_max + 1)[None, :] > lengths[:, None]
-    avail[..., 0] |= after_end[:, :, None]
-    return EpisodeBatch(
-        obs=stack("obs", t_max + 1, 0), state=stack("state", t_max + 1, 0), avail_actions=avail,
-        actions=stack("actions", t_max + 1, 0), behaviour_probs=stack("probs", t_max + 1, 1),
-        reward=stack("reward", t_max, 0), terminated=stack("terminated", t_max, False),
-        truncated=stack("truncated", t_max, False),
-        filled=torch.arange(t_max)[None, :] < lengths[:, None],
-    )
