@@ -7,22 +7,9 @@ import pytest
 
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import load_map_file
+from tests.helpers.sim_worlds import world
 
 pytest.importorskip("coma_dist.sim.features")
-
-
-def world(map_name, place: dict[int, tuple[float, float]], **options) -> BatchedSim:
-    """One battle with only the units in ``place`` alive, at those positions."""
-    sim = BatchedSim(map_name, n_envs=1, seed=0, **options)
-    st = sim.state
-    for u in range(sim.k.u):
-        if u in place:
-            st.unit_pos[0, u] = place[u]
-        else:
-            st.unit_alive[0, u] = False
-            st.unit_health[0, u] = st.unit_shield[0, u] = 0.0
-            st.unit_pos[0, u] = (1.0 + u, 9.0)
-    return sim
 
 
 def act(sim: BatchedSim, *actions: int):

@@ -6,28 +6,9 @@ import numpy as np
 import pytest
 
 from coma_dist.sim.engine import BatchedSim
+from tests.helpers.sim_worlds import step, world
 
 pytest.importorskip("coma_dist.sim.features")
-
-
-def world(map_name: str, place: dict[int, tuple[float, float]], **options) -> BatchedSim:
-    sim = BatchedSim(map_name, n_envs=1, seed=0, **options)
-    st = sim.state
-    for u in range(sim.k.u):
-        if u in place:
-            st.unit_pos[0, u] = place[u]
-        else:
-            st.unit_alive[0, u] = False
-            st.unit_health[0, u] = st.unit_shield[0, u] = 0.0
-            st.unit_pos[0, u] = (1.0 + u, 9.0)
-    return sim
-
-
-def step(sim: BatchedSim, *actions: int) -> None:
-    a = np.zeros((1, sim.n_agents), np.int64)
-    a[0, : len(actions)] = actions
-    a[0, : len(actions)][~sim.state.unit_alive[0, : len(actions)]] = 0
-    sim.step(a)
 
 
 def test_attack_move_toward_ally_spawn() -> None:

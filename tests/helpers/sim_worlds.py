@@ -1,0 +1,29 @@
+"""SMAX-style tiny worlds on a real map: only the placed units alive, everything else removed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from coma_dist.sim.engine import BatchedSim
+
+
+def world(map_name: str, place: dict[int, tuple[float, float]], **options) -> BatchedSim:
+    """One battle with only the units in ``place`` alive, at those positions."""
+    sim = BatchedSim(map_name, n_envs=1, seed=0, **options)
+    st = sim.state
+    for u in range(sim.k.u):
+        if u in place:
+            st.unit_pos[0, u] = place[u]
+        else:
+            st.unit_alive[0, u] = False
+            st.unit_health[0, u] = st.unit_shield[0, u] = 0.0
+            st.unit_pos[0, u] = (1.0 + u, 9.0)
+    return sim
+
+
+def step(sim: BatchedSim, *actions: int) -> None:
+    """Step with the given actions for the first agents; the rest, and dead agents, no-op."""
+    a = np.zeros((1, sim.n_agents), np.int64)
+    a[0, : len(actions)] = actions
+    a[0, : len(actions)][~sim.state.unit_alive[0, : len(actions)]] = 0
+    sim.step(a)
