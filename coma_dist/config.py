@@ -28,8 +28,9 @@ ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv")
 class EnvConfig:
     name: str = "smac_sim"  # registered env name, or 'package.module:Class'
     map: str = "3m"  # map name for the simulator (ignored by envs that take no map)
-    n_envs: int = 8  # battles stepped together; one batch of episodes per rollout
-    args: dict = field(default_factory=dict)  # extra keyword arguments for the env constructor
+    n_envs: int = 32  # battles stepped together (the streaming collector keeps them all running)
+    # extra keyword arguments for the env constructor; the COMA critic adds u_{t-1} itself
+    args: dict = field(default_factory=lambda: {"state_last_action": False})
 
 
 @dataclass(frozen=True)
@@ -56,22 +57,24 @@ class ExplorationConfig:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    batch_episodes: int = 8  # episodes per update (may be fewer than env.n_envs: battles stream)
+    batch_episodes: int = 32  # episodes per update (may be fewer than env.n_envs: battles stream)
     gamma: float = 0.99
     td_lambda: float = 0.8
     critic_train_mode: str = "batched"  # 'batched' (one step per batch) or 'sequential' (pymarl sweep)
-    critic_updates: int = 1  # critic gradient steps per batch in 'batched' mode
-    target_update_interval: int = 200  # hard target copy every K critic steps (used when target_tau == 0)
+    critic_updates: int = 4  # critic gradient steps per batch in 'batched' mode
+    target_update_interval: int = 10  # hard target copy every K critic steps (used when target_tau == 0)
     target_tau: float = 0.0  # > 0: soft (Polyak) target update with this tau after each critic step
     optimizer: str = "rmsprop"  # 'rmsprop' or 'adam'
-    actor_lr: float = 5e-4
-    critic_lr: float = 5e-4
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
     optim_alpha: float = 0.99  # RMSprop smoothing constant
     optim_eps: float = 1e-5
     grad_norm_clip: float = 10.0
-    entropy_coef: float = 0.0  # optional entropy bonus on the actor
+    entropy_coef: float = 0.01  # entropy bonus on the actor (keeps the policy from collapsing early)
     standardise_rewards: bool = False  # running mean/std reward standardisation
-    timeout_bootstrap: bool = True  # bootstrap from Q at a time-out (False: treat as terminal, as SMAC does)
+    # bootstrap from Q at a time-out; False treats it as terminal, as SMAC practice does. Our default: False,
+    # because bootstrapping lets a stalling policy keep a stale high Q (the state has no clock), see docs/training.md
+    timeout_bootstrap: bool = False
     max_nonfinite_updates: int = 10  # consecutive skipped non-finite updates before training stops
 
 

@@ -10,7 +10,7 @@ torch_threads: 1        # intra-op threads of the inline trainer
 env:
   name: smac_sim        # registered env, or package.module:Class implementing coma_dist/envs/protocol.py
   map: 3m               # `coma sim maps` lists them
-  n_envs: 8             # battles stepped together = episodes per batch
+  n_envs: 32            # battles stepped together; the collector keeps them all running
   args:                 # simulator options (coma_dist/sim/options.py)
     state_last_action: false   # the COMA critic adds u_{t-1} itself
 
@@ -31,22 +31,22 @@ exploration:
   epsilon_anneal_unit: episodes   # episodes | steps
 
 learner:
-  batch_episodes: 8     # episodes per update; may be fewer than env.n_envs (battles stream episodes)
+  batch_episodes: 32    # episodes per update; may be fewer than env.n_envs (battles stream episodes)
   gamma: 0.99
   td_lambda: 0.8
   critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)
-  critic_updates: 1
-  target_update_interval: 200     # critic steps between hard target copies
+  critic_updates: 4               # critic gradient steps per batch (batched mode)
+  target_update_interval: 10      # critic steps between hard target copies
   target_tau: 0.0                 # > 0: soft target update instead
   optimizer: rmsprop              # rmsprop | adam
-  actor_lr: 0.0005
-  critic_lr: 0.0005
+  actor_lr: 0.001
+  critic_lr: 0.001
   optim_alpha: 0.99
   optim_eps: 0.00001
   grad_norm_clip: 10.0
-  entropy_coef: 0.0
+  entropy_coef: 0.01
   standardise_rewards: false
-  timeout_bootstrap: true         # false: time-outs are terminal (SMAC practice)
+  timeout_bootstrap: false        # true: bootstrap Q at time-outs (see docs/training.md)
   max_nonfinite_updates: 10
 
 eval:

@@ -65,3 +65,8 @@ def test_resolved_config_round_trips(tmp_path):
     cfg = load_config(None, ["map=2s3z", "learner.td_lambda=0.6"])
     save_config(cfg, tmp_path / "config.yaml")
     assert load_config(tmp_path / "config.yaml") == cfg
+
+
+def test_default_yaml_matches_the_dataclass_defaults():
+    """configs/default.yaml documents the defaults; it must not become a second, drifting source."""
+    assert load_config() == Config()
