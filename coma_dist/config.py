@@ -67,6 +67,8 @@ class LearnerConfig:
     optimizer: str = "rmsprop"  # 'rmsprop' or 'adam'
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
+    lr_anneal: bool = False  # anneal both learning rates linearly over t_max
+    lr_final_fraction: float = 0.1  # ... down to this fraction of the base rate
     optim_alpha: float = 0.99  # RMSprop smoothing constant
     optim_eps: float = 1e-5
     grad_norm_clip: float = 10.0
@@ -231,6 +233,8 @@ def validate(cfg: Config) -> Config:
         (lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}"),
         (lr.batch_episodes > 0, f"learner.batch_episodes must be > 0, got {lr.batch_episodes}"),
         (lr.critic_updates > 0, f"learner.critic_updates must be > 0, got {lr.critic_updates}"),
+        (0.0 <= lr.lr_final_fraction <= 1.0,
+         f"learner.lr_final_fraction must be in [0, 1], got {lr.lr_final_fraction}"),
         (lr.target_update_interval > 0, "learner.target_update_interval must be > 0"),
         (0.0 <= lr.target_tau <= 1.0, f"learner.target_tau must be in [0, 1], got {lr.target_tau}"),
         (lr.grad_norm_clip > 0, f"learner.grad_norm_clip must be > 0, got {lr.grad_norm_clip}"),

@@ -41,6 +41,8 @@ learner:
   optimizer: rmsprop              # rmsprop | adam
   actor_lr: 0.001
   critic_lr: 0.001
+  lr_anneal: false                # anneal both learning rates linearly over t_max ...
+  lr_final_fraction: 0.1          # ... down to this fraction
   optim_alpha: 0.99
   optim_eps: 0.00001
   grad_norm_clip: 10.0

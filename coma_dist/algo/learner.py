@@ -101,6 +101,15 @@ class ActorCriticLearner:
                          "nonfinite_skips": 0, "consecutive_nonfinite": 0, "train_calls": 0}
 
     # ---------------------------------------------------------------- bookkeeping
+    def _anneal_learning_rates(self, t_env: int) -> None:
+        """lr = base * max(lr_final_fraction, 1 - t_env / t_max) when lr_anneal is on (calmer late updates)."""
+        if not self.lcfg.lr_anneal:
+            return
+        frac = max(self.lcfg.lr_final_fraction, 1.0 - t_env / self.cfg.t_max)
+        for opt, base in ((self.actor_opt, self.lcfg.actor_lr), (self.critic_opt, self.lcfg.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = base * frac
+
     def _nonfinite(self) -> None:
         self.counters["nonfinite_skips"] += 1
         self.counters["consecutive_nonfinite"] += 1
@@ -222,6 +231,7 @@ class ActorCriticLearner:
         """
         b = batch.to(self.device)
         self.counters["train_calls"] += 1
+        self._anneal_learning_rates(t_env)
         t_len = b.max_t
         mask = b.filled.float().unsqueeze(-1).expand(-1, -1, self.n_agents)  # [B, T, N]
         rewards = b.reward.float()

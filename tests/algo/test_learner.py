@@ -39,9 +39,10 @@ def random_batch(seed: int = 0, lengths=(5, 3, 5, 2), ends=("term", "trunc", "tr
 
 
 def config(algo: str = "coma", **learner) -> Config:
+    """Small networks and one critic step per batch unless a test asks otherwise."""
     cfg = Config(algo=algo)
     return replace(cfg, actor=replace(cfg.actor, hidden_dim=16), critic=replace(cfg.critic, hidden_dim=32),
-                   learner=replace(cfg.learner, **learner))
+                   learner=replace(cfg.learner, **{"critic_updates": 1, **learner}))
 
 
 def params(module) -> list[torch.Tensor]:
@@ -180,3 +181,13 @@ def test_running_mean_std_matches_concatenation() -> None:
     clone = RunningMeanStd()
     clone.load_state_dict(rms.state_dict())
     torch.testing.assert_close(clone.normalise(allx), rms.normalise(allx))
+
+
+def test_learning_rates_anneal_linearly_to_a_floor() -> None:
+    cfg = replace(config(lr_anneal=True, lr_final_fraction=0.2), t_max=1000)
+    learner = make_learner(cfg, ENV_INFO)
+    learner.train(random_batch(), t_env=500, episode=10)
+    assert learner.actor_opt.param_groups[0]["lr"] == pytest.approx(cfg.learner.actor_lr * 0.5)
+    assert learner.critic_opt.param_groups[0]["lr"] == pytest.approx(cfg.learner.critic_lr * 0.5)
+    learner.train(random_batch(), t_env=990, episode=20)
+    assert learner.actor_opt.param_groups[0]["lr"] == pytest.approx(cfg.learner.actor_lr * 0.2)
