@@ -84,6 +84,7 @@ class LearnerConfig:
 class EvalConfig:
     interval: int = 10_000  # env steps between evaluations (0 disables)
     episodes: int = 32  # battles per evaluation
+    final_episodes: int = 128  # battles for the final evaluation (a steadier final figure)
     greedy: bool = True  # also evaluate the greedy (argmax) policy
     sampled: bool = True  # also evaluate the sampled policy (epsilon 0)
 
@@ -249,7 +250,8 @@ def validate(cfg: Config) -> Config:
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
          f"device must be auto, cpu or cuda[:N], got {cfg.device!r}"),
         (cfg.torch_threads > 0, "torch_threads must be > 0"),
-        (cfg.eval.interval >= 0 and cfg.eval.episodes > 0, "eval.interval must be >= 0 and eval.episodes > 0"),
+        (cfg.eval.interval >= 0 and cfg.eval.episodes > 0 and cfg.eval.final_episodes > 0,
+         "eval.interval must be >= 0, eval.episodes and eval.final_episodes > 0"),
     ]
     ex = cfg.exploration
     checks += [

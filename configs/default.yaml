@@ -54,6 +54,7 @@ learner:
 eval:
   interval: 10000       # env steps between evaluations
   episodes: 32
+  final_episodes: 128   # the final evaluation uses more battles for a steadier figure
   greedy: true
   sampled: true
 

@@ -10,7 +10,7 @@ from coma_dist.cli import main
 def test_train_then_eval_json(tmp_path, capsys):
     run = tmp_path / "run"
     code = main(["train", "configs/3m.yaml", "--inline", "--quiet", "--json", "t_max=300", "env.n_envs=4",
-                 "learner.batch_episodes=4", "eval.episodes=4", f"run_dir={run}"])
+                 "learner.batch_episodes=4", "eval.episodes=4", "eval.final_episodes=4", f"run_dir={run}"])
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["env_steps"] >= 300 and summary["run_dir"] == str(run)

@@ -123,8 +123,9 @@ class InlineTrainer:
     def run_evaluation(self, final: bool = False) -> dict:
         record: dict = {"kind": "eval", "t_env": self.t_env, "episodes": self.episodes, "final": final}
         modes = [m for m, on in (("greedy", self.cfg.eval.greedy), ("sampled", self.cfg.eval.sampled)) if on]
+        episodes = self.cfg.eval.final_episodes if final else self.cfg.eval.episodes
         for mode in modes:
-            result = evaluate(self.eval_collector, self.cfg.eval.episodes, greedy=mode == "greedy")
+            result = evaluate(self.eval_collector, episodes, greedy=mode == "greedy")
             record[f"{mode}_win_rate"], record[f"{mode}_return"] = result["win_rate"], result["mean_return"]
             record[f"{mode}_length"] = result["mean_length"]
         self.last_test_win = record.get(f"{modes[0]}_win_rate") if modes else None

@@ -11,6 +11,7 @@ from coma_dist.train.inline import InlineTrainer, train_inline
 from coma_dist.train.run_dir import load_checkpoint
 
 TINY = ["map=3m", "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=400", "eval.episodes=4",
+        "eval.final_episodes=6",
         "logging.checkpoint_interval=400", "logging.progress_interval_s=0"]
 
 
@@ -27,6 +28,8 @@ def test_run_directory_is_complete(tmp_path):
     records = [json.loads(line) for line in (root / "metrics.jsonl").read_text().splitlines()]
     kinds = {r["kind"] for r in records}
     assert kinds == {"train", "eval"}
+    evals = [r for r in records if r["kind"] == "eval"]
+    assert evals[-1]["final"] and not any(r["final"] for r in evals[:-1])
     train = [r for r in records if r["kind"] == "train"]
     assert all(r["t_env"] > 0 and 0 <= r["train_win_rate"] <= 1 for r in train)
     assert summary["env_steps"] >= 600 and summary["updates"] == len(train)
