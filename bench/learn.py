@@ -31,6 +31,7 @@ def main() -> int:
     parser.add_argument("--algo", default="coma")
     parser.add_argument("--steps", type=int, default=1_000_000)
     parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed+seeds-1")
     parser.add_argument("--eval-interval", type=int, default=5000)
     parser.add_argument("--eval-episodes", type=int, default=32)
     parser.add_argument("--run-root", default="runs/bench")
@@ -38,7 +39,7 @@ def main() -> int:
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_args()
     runs = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         overrides = [f"map={args.map}", f"algo={args.algo}", f"t_max={args.steps}", f"seed={seed}",
                      f"eval.interval={args.eval_interval}", f"eval.episodes={args.eval_episodes}",
                      "eval.sampled=false", f"run_dir={args.run_root}/{args.map}_{args.algo}_s{seed}_{int(time.time())}",

@@ -57,7 +57,7 @@ class ExplorationConfig:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    batch_episodes: int = 32  # episodes per update (may be fewer than env.n_envs: battles stream)
+    batch_episodes: int = 16  # episodes per update (may be fewer than env.n_envs: battles stream)
     gamma: float = 0.99
     td_lambda: float = 0.8
     critic_train_mode: str = "batched"  # 'batched' (one step per batch) or 'sequential' (pymarl sweep)
@@ -103,7 +103,7 @@ class Config:
     seed: int = 0
     run_dir: str = ""  # default: runs/<map>_<algo>_s<seed>
     device: str = "auto"  # 'auto' (cuda when present), 'cpu' or 'cuda'
-    torch_threads: int = 1  # intra-op threads for the inline trainer
+    torch_threads: int = 2  # intra-op threads for the inline trainer (the learner's matmuls use both cores)
     env: EnvConfig = field(default_factory=EnvConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)

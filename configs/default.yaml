@@ -5,7 +5,7 @@ t_max: 1000000          # env-step budget (agent-steps counted once per battle s
 seed: 0
 run_dir: ""             # default runs/<map>_<algo>_s<seed>
 device: auto            # auto (cuda when present) | cpu | cuda
-torch_threads: 1        # intra-op threads of the inline trainer
+torch_threads: 2        # intra-op threads of the inline trainer (the learner uses both cores)
 
 env:
   name: smac_sim        # registered env, or package.module:Class implementing coma_dist/envs/protocol.py
@@ -31,7 +31,7 @@ exploration:
   epsilon_anneal_unit: episodes   # episodes | steps
 
 learner:
-  batch_episodes: 32    # episodes per update; may be fewer than env.n_envs (battles stream episodes)
+  batch_episodes: 16    # episodes per update; may be fewer than env.n_envs (battles stream episodes)
   gamma: 0.99
   td_lambda: 0.8
   critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)

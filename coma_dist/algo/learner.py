@@ -55,9 +55,9 @@ class NonFiniteError(RuntimeError):
 
 def make_optimizer(params, lr: float, cfg) -> torch.optim.Optimizer:
     if cfg.optimizer == "rmsprop":
-        return torch.optim.RMSprop(params, lr=lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps)
+        return torch.optim.RMSprop(params, lr=lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps, foreach=True)
     if cfg.optimizer == "adam":
-        return torch.optim.Adam(params, lr=lr, eps=cfg.optim_eps)
+        return torch.optim.Adam(params, lr=lr, eps=cfg.optim_eps, foreach=True)
     raise ValueError(f"optimizer must be 'rmsprop' or 'adam', got {cfg.optimizer!r}")
 
 

@@ -3,8 +3,8 @@
 Agents are a batch dimension (pymarl's ``RNNAgent``; the agent id one-hot in the
 input tells them apart). The rollout calls ``forward`` once per env step; the
 learner calls ``unroll`` over a whole [B, T, N, in] batch, which applies the two
-linear layers to every timestep at once and makes one GRUCell call per timestep
-over all B*N agents (no per-agent loop).
+linear layers to every timestep at once and runs the recurrence in torch's fused
+GRU kernel over all B*N agents (no per-agent or per-timestep Python loop).
 
 ``flat_parameters`` / ``load_flat_parameters`` convert the actor to and from one
 1-D vector (DE-COMA's individual, and the wire format). The order is the module's
@@ -48,16 +48,19 @@ class RNNActor(nn.Module):
         return self.fc2(h_next), h_next
 
     def unroll(self, inputs: torch.Tensor, h0: torch.Tensor | None = None) -> torch.Tensor:
-        """inputs [B, T, N, in] -> logits [B, T, N, A], hidden reset to ``h0`` (zeros) at t=0."""
+        """inputs [B, T, N, in] -> logits [B, T, N, A], hidden reset to ``h0`` (zeros) at t=0.
+
+        The GRUCell's own weights run through torch's fused multi-step GRU kernel: the
+        same maths as T GRUCell calls (values and gradients checked in tests), without a Python
+        loop in the forward and backward passes.
+        """
         b, t_len, n, _ = inputs.shape
         x = torch.relu(self.fc1(inputs)).transpose(0, 1).reshape(t_len, b * n, self.hidden_dim)
-        h = self.init_hidden(b * n) if h0 is None else h0
-        hs = []
-        for t in range(t_len):
-            h = self.rnn(x[t], h)
-            hs.append(h)
-        hidden = torch.stack(hs, dim=0).reshape(t_len, b, n, self.hidden_dim).transpose(0, 1)
-        return self.fc2(hidden)
+        h = (self.init_hidden(b * n) if h0 is None else h0).unsqueeze(0)
+        cell = self.rnn
+        weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+        hidden, _ = torch.gru(x, h, weights, True, 1, 0.0, self.training, False, False)
+        return self.fc2(hidden.reshape(t_len, b, n, self.hidden_dim).transpose(0, 1))
 
 
 def parameter_layout(module: nn.Module) -> list[tuple[str, tuple[int, ...]]]:

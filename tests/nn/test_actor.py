@@ -26,7 +26,13 @@ def test_unroll_equals_step_loop() -> None:
     for t in range(4):
         logits, h = actor(x[:, t].reshape(6, 7), h)
         slow.append(logits.reshape(2, 3, 5))
-    torch.testing.assert_close(fast, torch.stack(slow, 1))
+    slow = torch.stack(slow, 1)
+    torch.testing.assert_close(fast, slow)
+    # the fused kernel's gradients equal the cell loop's too
+    grads_fast = torch.autograd.grad(fast.square().sum(), list(actor.parameters()))
+    grads_slow = torch.autograd.grad(slow.square().sum(), list(actor.parameters()))
+    for g_fast, g_slow in zip(grads_fast, grads_slow, strict=True):
+        torch.testing.assert_close(g_fast, g_slow)
 
 
 def test_agents_do_not_share_memory() -> None:
