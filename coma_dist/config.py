@@ -29,8 +29,7 @@ class EnvConfig:
     name: str = "smac_sim"  # registered env name, or 'package.module:Class'
     map: str = "3m"  # map name for the simulator (ignored by envs that take no map)
     n_envs: int = 32  # battles stepped together (the streaming collector keeps them all running)
-    # extra keyword arguments for the env constructor; the COMA critic adds u_{t-1} itself
-    args: dict = field(default_factory=lambda: {"state_last_action": False})
+    args: dict = field(default_factory=dict)  # extra keyword arguments for the env constructor
 
 
 @dataclass(frozen=True)

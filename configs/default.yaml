@@ -11,8 +11,8 @@ env:
   name: smac_sim        # registered env, or package.module:Class implementing coma_dist/envs/protocol.py
   map: 3m               # `coma sim maps` lists them
   n_envs: 32            # battles stepped together; the collector keeps them all running
-  args:                 # simulator options (coma_dist/sim/options.py)
-    state_last_action: false   # the COMA critic adds u_{t-1} itself
+  args: {}              # env options, e.g. simulator flags (coma_dist/sim/options.py); smac_sim leaves
+                        # last actions out of the state by default because the critics add u_{t-1}
 
 actor:
   hidden_dim: 64        # GRU width (COMA paper: 128)

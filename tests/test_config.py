@@ -11,13 +11,13 @@ def test_defaults_load_and_layers_apply(tmp_path):
     cfg = load_config()
     assert isinstance(cfg, Config)
     assert cfg.algo == "coma" and cfg.env.map == "3m"
-    assert cfg.env.args == {"state_last_action": False}  # from configs/default.yaml
+    assert cfg.env.args == {}
     exp = tmp_path / "exp.yaml"
     exp.write_text("env:\n  map: 8m\n  args:\n    reward_only_positive: false\nlearner:\n  gamma: 0.9\n")
-    cfg = load_config(exp, ["learner.gamma=0.95", "seed=3"])
+    cfg = load_config(exp, ["learner.gamma=0.95", "seed=3", "env.args.spawn_jitter=0.2"])
     assert cfg.env.map == "8m" and cfg.learner.gamma == 0.95 and cfg.seed == 3
-    # env.args merges key by key: the file adds an option, the default one stays
-    assert cfg.env.args == {"state_last_action": False, "reward_only_positive": False}
+    # env.args merges key by key: the override adds an option, the file's stays
+    assert cfg.env.args == {"reward_only_positive": False, "spawn_jitter": 0.2}
 
 
 def test_stable_top_level_names():
