@@ -37,7 +37,11 @@ def main() -> int:
     parser.add_argument("--run-root", default="runs/bench")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("overrides", nargs="*")
-    args = parser.parse_args()
+    args, extra = parser.parse_known_args()  # key=value overrides may follow the options
+    unknown = [e for e in extra if "=" not in e or e.startswith("-")]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    args.overrides += extra
     runs = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         overrides = [f"map={args.map}", f"algo={args.algo}", f"t_max={args.steps}", f"seed={seed}",
