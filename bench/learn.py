@@ -18,7 +18,7 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from coma_dist.config import load_config  # noqa: E402
+from coma_dist.config import load_config, split_overrides  # noqa: E402
 from coma_dist.train.inline import train_inline  # noqa: E402
 
 KEYS = ("env_steps_per_s", "final_win_rate", "curve_mean_win_rate", "curve_std_win_rate",
@@ -38,10 +38,10 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("overrides", nargs="*")
     args, extra = parser.parse_known_args()  # key=value overrides may follow the options
-    unknown = [e for e in extra if "=" not in e or e.startswith("-")]
+    overrides, unknown = split_overrides(extra)
     if unknown:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
-    args.overrides += extra
+    args.overrides += overrides
     runs = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         overrides = [f"map={args.map}", f"algo={args.algo}", f"t_max={args.steps}", f"seed={seed}",

@@ -79,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     # key=value overrides may come after options (`train cfg.yaml --inline algo=central_v`)
     if args.command == "train":
-        args.overrides = [*args.overrides, *[e for e in extra if "=" in e and not e.startswith("-")]]
-        extra = [e for e in extra if e not in args.overrides]
+        from coma_dist.config import split_overrides
+
+        more, extra = split_overrides(extra)
+        args.overrides = [*args.overrides, *more]
     if extra:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     from coma_dist.config import ConfigError

@@ -161,6 +161,12 @@ def parse_override(text: str) -> tuple[list[str], object]:
     return key.split("."), value
 
 
+def split_overrides(args: list[str]) -> tuple[list[str], list[str]]:
+    """Split leftover command-line words into ``key=value`` overrides and everything else."""
+    overrides = [a for a in args if "=" in a and not a.startswith("-")]
+    return overrides, [a for a in args if a not in overrides]
+
+
 def overrides_to_dict(overrides: list[str]) -> dict:
     tree: dict = {}
     for text in overrides:
