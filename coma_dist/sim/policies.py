@@ -92,6 +92,19 @@ class _Base:
             self.memory[fresh] = -1
             self.focus[fresh] = -1
 
+    def __call__(self, sim) -> np.ndarray:
+        """Scripted choice for the fighters (``_choose``), then the healers, then a final availability check."""
+        self._refresh(sim)
+        avail = sim.get_avail_actions()
+        pos = sim.state.unit_pos
+        actions = self._choose(sim, avail, pos, sim.state.unit_alive[:, self.n :])
+        if self.any_healer:
+            actions = self._heal(sim, avail, actions)
+        return ensure_available(avail, actions)
+
+    def _choose(self, sim, avail: np.ndarray, pos: np.ndarray, alive_e: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
     def _heal(self, sim, avail: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Healer agents: keep a living damaged target, else the closest damaged non-healer ally."""
         st, k = sim.state, self.n_heal
@@ -132,34 +145,22 @@ class RandomPolicy(_Base):
 class AttackNearestPolicy(_Base):
     """SMAC's heuristic_ai with heuristic_rest: closest living enemy, sticky until it dies."""
 
-    def __call__(self, sim) -> np.ndarray:
-        self._refresh(sim)
-        st, n = sim.state, self.n
-        avail = sim.get_avail_actions()
-        pos = st.unit_pos
-        alive_e = st.unit_alive[:, n:]
-        mem = self.memory
+    def _choose(self, sim, avail: np.ndarray, pos: np.ndarray, alive_e: np.ndarray) -> np.ndarray:
+        n, mem = self.n, self.memory
         keep = (mem >= 0) & np.take_along_axis(alive_e, np.maximum(mem, 0), 1)
         dist = sq_dist(pos, slice(0, n), slice(n, None))  # [B, n, m]
         dist = np.where(alive_e[:, None, :] & self.eligible, dist, np.inf)
         best = np.where(np.isfinite(dist.min(2)), dist.argmin(2), -1)
         self.memory = np.where(self.healer, mem, np.where(keep, mem, best))  # healers: see _heal
-        actions = self._attack_or_move(pos, pos[:, n:], self.memory, avail)
-        if self.any_healer:
-            actions = self._heal(sim, avail, actions)
-        return ensure_available(avail, actions)
+        return self._attack_or_move(pos, pos[:, n:], self.memory, avail)
 
 
 @POLICIES.register("focus_fire")
 class FocusFirePolicy(_Base):
     """COMA's focus fire: one shared target per battle, the weakest enemy in anyone's range."""
 
-    def __call__(self, sim) -> np.ndarray:
-        self._refresh(sim)
+    def _choose(self, sim, avail: np.ndarray, pos: np.ndarray, alive_e: np.ndarray) -> np.ndarray:
         st, n = sim.state, self.n
-        avail = sim.get_avail_actions()
-        pos = st.unit_pos
-        alive_e = st.unit_alive[:, n:]
         attackers = avail[:, ~self.healer, N_NO_ATTACK:] & self.eligible[~self.healer]
         in_range = attackers.any(1) & alive_e  # [B, m]
         focus = self.focus
@@ -175,7 +176,4 @@ class FocusFirePolicy(_Base):
         count = np.maximum(alive_e.sum(1, keepdims=True), 1)
         centroid = (pos[:, n:] * alive_e[..., None]).sum(1) / count  # [B, 2]
         approach = move_toward(pos[:, :n], np.broadcast_to(centroid[:, None], (focus.shape[0], n, 2)), avail)
-        actions = np.where((focus < 0)[:, None], approach, actions)
-        if self.any_healer:
-            actions = self._heal(sim, avail, actions)
-        return ensure_available(avail, actions)
+        return np.where((focus < 0)[:, None], approach, actions)
