@@ -48,6 +48,7 @@ class StreamingCollector:
         self.won = np.zeros(b, bool)
         self.hidden = actor.init_hidden(b * n).to(device)
         self.last_onehot = torch.zeros(b, n, a, device=device)
+        self.eye = torch.eye(a, device=device)  # one-hot rows for the last actions
         self.finished: deque[dict] = deque()
         self.started = False
 
@@ -88,7 +89,7 @@ class StreamingCollector:
         self.won[live] |= result.battle_won[live]
         self.t[live] += 1
         ended_now = live & (result.terminated | result.truncated)
-        self.last_onehot = torch.eye(a, device=self.device)[actions_t]
+        self.last_onehot = self.eye[actions_t]
         if done.any():
             env.reset(env_mask=done)
             fresh = torch.from_numpy(done).to(self.device)
