@@ -66,7 +66,7 @@ class StreamingCollector:
         return episodes_to_batch(episodes), stats
 
     def _step(self, epsilon: float) -> None:
-        env, buf, b, n, a = self.env, self.buf, self.n_envs, self.n_agents, self.n_actions
+        env, buf, b, n = self.env, self.buf, self.n_envs, self.n_agents
         obs, avail = env.get_obs(), env.get_avail_actions()
         actions_t, chosen_p, self.hidden = act(self.actor, self.actor_cfg, torch.from_numpy(obs).to(self.device),
                                                torch.from_numpy(avail).to(self.device), self.last_onehot,
