@@ -68,6 +68,19 @@ def value_taken(out: CriticOutput, actions: torch.Tensor) -> torch.Tensor:
     return out.v
 
 
+def unpack(out: CriticOutput, valid: torch.Tensor) -> CriticOutput:
+    """Scatter per-row critic outputs [M, ...] back to [B, T, N, ...] (zeros on padding rows)."""
+
+    def spread(x: torch.Tensor | None) -> torch.Tensor | None:
+        if x is None:
+            return None
+        full = x.new_zeros(valid.shape + x.shape[1:])
+        full[valid] = x
+        return full
+
+    return CriticOutput(q=spread(out.q), v=spread(out.v))
+
+
 def advantages_for(kind: str, out: CriticOutput, pi, actions, targets) -> tuple[torch.Tensor, torch.Tensor]:
     """(advantage, baseline) [B, T, N], both detached, for the critic's ``advantage`` kind."""
     if kind == "counterfactual":
@@ -164,6 +177,11 @@ class ActorCriticLearner:
         losses, norms = [], []
         if self.lcfg.critic_train_mode == "batched":
             rows = tuple(x[:, :t_len] for x in inputs)
+            # a feed-forward critic sees each row on its own: train it on the filled rows only
+            valid = mask.bool() if not self.critic.recurrent else None
+            if valid is not None:
+                rows, actions, targets, mask = (tuple(x[valid] for x in rows), actions[valid], targets[valid],
+                                                mask[valid])
             recorded = None
             for _ in range(self.lcfg.critic_updates):
                 out = self.critic(rows)
@@ -174,6 +192,8 @@ class ActorCriticLearner:
                 norms.append(norm)
                 if math.isfinite(norm):
                     self._after_critic_step()
+            if valid is not None:
+                recorded = unpack(recorded, valid)
             return recorded, {"critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
         q_rows, v_rows = [None] * t_len, [None] * t_len
         for t in reversed(range(t_len)):
