@@ -64,7 +64,7 @@ class LearnerConfig:
     target_update_interval: int = 10  # hard target copy every K critic steps (used when target_tau == 0)
     target_tau: float = 0.0  # > 0: soft (Polyak) target update with this tau after each critic step
     optimizer: str = "rmsprop"  # 'rmsprop' or 'adam'
-    actor_lr: float = 1e-3
+    actor_lr: float = 5e-4  # measured on 3m: 1e-3 learns faster on some seeds but collapsed on one
     critic_lr: float = 1e-3
     lr_anneal: bool = False  # anneal both learning rates linearly over t_max
     lr_final_fraction: float = 0.1  # ... down to this fraction of the base rate

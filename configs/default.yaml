@@ -39,7 +39,7 @@ learner:
   target_update_interval: 10      # critic steps between hard target copies
   target_tau: 0.0                 # > 0: soft target update instead
   optimizer: rmsprop              # rmsprop | adam
-  actor_lr: 0.001
+  actor_lr: 0.0005                # 1e-3 learned faster on one 3m seed and collapsed on another
   critic_lr: 0.001
   lr_anneal: false                # anneal both learning rates linearly over t_max ...
   lr_final_fraction: 0.1          # ... down to this fraction
