@@ -96,6 +96,34 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class ClusterConfig:
+    """The distributed service: sockets, sizes and liveness (``coma-learner`` / ``coma-worker``)."""
+
+    host: str = "127.0.0.1"  # learner bind address; workers connect with --learner HOST
+    episode_port: int = 5555  # PULL (learner) <- PUSH (workers): episodes
+    param_port: int = 5556  # PUB (learner) -> SUB (workers): (version, parameters)
+    control_port: int = 5557  # ROUTER (learner) <-> DEALER (workers): hello, heartbeats, tasks
+    metrics_port: int = 9100  # learner /metrics (0: off)
+    worker_metrics_port: int = 9101  # first worker /metrics port of a local cluster (0: off)
+    workers: int = 0  # local cluster size; 0: sized to the cores
+    worker_envs: int = 0  # battles per worker; 0: env.n_envs
+    learner_threads: int = 0  # learner torch threads; 0: from the cores and the local processes
+    worker_threads: int = 1  # torch threads per worker
+    max_policy_lag: int = 4  # episodes whose oldest row is older than this many versions are dropped
+    intake_episodes: int = 48  # bounded learner intake (episodes); beyond it the sockets hold back
+    episodes_per_message: int = 4  # a worker sends when this many episodes finished (or after send_interval_s)
+    send_interval_s: float = 0.05  # ... or when the oldest finished episode waited this long
+    send_hwm: int = 2  # worker PUSH high-water mark (messages): the backpressure
+    heartbeat_interval_s: float = 1.0
+    liveness: int = 5  # missed heartbeat intervals before a peer is declared dead
+    eval_task_timeout_s: float = 120.0  # an evaluation task not answered in this time is re-sent
+    max_message_bytes: int = 64 * 1024 * 1024  # ZMQ_MAXMSGSIZE on every receiving socket
+    curve: bool = False  # CURVE encryption + client-key allow-list on every socket
+    keys_dir: str = ""  # folder made by `coma keys` (server.key, server.key_secret, allowed/)
+    restart_workers: int = 3  # local cluster: restarts allowed per worker before giving up
+
+
+@dataclass(frozen=True)
 class Config:
     algo: str = "coma"  # one of ALGOS
     t_max: int = 1_000_000  # env-step budget
@@ -110,12 +138,13 @@ class Config:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    cluster: ClusterConfig = field(default_factory=ClusterConfig)
 
 
 # ---------------------------------------------------------------- loading
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-SHORTCUTS = {"map": "env.map", "n_envs": "env.n_envs"}
+SHORTCUTS = {"map": "env.map", "n_envs": "env.n_envs", "workers": "cluster.workers"}
 
 
 class ConfigError(ValueError):
@@ -266,10 +295,35 @@ def validate(cfg: Config) -> Config:
          f"exploration.epsilon_anneal_unit must be episodes or steps, got {ex.epsilon_anneal_unit!r}"),
     ]
     problems += [msg for ok, msg in checks if not ok]
+    problems += check_cluster(cfg.cluster)
     problems += check_env(cfg.env)
     if problems:
         raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
     return cfg
+
+
+def check_cluster(c: ClusterConfig) -> list[str]:
+    ports = {"cluster.episode_port": c.episode_port, "cluster.param_port": c.param_port,
+             "cluster.control_port": c.control_port}
+    checks = [(0 <= p < 65536, f"{k} must be in 0..65535 (0: any free port), got {p}") for k, p in ports.items()]
+    fixed = [p for p in ports.values() if p]
+    checks += [
+        (len(set(fixed)) == len(fixed), f"cluster ports must differ, got {sorted(ports.values())}"),
+        (0 <= c.metrics_port < 65536 and 0 <= c.worker_metrics_port < 65536, "metrics ports must be in 0..65535"),
+        (c.workers >= 0 and c.worker_envs >= 0, "cluster.workers and cluster.worker_envs must be >= 0"),
+        (c.learner_threads >= 0 and c.worker_threads > 0, "cluster thread counts must be >= 0 (learner), > 0 (worker)"),
+        (c.max_policy_lag >= 0, f"cluster.max_policy_lag must be >= 0, got {c.max_policy_lag}"),
+        (c.intake_episodes > 0, f"cluster.intake_episodes must be > 0, got {c.intake_episodes}"),
+        (c.episodes_per_message > 0, f"cluster.episodes_per_message must be > 0, got {c.episodes_per_message}"),
+        (c.send_interval_s >= 0 and c.send_hwm > 0, "cluster.send_interval_s must be >= 0, cluster.send_hwm > 0"),
+        (c.heartbeat_interval_s > 0, f"cluster.heartbeat_interval_s must be > 0, got {c.heartbeat_interval_s}"),
+        (c.liveness >= 2, f"cluster.liveness must be >= 2, got {c.liveness}"),
+        (c.eval_task_timeout_s > 0, "cluster.eval_task_timeout_s must be > 0"),
+        (c.max_message_bytes >= 1024, "cluster.max_message_bytes must be >= 1024"),
+        (not c.curve or bool(c.keys_dir), "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`)"),
+        (c.restart_workers >= 0, "cluster.restart_workers must be >= 0"),
+    ]
+    return [msg for ok, msg in checks if not ok]
 
 
 def check_env(env: EnvConfig) -> list[str]:

@@ -62,3 +62,27 @@ logging:
   progress_interval_s: 5.0
   checkpoint_interval: 100000
   keep_checkpoints: 3
+
+cluster:                # the distributed service (coma-learner + coma-worker); docs/protocol.md
+  host: 127.0.0.1       # learner bind address; workers connect with --learner HOST
+  episode_port: 5555    # PULL <- PUSH: episodes
+  param_port: 5556      # PUB -> SUB: (version, parameters)
+  control_port: 5557    # ROUTER <-> DEALER: hello, heartbeats, evaluation tasks
+  metrics_port: 9100    # learner /metrics (0: off)
+  worker_metrics_port: 9101  # first worker /metrics port of a local cluster (0: off)
+  workers: 0            # local cluster size (`workers=N`); 0: sized to the cores
+  worker_envs: 0        # battles per worker; 0: env.n_envs
+  learner_threads: 0    # 0: from the cores and the number of local processes
+  worker_threads: 1
+  max_policy_lag: 4     # versions; older episodes are dropped and counted
+  intake_episodes: 48   # bounded learner intake; beyond it the sockets hold back (backpressure)
+  episodes_per_message: 4
+  send_interval_s: 0.05
+  send_hwm: 2           # worker PUSH high-water mark, in messages
+  heartbeat_interval_s: 1.0
+  liveness: 5           # missed intervals before a peer is dead
+  eval_task_timeout_s: 120.0
+  max_message_bytes: 67108864
+  curve: false          # CURVE encryption + client-key allow-list on every socket
+  keys_dir: ""          # made by `coma keys DIR`
+  restart_workers: 3    # local cluster: restarts per worker before it is given up

@@ -11,6 +11,7 @@ from coma_dist.algo.episode import EpisodeBatch
 
 ROW_FIELDS = ("obs", "state", "avail", "actions", "probs")  # T+1 rows per episode
 STEP_FIELDS = ("reward", "terminated", "truncated")  # T rows per episode
+TAG_FIELDS = ("version", "epsilon")  # T+1 rows: the policy version and epsilon that chose each row's action
 
 
 def episode_buffers(info: dict, n_envs: int) -> dict[str, np.ndarray]:
@@ -22,6 +23,8 @@ def episode_buffers(info: dict, n_envs: int) -> dict[str, np.ndarray]:
         "avail": np.zeros((b, rows, n, a), bool),
         "actions": np.zeros((b, rows, n), np.int64),
         "probs": np.ones((b, rows, n), np.float32),
+        "version": np.zeros((b, rows), np.int64),
+        "epsilon": np.zeros((b, rows), np.float32),
         "reward": np.zeros((b, rows - 1), np.float32),
         "terminated": np.zeros((b, rows - 1), bool),
         "truncated": np.zeros((b, rows - 1), bool),

@@ -145,6 +145,7 @@ class InlineTrainer:
                     self.run_evaluation()
                     self.next_eval = self._next_multiple(self.t_env, cfg.eval.interval)
                 epsilon = epsilon_at(cfg.exploration, self.t_env, self.episodes)
+                self.collector.policy_version = self.updates
                 batch, stats = self.collector.collect(epsilon)
                 self.t_env += stats.env_steps
                 self.episodes += len(stats.lengths)

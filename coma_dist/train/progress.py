@@ -25,7 +25,7 @@ class Progress:
         self.window: deque[tuple[float, int]] = deque(maxlen=20)
 
     def update(self, t_env: int, episodes: int, train_win: float, train_return: float, epsilon: float,
-               test_win: float | None, final: bool = False) -> str | None:
+               test_win: float | None, final: bool = False, extra: str = "") -> str | None:
         now = time.monotonic()
         self.window.append((now, t_env))
         if not final and now - self.last_print < self.interval_s:
@@ -37,6 +37,7 @@ class Progress:
         test = f" | test win {test_win:.2f}" if test_win is not None else ""
         line = (f"[{100 * t_env / self.t_max:5.1f}%] t_env {t_env:,} | {rate:,.0f} steps/s | ep {episodes:,} | "
                 f"win {train_win:.2f} | return {train_return:.2f} | eps {epsilon:.3f}{test} | "
+                f"{extra + ' | ' if extra else ''}"
                 f"ETA {format_duration(eta) if eta != float('inf') else '?'}")
         print(line, file=self.stream, flush=True)
         return line

@@ -16,6 +16,11 @@ row -> step. A battle whose episode ended at the previous step is frozen, so its
 row is the final observation and its sampled action the never-executed bootstrap
 action (``coma_dist/algo/episode.py``); it is then reset, with its GRU state and
 last action zeroed.
+
+The same collector runs inline (``collect``: the next K episodes as a batch) and in
+``coma-worker`` (``step`` + ``pop_finished``: ship episodes as soon as they end). Each
+row is tagged with ``policy_version`` and the epsilon that chose its action: a worker
+adopts new parameters between steps, so one episode can span several versions.
 """
 
 from __future__ import annotations
@@ -30,7 +35,14 @@ from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
 from coma_dist.train.acting import act
-from coma_dist.train.episodes import ROW_FIELDS, STEP_FIELDS, EpisodeStats, episode_buffers, episodes_to_batch
+from coma_dist.train.episodes import (
+    ROW_FIELDS,
+    STEP_FIELDS,
+    TAG_FIELDS,
+    EpisodeStats,
+    episode_buffers,
+    episodes_to_batch,
+)
 
 
 class StreamingCollector:
@@ -51,21 +63,36 @@ class StreamingCollector:
         self.eye = torch.eye(a, device=device)  # one-hot rows for the last actions
         self.finished: deque[dict] = deque()
         self.started = False
+        self.policy_version = 0  # set by the owner when the actor's parameters change
 
     @torch.no_grad()
     def collect(self, epsilon: float) -> tuple[EpisodeBatch, EpisodeStats]:
+        """Step until K episodes have finished; return them as one batch (the inline trainer's call)."""
+        while len(self.finished) < self.batch_episodes:
+            self.step(epsilon)
+        episodes = self.pop_finished(self.batch_episodes)
+        return episodes_to_batch(episodes), episode_stats(episodes)
+
+    def pop_finished(self, max_episodes: int | None = None) -> list[dict]:
+        """Up to ``max_episodes`` finished episodes, oldest first (all when None)."""
+        k = len(self.finished) if max_episodes is None else min(max_episodes, len(self.finished))
+        return [self.finished.popleft() for _ in range(k)]
+
+    def discard_in_progress(self) -> None:
+        """Restart every battle (e.g. after adopting another learner's parameters); finished episodes stay."""
+        self.env.reset()
+        self.started = True
+        self.ended[:] = False
+        self.t[:], self.returns[:], self.won[:] = 0, 0.0, False
+        self.hidden = torch.zeros_like(self.hidden)
+        self.last_onehot = torch.zeros_like(self.last_onehot)
+
+    @torch.no_grad()
+    def step(self, epsilon: float) -> int:
+        """One batched step of every battle; returns the env steps taken (battles that were live)."""
         if not self.started:
             self.env.reset()
             self.started = True
-        while len(self.finished) < self.batch_episodes:
-            self._step(epsilon)
-        episodes = [self.finished.popleft() for _ in range(self.batch_episodes)]
-        stats = EpisodeStats(returns=np.array([e["return"] for e in episodes]),
-                             lengths=np.array([e["length"] for e in episodes], np.int64),
-                             won=np.array([e["won"] for e in episodes], bool))
-        return episodes_to_batch(episodes), stats
-
-    def _step(self, epsilon: float) -> None:
         env, buf, b, n = self.env, self.buf, self.n_envs, self.n_agents
         obs, avail = env.get_obs(), env.get_avail_actions()
         actions_t, chosen_p, self.hidden = act(self.actor, self.actor_cfg, torch.from_numpy(obs).to(self.device),
@@ -76,6 +103,7 @@ class StreamingCollector:
         buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
         buf["state"][envs, rows] = env.get_state()
         buf["probs"][envs, rows] = chosen_p.cpu().numpy()
+        buf["version"][envs, rows], buf["epsilon"][envs, rows] = self.policy_version, epsilon
         done = self.ended
         for i in np.flatnonzero(done):
             self.finished.append(self._episode(i))
@@ -97,10 +125,11 @@ class StreamingCollector:
             self.last_onehot = self.last_onehot.masked_fill(fresh[:, None, None], 0.0)
             self.t[done], self.returns[done], self.won[done] = 0, 0.0, False
         self.ended = ended_now
+        return int(live.sum())
 
     def _episode(self, i: int) -> dict:
         length = int(self.t[i])
-        episode = {k: self.buf[k][i, : length + 1].copy() for k in ROW_FIELDS}
+        episode = {k: self.buf[k][i, : length + 1].copy() for k in ROW_FIELDS + TAG_FIELDS}
         episode.update({k: self.buf[k][i, :length].copy() for k in STEP_FIELDS})
         episode.update({"length": length, "return": float(self.returns[i]), "won": bool(self.won[i])})
         return episode
@@ -126,3 +155,9 @@ class StreamingCollector:
         self.finished = deque({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()}
                               for e in sd["finished"])
         self.started = bool(sd["started"])
+
+
+def episode_stats(episodes: list[dict]) -> EpisodeStats:
+    return EpisodeStats(returns=np.array([e["return"] for e in episodes], np.float64),
+                        lengths=np.array([e["length"] for e in episodes], np.int64),
+                        won=np.array([e["won"] for e in episodes], bool))

@@ -1,0 +1,1 @@
+"""Pieces both daemons share: process set-up (threads, signals) and rate-limited logs."""

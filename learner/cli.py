@@ -1,0 +1,95 @@
+"""``coma-learner CONFIG [key=value ...]``: the learner daemon.
+
+Flags are shorthands for ``cluster.*`` config keys; everything else is a config
+override, exactly as for ``coma train``. SIGTERM or Ctrl-C saves a checkpoint and
+stops; ``--resume`` continues the run directory's latest checkpoint (counters,
+optimisers, version, RNG), and connected workers rejoin by themselves.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="coma-learner", description=__doc__.splitlines()[0])
+    p.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
+    p.add_argument("overrides", nargs="*", help="key=value config overrides")
+    p.add_argument("--bind", metavar="HOST", help="address to bind (cluster.host), e.g. 0.0.0.0")
+    p.add_argument("--episode-port", type=int, help="episode PULL port (cluster.episode_port; 0: any free)")
+    p.add_argument("--param-port", type=int, help="parameter PUB port (cluster.param_port; 0: any free)")
+    p.add_argument("--control-port", type=int, help="control ROUTER port (cluster.control_port; 0: any free)")
+    p.add_argument("--metrics-port", type=int, help="Prometheus /metrics port (cluster.metrics_port; 0: off)")
+    p.add_argument("--threads", type=int, help="torch threads (cluster.learner_threads; default: the cores)")
+    p.add_argument("--device", help="cpu, cuda, cuda:N or auto (device)")
+    p.add_argument("--run-dir", help="run directory (run_dir)")
+    p.add_argument("--keys-dir", help="CURVE keys from `coma keys` (turns cluster.curve on)")
+    p.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
+    p.add_argument("--endpoints-file", help="write the bound ports (JSON) here once listening")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object at the end")
+    return p
+
+
+FLAG_KEYS = {"bind": "cluster.host", "episode_port": "cluster.episode_port", "param_port": "cluster.param_port",
+             "control_port": "cluster.control_port", "metrics_port": "cluster.metrics_port",
+             "threads": "cluster.learner_threads", "device": "device", "run_dir": "run_dir",
+             "keys_dir": "cluster.keys_dir"}
+
+
+def flag_overrides(args: argparse.Namespace) -> list[str]:
+    out = [f"{key}={getattr(args, flag)}" for flag, key in FLAG_KEYS.items() if getattr(args, flag) is not None]
+    return out + (["cluster.curve=true"] if args.keys_dir else [])
+
+
+def main(argv: list[str] | None = None) -> int:
+    from coma_dist.config import ConfigError, load_config, split_overrides
+    from coma_dist.registry import UnknownNameError
+
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    more, extra = split_overrides(extra)
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    try:
+        cfg = load_config(args.config, [*args.overrides, *more, *flag_overrides(args)])
+        return serve(cfg, args)
+    except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
+        print(f"coma-learner: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def serve(cfg, args: argparse.Namespace) -> int:
+    import zmq
+
+    from coma_dist.service.process import StopFlag, cores, set_threads
+    from learner.service import LearnerService
+
+    set_threads(cfg.cluster.learner_threads or cores())
+    stop = StopFlag().install()
+    service = LearnerService(cfg, quiet=args.quiet, endpoints_file=args.endpoints_file, stop=stop)
+    try:
+        if args.resume:
+            service.resume()
+        try:
+            service.bind()
+        except zmq.ZMQError as exc:
+            raise OSError(f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
+                          f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}") from None
+        summary = service.serve()
+        service.say_goodbye()
+    finally:
+        service.close()
+    if args.json:
+        print(json.dumps(summary))
+    elif not args.quiet:
+        print(f"coma-learner: done: {summary['env_steps']:,} env steps in {summary['wall_s']:.0f}s "
+              f"({summary['env_steps_per_s']:,.0f}/s); final {summary['curve_mode']} win rate "
+              f"{summary['final_win_rate']}; run dir {summary['run_dir']}", flush=True)
+    return 1 if summary.get("error") else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""Which workers are alive: Paranoid-Pirate liveness on a monotonic clock.
+
+Any message from a worker refreshes it; a worker silent for ``liveness`` heartbeat
+intervals is declared dead (its evaluation task goes back to the queue). A worker
+that comes back must say hello again, and gets the current parameters then.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class WorkerEntry:
+    identity: bytes  # the DEALER's routing id
+    name: str
+    envs: int
+    joined: float
+    last_seen: float
+    task: str | None = None  # the evaluation task it is running
+    tasks_done: int = 0
+    info: dict = field(default_factory=dict)
+
+
+class Roster:
+    def __init__(self, heartbeat_s: float, liveness: int, clock=time.monotonic) -> None:
+        self.timeout_s = heartbeat_s * liveness
+        self.clock = clock
+        self.workers: dict[bytes, WorkerEntry] = {}
+
+    def __len__(self) -> int:
+        return len(self.workers)
+
+    def join(self, identity: bytes, name: str, envs: int) -> WorkerEntry:
+        now = self.clock()
+        entry = WorkerEntry(identity, name, envs, joined=now, last_seen=now)
+        self.workers[identity] = entry
+        return entry
+
+    def seen(self, identity: bytes) -> WorkerEntry | None:
+        entry = self.workers.get(identity)
+        if entry is not None:
+            entry.last_seen = self.clock()
+        return entry
+
+    def leave(self, identity: bytes) -> WorkerEntry | None:
+        return self.workers.pop(identity, None)
+
+    def expire(self) -> list[WorkerEntry]:
+        """Remove and return the workers that have been silent too long."""
+        now = self.clock()
+        dead = [w for w in self.workers.values() if now - w.last_seen > self.timeout_s]
+        for w in dead:
+            del self.workers[w.identity]
+        return dead
+
+    def idle(self) -> list[WorkerEntry]:
+        """Workers without a task, those that have done the fewest first (spreads the tasks)."""
+        return sorted((w for w in self.workers.values() if w.task is None), key=lambda w: (w.tasks_done, w.joined))

@@ -1,0 +1,62 @@
+"""``coma-worker --learner HOST``: a rollout worker daemon.
+
+With no ``--config`` the worker takes the learner's config at hello; with one, its
+env spec is checked against the learner's and a mismatch is refused on both sides.
+SIGTERM or Ctrl-C stops it cleanly (a goodbye to the learner, sockets closed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from coma_dist.config import ClusterConfig
+
+    d = ClusterConfig()
+    p = argparse.ArgumentParser(prog="coma-worker", description=__doc__.splitlines()[0])
+    p.add_argument("--learner", default="127.0.0.1", metavar="HOST", help="the learner's host name or address")
+    p.add_argument("--episode-port", type=int, default=d.episode_port)
+    p.add_argument("--param-port", type=int, default=d.param_port)
+    p.add_argument("--control-port", type=int, default=d.control_port)
+    p.add_argument("--envs", type=int, default=0, metavar="B", help="battles stepped together (default: config)")
+    p.add_argument("--seed", type=int, default=0, help="seeds this worker's battles and sampling")
+    p.add_argument("--metrics-port", type=int, default=0, help="Prometheus /metrics port (0: off)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the actor")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--config", help="this worker's own config YAML (checked against the learner's)")
+    p.add_argument("--id", dest="name", default="", help="worker name in logs (default host-pid)")
+    p.add_argument("--keys-dir", default="", help="CURVE keys (server.key and clients/NAME.key_secret)")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from coma_dist.config import ConfigError, load_config, split_overrides
+    from coma_dist.registry import UnknownNameError
+    from coma_dist.service.process import StopFlag, set_threads
+    from workers.worker import RolloutWorker, WorkerOptions
+
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    overrides, extra = split_overrides(extra)
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if args.envs < 0 or args.threads < 1:
+        parser.error("--envs must be >= 0 and --threads >= 1")
+    try:
+        cfg = load_config(args.config, overrides) if args.config else None
+        set_threads(args.threads)
+        opts = WorkerOptions(learner=args.learner, episode_port=args.episode_port, param_port=args.param_port,
+                             control_port=args.control_port, envs=args.envs, seed=args.seed, name=args.name,
+                             device=args.device, metrics_port=args.metrics_port, keys_dir=args.keys_dir,
+                             config=cfg, quiet=args.quiet)
+        return RolloutWorker(opts, StopFlag().install()).run()
+    except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
+        print(f"coma-worker: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

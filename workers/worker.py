@@ -1,0 +1,385 @@
+"""``coma-worker``: B battles as one batched simulator and an inference copy of the shared actor.
+
+Messages this role sends: ``hello`` (on every (re)connection), ``heartbeat`` (every
+interval), ``episodes`` (PUSH, as soon as ``episodes_per_message`` have finished or the
+oldest waited ``send_interval_s``), ``eval_result`` (answer to an ``eval_task``),
+``bye`` (when it stops).
+
+Life cycle (Paranoid Pirate, with the Clone pattern for parameters):
+
+1. connect all three sockets (SUB subscribed first), send hello, wait for welcome
+   (its parameters are the snapshot) or refuse (exit 2 with the learner's reason);
+2. loop: adopt newer parameters from the broadcast (never an older version of this
+   session), answer tasks, heartbeat, then either retry a send that the learner's
+   backpressure held back (without stepping: memory stays bounded) or step the
+   battles once with the same ``StreamingCollector`` the inline trainer uses;
+3. when the learner has been silent for ``liveness`` intervals, close the sockets and
+   reconnect with exponential back-off (1 s doubling to 32 s). A learner that comes
+   back as a new session (restarted) replaces the parameters, and the episodes in
+   progress, made by the old session's policy, are discarded.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import socket as pysocket
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import zmq
+
+from coma_dist.config import Config, ConfigError, build_dataclass, validate
+from coma_dist.envs import make_env
+from coma_dist.metrics import WorkerMetrics, start_metrics_server
+from coma_dist.nn.actor import RNNActor, load_flat_parameters
+from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.service.process import StopFlag
+from coma_dist.service.ratelog import RateLimitedLog
+from coma_dist.train.rollout import RolloutCollector
+from coma_dist.train.streaming import StreamingCollector
+from coma_dist.wire import messages as m
+from coma_dist.wire.codec import Limits, Message, WireError, decode, decode_single, encode
+from coma_dist.wire.episodes import make_spec, pack_episodes, spec_mismatch
+from coma_dist.wire.sockets import Endpoints, WorkerSockets, connect_worker
+
+HELLO_TIMEOUT_S = 5.0
+MAX_BACKOFF_S = 32.0
+
+
+@dataclass
+class WorkerOptions:
+    learner: str = "127.0.0.1"
+    episode_port: int = 5555
+    param_port: int = 5556
+    control_port: int = 5557
+    envs: int = 0  # 0: the config's cluster.worker_envs, else env.n_envs
+    seed: int = 0
+    name: str = ""
+    device: str = "cpu"
+    metrics_port: int = 0
+    keys_dir: str = ""
+    config: Config | None = None  # --config: the worker's own config (its env spec is checked at hello)
+    quiet: bool = False
+
+
+class Refused(Exception):
+    """The learner refused this worker, or the worker cannot use what the learner sent."""
+
+
+class RolloutWorker:
+    def __init__(self, opts: WorkerOptions, stop: StopFlag | None = None) -> None:
+        self.opts = opts
+        self.stop = stop if stop is not None else StopFlag()
+        self.name = opts.name or f"{pysocket.gethostname()}-{os.getpid()}"
+        self.metrics = WorkerMetrics()
+        self.log = RateLimitedLog(f"coma-worker {self.name}")
+        self.cfg: Config | None = opts.config
+        self.session: str | None = None
+        self.version = -1
+        self.epsilon = 0.0
+        self.collector: StreamingCollector | None = None
+        self.pending: list | None = None
+        self.first_finished_at: float | None = None
+        self.sockets: WorkerSockets | None = None
+        self.ctx = zmq.Context()
+        self.keys = None
+        self.limits = Limits()
+        self.heartbeat_s, self.liveness = 1.0, 5
+        self.seq = 0
+        self.env_steps = 0
+        self.recent: deque[tuple[float, bool]] = deque(maxlen=200)
+        if opts.keys_dir:
+            from coma_dist.wire.auth import load_client_keys
+
+            self.keys = load_client_keys(opts.keys_dir)
+        if opts.metrics_port:
+            start_metrics_server(opts.metrics_port, self.metrics.registry)
+
+    # ------------------------------------------------------------ the outer loop
+    def run(self) -> int:
+        """0 after a clean stop or the learner's shutdown, 2 when refused."""
+        backoff = 1.0
+        try:
+            while not self.stop:
+                self._connect()
+                try:
+                    outcome = self._session()
+                except Refused as exc:
+                    self._say(f"refused: {exc}")
+                    return 2
+                finally:
+                    self._disconnect()
+                if outcome in ("shutdown", "stop"):
+                    return 0
+                self.metrics.reconnects.inc()
+                self._say(f"learner lost; reconnecting in {backoff:.0f}s")
+                self._sleep(backoff)
+                backoff = min(2 * backoff, MAX_BACKOFF_S)
+            return 0
+        finally:
+            self.ctx.term()
+
+    def _connect(self) -> None:
+        o = self.opts
+        identity = f"{self.name}-{secrets.token_hex(4)}".encode()
+        max_bytes = self.cfg.cluster.max_message_bytes if self.cfg else Limits().max_message_bytes
+        hwm = self.cfg.cluster.send_hwm if self.cfg else 2
+        self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
+                                      identity, hwm, max_bytes, self.keys)
+
+    def _disconnect(self) -> None:
+        if self.sockets is not None:
+            self.sockets.close()
+            self.sockets = None
+        self.metrics.learner_connected.set(0)
+
+    def _sleep(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while not self.stop and time.monotonic() < end:
+            time.sleep(min(0.1, end - time.monotonic()))
+
+    # ------------------------------------------------------------ one connection
+    def _send_control(self, msg: Message) -> None:
+        frames = encode(msg)
+        try:
+            self.sockets.control.send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
+        except zmq.Again:
+            return
+        self.metrics.wire_sent_bytes.inc(sum(len(f) for f in frames))
+
+    def _hello(self) -> Message | None:
+        spec = make_spec(self.cfg.env.name, self.cfg.env.map, self._probe_info()) if self.opts.config else None
+        self._send_control(m.make(m.HELLO, sender=self.name, worker=self.name, pid=os.getpid(),
+                                  host=pysocket.gethostname(), spec=spec, envs=self._envs(), seed=self.opts.seed))
+        deadline = time.monotonic() + HELLO_TIMEOUT_S
+        while time.monotonic() < deadline and not self.stop:
+            msg = self._recv_control(100)
+            if msg is None:
+                continue
+            if msg.type == m.REFUSE:
+                raise Refused(msg.body["reason"])
+            if msg.type == m.WELCOME:
+                return msg
+        return None
+
+    def _session(self) -> str:
+        welcome = self._hello()
+        if welcome is None:
+            return "stop" if self.stop else "lost"
+        self._on_welcome(welcome)
+        self.metrics.learner_connected.set(1)
+        self._say(f"connected to {self.opts.learner} (session {self.session}, version {self.version})")
+        last_heard = last_beat = time.monotonic()
+        k = self.cfg.cluster.episodes_per_message
+        while True:
+            if self.stop:
+                self._send_control(m.make(m.BYE, sender=self.name, reason="worker stopping"))
+                return "stop"
+            heard, outcome = self._drain()
+            now = time.monotonic()
+            if heard:
+                last_heard = now
+            if outcome:
+                return outcome
+            if now - last_heard > self.heartbeat_s * self.liveness:
+                return "lost"
+            if now - last_beat >= self.heartbeat_s:
+                self._send_control(m.make(m.HEARTBEAT, sender=self.name, version=self.version,
+                                          session=self.session))
+                last_beat = now
+            if self.pending is not None:
+                self._flush(now)
+                continue
+            steps = self.collector.step(self.epsilon)
+            self.env_steps += steps
+            self.metrics.env_steps.inc(steps)
+            self._queue_finished(now, k)
+
+    def _on_welcome(self, msg: Message) -> None:
+        b = msg.body
+        if self.cfg is None:
+            self.cfg = config_from_wire(b["config"])
+        if self.collector is None:
+            self._build()
+        diff = spec_mismatch(make_spec(self.cfg.env.name, self.cfg.env.map, self.collector.info), b["spec"])
+        if diff:
+            self._send_control(m.make(m.BYE, sender=self.name, reason="env spec differs: " + "; ".join(diff)))
+            raise Refused("this worker's env spec differs from the learner's: " + "; ".join(diff))
+        if b["session"] != self.session:
+            if self.session is not None:  # a restarted learner: what the old policy made is not wanted
+                self.collector.discard_in_progress()
+                self.collector.pop_finished()
+                self.pending, self.first_finished_at = None, None
+            self.session, self.version = b["session"], -1
+        self.heartbeat_s, self.liveness = b["heartbeat_s"], b["liveness"]
+        self._adopt(b["version"], b["epsilon"], msg.arrays["params"], force=True)
+
+    def _adopt(self, version: int, epsilon: float, params: np.ndarray, force: bool = False) -> None:
+        if version <= self.version and not force:
+            return  # never go back to an older policy
+        load_flat_parameters(self.actor, torch.from_numpy(np.array(params)))
+        self.version, self.epsilon = version, float(epsilon)
+        self.collector.policy_version = version
+        self.metrics.policy_version.set(version)
+        self.metrics.param_updates.inc()
+
+    # ------------------------------------------------------------ incoming
+    def _recv_control(self, timeout_ms: int) -> Message | None:
+        if not self.sockets.control.poll(timeout_ms, zmq.POLLIN):
+            return None
+        frames = self.sockets.control.recv_multipart(copy=False)
+        self.metrics.wire_received_bytes.inc(sum(len(f) for f in frames))
+        try:
+            return decode(frames, self.limits)
+        except WireError as err:
+            self._bad(err)
+            return None
+
+    def _bad(self, err: WireError) -> None:
+        self.metrics.bad_messages.labels(reason=err.reason).inc()
+        self.log(err.reason, f"dropped a bad message ({err})")
+
+    def _drain(self) -> tuple[bool, str | None]:
+        """Read everything waiting; (heard from the learner, outcome or None)."""
+        heard = False
+        while True:
+            try:
+                frame = self.sockets.params.recv(flags=zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                break
+            heard = True
+            self._on_params(frame)
+        while self.sockets.control.poll(0, zmq.POLLIN):
+            msg = self._recv_control(0)
+            if msg is None:
+                continue
+            heard = True
+            outcome = self._on_control(msg)
+            if outcome:
+                return heard, outcome
+        return heard, None
+
+    def _on_params(self, frame) -> None:
+        self.metrics.wire_received_bytes.inc(len(frame))
+        try:
+            msg = decode_single(frame, self.limits)
+            if msg.type != m.PARAMS:
+                raise WireError("type", f"{msg.type!r} on the parameter socket")
+            if msg.body["session"] != self.session:
+                return  # another learner session's broadcast (we follow the one that welcomed us)
+            self._adopt(msg.body["version"], msg.body["epsilon"], msg.arrays["params"])
+        except WireError as err:
+            self._bad(err)
+        except ValueError as err:  # a vector of the wrong length
+            self._bad(WireError("shape", str(err)))
+
+    def _on_control(self, msg: Message) -> str | None:
+        if msg.type == m.HEARTBEAT:
+            return None
+        if msg.type == m.EVAL_TASK:
+            self._evaluate(msg)
+            return None
+        if msg.type == m.BYE:
+            if msg.body["reason"] == "shutdown":
+                self._say("learner finished; stopping")
+                return "shutdown"
+            return "lost"  # e.g. 'unknown worker': say hello again
+        if msg.type == m.REFUSE:
+            raise Refused(msg.body["reason"])
+        self._bad(WireError("type", f"{msg.type!r} is not sent to a worker"))
+        return None
+
+    # ------------------------------------------------------------ outgoing
+    def _queue_finished(self, now: float, k: int) -> None:
+        finished = len(self.collector.finished)
+        if finished == 0:
+            return
+        if self.first_finished_at is None:
+            self.first_finished_at = now
+        if finished >= k or now - self.first_finished_at >= self.cfg.cluster.send_interval_s:
+            episodes = self.collector.pop_finished(k)
+            self.recent.extend((e["return"], e["won"]) for e in episodes)
+            self.metrics.rolling_return.set(float(np.mean([r for r, _ in self.recent])))
+            self.metrics.rolling_win.set(float(np.mean([w for _, w in self.recent])))
+            self.seq += 1
+            self.pending = encode(pack_episodes(episodes, self.session, sender=self.name, seq=self.seq))
+            self.pending_episodes = len(episodes)
+            self.first_finished_at = now if self.collector.finished else None
+            self._flush(now)
+
+    def _flush(self, now: float) -> None:
+        """Send the pending message, or wait briefly (not stepping) while the learner holds back."""
+        try:
+            self.sockets.episodes.send_multipart(self.pending, flags=zmq.NOBLOCK, copy=False)
+        except zmq.Again:  # the learner holds back: wait a little for room, without stepping
+            self.sockets.episodes.poll(10, zmq.POLLOUT)
+            self.metrics.blocked_seconds.inc(time.monotonic() - now)
+            return
+        self.metrics.messages_sent.inc()
+        self.metrics.episodes.inc(self.pending_episodes)
+        self.metrics.wire_sent_bytes.inc(sum(len(f) for f in self.pending))
+        self.pending = None
+
+    # ------------------------------------------------------------ building
+    def _envs(self) -> int:
+        if self.opts.envs:
+            return self.opts.envs
+        if self.cfg is not None:
+            return self.cfg.cluster.worker_envs or self.cfg.env.n_envs
+        return 0
+
+    def _probe_info(self) -> dict:
+        return make_env(self.cfg.env, seed=self.opts.seed, n_envs=1).get_env_info()
+
+    def _build(self) -> None:
+        cfg = self.cfg
+        self.limits = Limits(max_message_bytes=cfg.cluster.max_message_bytes)
+        self.device = torch.device(self.opts.device)
+        env = make_env(cfg.env, seed=self.opts.seed, n_envs=self._envs())
+        info = env.get_env_info()
+        self.actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+        self.actor.to(self.device).eval().requires_grad_(False)
+        self.eval_actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+        self.eval_actor.to(self.device).eval().requires_grad_(False)
+        generator = torch.Generator().manual_seed(self.opts.seed)
+        self.collector = StreamingCollector(env, self.actor, cfg.actor, info, self.device, generator,
+                                            batch_episodes=1)
+
+    def _evaluate(self, msg: Message) -> None:
+        """Play the task's battles with its parameters (epsilon 0) and answer with per-battle results."""
+        b = msg.body
+        if b["session"] != self.session or not 0 < b["episodes"] <= 1024:
+            self._bad(WireError("fields", f"evaluation task {b['task'][:40]!r} not for this session or size"))
+            return
+        try:
+            load_flat_parameters(self.eval_actor, torch.from_numpy(np.array(msg.arrays["params"])))
+        except ValueError as err:
+            self._bad(WireError("shape", str(err)))
+            return
+        env = make_env(self.cfg.env, seed=b["seed"], n_envs=b["episodes"])
+        collector = RolloutCollector(env, self.eval_actor, self.cfg.actor, env.get_env_info(), self.device,
+                                     torch.Generator().manual_seed(b["seed"]))
+        _, stats = collector.collect(epsilon=0.0, record=False, greedy=b["greedy"])
+        self.metrics.eval_tasks.inc()
+        self.metrics.eval_env_steps.inc(int(stats.lengths.sum()))
+        self._send_control(m.make(m.EVAL_RESULT, sender=self.name, task=b["task"], arrays={
+            "returns": stats.returns.astype(np.float32), "won": stats.won.astype(bool),
+            "lengths": stats.lengths.astype(np.int32)}))
+
+    def _say(self, text: str) -> None:
+        if not self.opts.quiet:
+            print(f"coma-worker {self.name}: {text}", flush=True)
+
+
+def config_from_wire(data: object) -> Config:
+    """The learner's config, checked like a file (a learner running other code gets a clear refusal)."""
+    if not isinstance(data, dict):
+        raise Refused("the learner sent a config that is not a mapping")
+    try:
+        return validate(build_dataclass(Config, data))
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise Refused(f"the learner's config does not load here: {exc}") from None
