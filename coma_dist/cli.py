@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--json", action="store_true")
 
+    from coma_dist.keys_cli import add_keys_command
+
+    add_keys_command(sub)
     try:
         from coma_dist.sim.cli import add_sim_commands
     except ImportError:  # the simulator CLI is optional at import time
@@ -92,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "keys":
+            from coma_dist.keys_cli import run_keys
+
+            return run_keys(args)
         from coma_dist.sim.cli import run_sim
 
         return run_sim(args)

@@ -1,0 +1,237 @@
+"""Optional CURVE security for the learner's three sockets, with a client-key allow-list.
+
+CURVE encrypts every frame and proves to each worker that it reached the real learner (only the
+holder of the server secret key can finish the handshake). It does not, by itself, check who the
+*client* is: anyone who knows the server public key could connect, push episodes and read
+parameters. So the learner also runs a ZAP handler that accepts only the client public keys found
+in ``allowed/`` and denies every other key; plaintext clients already fail the handshake.
+
+Files (made by ``coma keys DIR``, in pyzmq's certificate format)::
+
+    DIR/server.key                server public key (every worker needs it)
+    DIR/server.key_secret         server key pair (learner only)
+    DIR/clients/NAME.key          client public key
+    DIR/clients/NAME.key_secret   client key pair (the worker called NAME only)
+    DIR/allowed/NAME.key          copy of the client public key: the learner's allow-list
+
+The allow-list is read once, when the authenticator starts; restart the learner after editing it.
+Call :func:`start_authenticator` before binding, and :func:`secure_server` / :func:`secure_client`
+before ``bind`` / ``connect``: with no ZAP handler running, libzmq lets any CURVE client in.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zmq
+import zmq.auth
+from zmq.auth.thread import ThreadAuthenticator
+
+SERVER_NAME = "server"
+CLIENTS_DIR = "clients"
+ALLOWED_DIR = "allowed"
+PUBLIC_SUFFIX = ".key"
+SECRET_SUFFIX = ".key_secret"
+SECRET_MODE = 0o600
+_Z85_KEY_LEN = 40  # a 32-byte Curve25519 key in Z85 text
+_CLIENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
+class AuthError(ValueError):
+    """A key file or folder is missing, malformed or would be overwritten."""
+
+
+@dataclass(frozen=True)
+class CurveKeys:
+    """Z85 keys for one side; the fields the other side needs are None."""
+
+    server_public: bytes
+    server_secret: bytes | None = field(repr=False)  # kept out of logs and tracebacks
+    client_public: bytes | None
+    client_secret: bytes | None = field(repr=False)
+    allowed_dir: Path | None
+
+
+# -- making keys ------------------------------------------------------------------------------------
+
+
+def make_keys(keys_dir: str | Path, clients: list[str], force: bool = False) -> None:
+    """Write a server pair, one pair per client and the allow-list of those clients.
+
+    Without ``force`` nothing existing is overwritten. With ``force`` the whole set is replaced:
+    old client pairs and allow-list entries are removed too, so no key issued before stays trusted.
+    """
+    root = Path(keys_dir)
+    _check_client_names(clients)
+    targets = _planned_files(root, clients)
+    if not force:
+        existing = [str(p) for p in targets if p.exists()]
+        if existing:
+            raise AuthError(f"refusing to overwrite {', '.join(existing)}; use force=True (coma keys --force) "
+                            "to replace the whole key set")
+    for sub in (CLIENTS_DIR, ALLOWED_DIR):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    if force:
+        _remove_certificates(root / CLIENTS_DIR, root / ALLOWED_DIR)
+    _write_pair(root, SERVER_NAME)
+    for name in clients:
+        _write_pair(root / CLIENTS_DIR, name)
+        shutil.copyfile(root / CLIENTS_DIR / f"{name}{PUBLIC_SUFFIX}", root / ALLOWED_DIR / f"{name}{PUBLIC_SUFFIX}")
+
+
+def _check_client_names(clients: list[str]) -> None:
+    if not clients:
+        raise AuthError("at least one client name is needed")
+    bad = [c for c in clients if not _CLIENT_NAME.fullmatch(c)]
+    if bad:
+        raise AuthError(f"bad client name(s) {bad}: use letters, digits, '_', '.', '-' (not starting with '.')")
+    if len(set(clients)) != len(clients):
+        raise AuthError(f"duplicate client names in {clients}")
+
+
+def _planned_files(root: Path, clients: list[str]) -> list[Path]:
+    files = [root / f"{SERVER_NAME}{PUBLIC_SUFFIX}", root / f"{SERVER_NAME}{SECRET_SUFFIX}"]
+    for name in clients:
+        files += [root / CLIENTS_DIR / f"{name}{PUBLIC_SUFFIX}", root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}",
+                  root / ALLOWED_DIR / f"{name}{PUBLIC_SUFFIX}"]
+    return files
+
+
+def _remove_certificates(*folders: Path) -> None:
+    for folder in folders:
+        for path in folder.iterdir():
+            if path.is_file() and path.name.endswith((PUBLIC_SUFFIX, SECRET_SUFFIX)):
+                path.unlink()
+
+
+def _write_pair(folder: Path, name: str) -> None:
+    """Create the pair in a private (0700) scratch folder so the secret is never readable by others."""
+    scratch = Path(tempfile.mkdtemp(prefix=".coma-keys-", dir=folder))
+    try:
+        public, secret = (Path(p) for p in zmq.auth.create_certificates(scratch, name))
+        os.chmod(secret, SECRET_MODE)
+        os.replace(secret, folder / secret.name)
+        os.replace(public, folder / public.name)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+# -- loading keys -----------------------------------------------------------------------------------
+
+
+def load_server_keys(keys_dir: str | Path) -> CurveKeys:
+    """The learner's keys: the server pair and the allow-list folder."""
+    root = Path(keys_dir)
+    public, secret = _read_pair(root / f"{SERVER_NAME}{SECRET_SUFFIX}", "server secret key")
+    allowed = root / ALLOWED_DIR
+    if not allowed.is_dir():
+        raise AuthError(f"client allow-list folder not found: {allowed} (make one with `coma keys {root}`)")
+    return CurveKeys(public, secret, None, None, allowed)
+
+
+def load_client_keys(keys_dir: str | Path, client: str | None = None) -> CurveKeys:
+    """A worker's keys: the server public key plus the client pair called ``client``.
+
+    With ``client`` None the only pair in ``clients/`` is used, so a machine that was given one
+    client file needs no name in its config.
+    """
+    root = Path(keys_dir)
+    server_path = root / f"{SERVER_NAME}{PUBLIC_SUFFIX}"
+    if not server_path.is_file():
+        raise AuthError(f"server public key not found: {server_path} (copy it from the learner's keys folder)")
+    server_public, _ = _read_certificate(server_path)
+    name = client if client is not None else _only_client(root / CLIENTS_DIR)
+    client_path = root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}"
+    if not client_path.is_file():
+        known = ", ".join(_client_names(root / CLIENTS_DIR)) or "none"
+        raise AuthError(f"client secret key not found: {client_path} (clients there: {known})")
+    public, secret = _read_pair(client_path, "client secret key")
+    return CurveKeys(server_public, None, public, secret, None)
+
+
+def _client_names(folder: Path) -> list[str]:
+    if not folder.is_dir():
+        return []
+    return sorted(p.name[: -len(SECRET_SUFFIX)] for p in folder.glob(f"*{SECRET_SUFFIX}"))
+
+
+def _only_client(folder: Path) -> str:
+    names = _client_names(folder)
+    if len(names) == 1:
+        return names[0]
+    if not names:
+        raise AuthError(f"no client secret key (*{SECRET_SUFFIX}) found in {folder}")
+    raise AuthError(f"{folder} holds several client keys ({', '.join(names)}); name the one to use")
+
+
+def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
+    if not path.is_file():
+        raise AuthError(f"{what} not found: {path} (make one with `coma keys {path.parent}`)")
+    public, secret = _read_certificate(path)
+    if secret is None:
+        raise AuthError(f"{path} holds no secret-key line; is it the public {PUBLIC_SUFFIX} file?")
+    return public, secret
+
+
+def _read_certificate(path: Path) -> tuple[bytes, bytes | None]:
+    try:
+        public, secret = zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise AuthError(f"cannot read CURVE certificate {path}: {exc}") from exc
+    for key in (public, secret):
+        if key is not None and len(key) != _Z85_KEY_LEN:
+            raise AuthError(f"malformed key in {path}: expected {_Z85_KEY_LEN} Z85 characters, got {len(key)}")
+    return public, secret
+
+
+# -- sockets ----------------------------------------------------------------------------------------
+
+
+def start_authenticator(context: zmq.Context, keys: CurveKeys) -> ThreadAuthenticator:
+    """Start a ZAP handler on ``context`` that admits only the client keys in ``keys.allowed_dir``.
+
+    The caller stops it (``auth.stop()``) before terminating the context. One per context.
+    """
+    allowed = keys.allowed_dir
+    if allowed is None or not allowed.is_dir():
+        raise AuthError(f"client allow-list folder not found: {allowed}")
+    if not any(allowed.glob(f"*{PUBLIC_SUFFIX}")):
+        raise AuthError(f"{allowed} holds no client public keys (*{PUBLIC_SUFFIX}): no worker could connect")
+    auth = ThreadAuthenticator(context)
+    try:
+        auth.start()
+    except zmq.ZMQError as exc:
+        raise AuthError(f"cannot start the ZAP authenticator (one already runs on this context?): {exc}") from exc
+    auth.configure_curve(domain="*", location=str(allowed))
+    return auth
+
+
+def secure_server(sock: zmq.Socket, keys: CurveKeys) -> None:
+    """Make ``sock`` a CURVE server with the learner's pair."""
+    _check_unused(sock, "secure_server", "bind")
+    if keys.server_secret is None:
+        raise AuthError("secure_server needs the server secret key (use load_server_keys)")
+    sock.curve_secretkey = keys.server_secret
+    sock.curve_publickey = keys.server_public
+    sock.curve_server = True
+
+
+def secure_client(sock: zmq.Socket, keys: CurveKeys) -> None:
+    """Make ``sock`` a CURVE client that trusts only the learner's public key."""
+    _check_unused(sock, "secure_client", "connect")
+    if keys.client_public is None or keys.client_secret is None:
+        raise AuthError("secure_client needs a client key pair (use load_client_keys)")
+    sock.curve_secretkey = keys.client_secret
+    sock.curve_publickey = keys.client_public
+    sock.curve_serverkey = keys.server_public
+
+
+def _check_unused(sock: zmq.Socket, caller: str, verb: str) -> None:
+    """Security options set after bind/connect do not apply to that endpoint; fail loudly instead."""
+    if sock.get(zmq.LAST_ENDPOINT):
+        raise AuthError(f"{caller} must be called before {verb}")
