@@ -40,7 +40,7 @@ from coma_dist.train.plots import plot_curves
 from coma_dist.train.progress import Progress
 from coma_dist.train.run_dir import RunDir, load_checkpoint
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import Limits, Message, WireError, decode, encode, encode_single
+from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, encode, encode_single
 from coma_dist.wire.episodes import make_spec, spec_mismatch, unpack_episodes
 from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner
 from learner.intake import EpisodeIntake
@@ -74,6 +74,7 @@ class LearnerService:
         self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness)
         self.tasks = TaskBoard(self.c.eval_task_timeout_s)
         self.metrics = LearnerMetrics()
+        self.metrics.set_build_info(PROTOCOL_VERSION)
         self.limits = Limits(max_message_bytes=self.c.max_message_bytes)
         self.recent: deque[tuple[float, bool, int]] = deque(maxlen=200)
         self.log = RateLimitedLog("coma-learner")

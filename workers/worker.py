@@ -42,7 +42,7 @@ from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import Limits, Message, WireError, decode, decode_single, encode
+from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, decode_single, encode
 from coma_dist.wire.episodes import make_spec, pack_episodes, spec_mismatch
 from coma_dist.wire.sockets import Endpoints, WorkerSockets, connect_worker
 
@@ -76,6 +76,7 @@ class RolloutWorker:
         self.stop = stop if stop is not None else StopFlag()
         self.name = opts.name or f"{pysocket.gethostname()}-{os.getpid()}"
         self.metrics = WorkerMetrics()
+        self.metrics.set_build_info(PROTOCOL_VERSION)
         self.log = RateLimitedLog(f"coma-worker {self.name}")
         self.cfg: Config | None = opts.config
         self.session: str | None = None

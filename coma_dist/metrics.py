@@ -1,0 +1,173 @@
+"""Prometheus metrics of the learner and worker daemons, and the /metrics endpoint.
+
+Each daemon object owns its own ``CollectorRegistry`` (never the global default), so
+several daemons can live in one process, as they do in the tests. Names follow the
+Prometheus conventions: a ``coma_`` prefix, base units (seconds, bytes, ratios 0..1),
+``_total`` on counters, labels only from small fixed sets. ``docs/metrics.md`` says how
+to read each one.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, start_http_server
+
+from coma_dist import __version__
+
+UPDATE_SECONDS_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
+LAG_VERSION_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32)
+DROP_REASONS = ("stale", "session", "intake_full", "shutdown")
+EVAL_EVENTS = ("sent", "completed", "resent", "late")
+
+
+def _touch(metric: Counter | Gauge, label: str, values: tuple[str, ...]) -> None:
+    """Create the known label values up front, so their series exist (at 0) before the first event."""
+    for value in values:
+        metric.labels(**{label: value})
+
+
+class _DaemonMetrics:
+    """What both daemons share: the private registry, process_* metrics and the build info."""
+
+    def __init__(self, registry: CollectorRegistry | None) -> None:
+        self.registry = CollectorRegistry() if registry is None else registry
+        ProcessCollector(registry=self.registry)
+        self.build_info = Gauge("coma_build_info", "Always 1; the labels name the package and wire protocol versions.",
+                                ("version", "protocol"), registry=self.registry)
+
+    def set_build_info(self, protocol: int | str, version: str = __version__) -> None:
+        """Publish the versions once at start-up (``coma_build_info{version, protocol} 1``)."""
+        self.build_info.labels(version=version, protocol=str(protocol)).set(1)
+
+
+class LearnerMetrics(_DaemonMetrics):
+    """The learner's metrics: intake, training progress, policy lag, workers and the wire."""
+
+    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+        super().__init__(registry)
+        r = self.registry
+        self.env_steps_received = Counter("coma_learner_env_steps_received_total",
+                                          "Env steps in episodes accepted into the intake.", registry=r)
+        self.env_steps_trained = Counter("coma_learner_env_steps_trained_total",
+                                         "Env steps in episodes the learner has trained on.", registry=r)
+        self.episodes_received = Counter("coma_learner_episodes_received_total",
+                                         "Episodes accepted into the intake.", registry=r)
+        self.episodes_trained = Counter("coma_learner_episodes_trained_total",
+                                        "Episodes the learner has trained on.", registry=r)
+        self.episodes_dropped = Counter("coma_learner_episodes_dropped_total",
+                                        "Episodes discarded without training, by reason.", ("reason",), registry=r)
+        _touch(self.episodes_dropped, "reason", DROP_REASONS)
+        self.updates = Counter("coma_learner_updates_total", "Training updates (policy versions made).", registry=r)
+        self.update_duration = Histogram("coma_learner_update_duration_seconds", "Wall time of one training update.",
+                                         buckets=UPDATE_SECONDS_BUCKETS, registry=r)
+        self.busy_seconds = Counter("coma_learner_busy_seconds_total",
+                                    "Seconds spent in training updates; its rate is the busy fraction.", registry=r)
+        self.policy_version = Gauge("coma_learner_policy_version", "Version of the current policy.", registry=r)
+        self.policy_lag = Histogram("coma_learner_policy_lag_versions",
+                                    "Versions between the current policy and the one that acted, per trained episode.",
+                                    buckets=LAG_VERSION_BUCKETS, registry=r)
+        self.intake_depth = Gauge("coma_learner_intake_episodes", "Episodes waiting in the intake.", registry=r)
+        self.workers_connected = Gauge("coma_learner_workers_connected", "Workers with a live session.", registry=r)
+        self.heartbeat_timeouts = Counter("coma_learner_worker_heartbeat_timeouts_total",
+                                          "Workers declared dead after missed heartbeats.", registry=r)
+        self.rolling_return = Gauge("coma_learner_rolling_return",
+                                    "Mean return of recent training episodes.", registry=r)
+        self.rolling_win = Gauge("coma_learner_rolling_win_ratio",
+                                 "Win ratio (0..1) of recent training episodes.", registry=r)
+        self.test_win = Gauge("coma_learner_test_win_ratio", "Win ratio (0..1) of the latest evaluation.", registry=r)
+        self.param_broadcasts = Counter("coma_learner_param_broadcasts_total",
+                                        "Parameter messages published to the workers.", registry=r)
+        self.bad_messages = Counter("coma_learner_bad_messages_total", "Messages rejected as malformed or unexpected.",
+                                    ("socket", "reason"), registry=r)
+        self.wire_received_bytes = Counter("coma_learner_wire_received_bytes_total", "Bytes received, by socket.",
+                                           ("socket",), registry=r)
+        _touch(self.wire_received_bytes, "socket", ("episodes", "control"))
+        self.wire_sent_bytes = Counter("coma_learner_wire_sent_bytes_total", "Bytes sent, by socket.",
+                                       ("socket",), registry=r)
+        _touch(self.wire_sent_bytes, "socket", ("params", "control"))
+        self.eval_tasks = Counter("coma_learner_eval_tasks_total", "Evaluation task events.", ("event",), registry=r)
+        _touch(self.eval_tasks, "event", EVAL_EVENTS)
+        self.eval_env_steps = Counter("coma_learner_eval_env_steps_total",
+                                      "Env steps spent in evaluation tasks (not counted as training).", registry=r)
+        self.refused_workers = Counter("coma_learner_workers_refused_total",
+                                       "Worker hellos refused, by reason.", ("reason",), registry=r)
+
+
+class WorkerMetrics(_DaemonMetrics):
+    """A worker's metrics: simulation, sending and backpressure, parameters and its link to the learner."""
+
+    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+        super().__init__(registry)
+        r = self.registry
+        self.env_steps = Counter("coma_worker_env_steps_total", "Env steps simulated for training.", registry=r)
+        self.episodes = Counter("coma_worker_episodes_total", "Training episodes finished.", registry=r)
+        self.messages_sent = Counter("coma_worker_messages_sent_total", "Episode messages sent.", registry=r)
+        self.wire_sent_bytes = Counter("coma_worker_wire_sent_bytes_total", "Bytes sent to the learner.", registry=r)
+        self.wire_received_bytes = Counter("coma_worker_wire_received_bytes_total",
+                                           "Bytes received from the learner.", registry=r)
+        self.policy_version = Gauge("coma_worker_policy_version", "Version of the policy acting now.", registry=r)
+        self.param_updates = Counter("coma_worker_param_updates_total", "Parameter sets loaded.", registry=r)
+        self.blocked_seconds = Counter("coma_worker_send_blocked_seconds_total",
+                                       "Seconds spent waiting on backpressure to send.", registry=r)
+        self.reconnects = Counter("coma_worker_reconnects_total", "New sessions after losing the learner.", registry=r)
+        self.learner_connected = Gauge("coma_worker_learner_connected", "1 while the session is live, else 0.",
+                                       registry=r)
+        self.bad_messages = Counter("coma_worker_bad_messages_total", "Messages rejected, by reason.", ("reason",),
+                                    registry=r)
+        self.eval_tasks = Counter("coma_worker_eval_tasks_total", "Evaluation tasks completed.", registry=r)
+        self.eval_env_steps = Counter("coma_worker_eval_env_steps_total", "Env steps spent in evaluation tasks.",
+                                      registry=r)
+        self.rolling_return = Gauge("coma_worker_rolling_return", "Mean return of recent episodes.", registry=r)
+        self.rolling_win = Gauge("coma_worker_rolling_win_ratio", "Win ratio (0..1) of recent episodes.", registry=r)
+
+
+def family_names(registry: CollectorRegistry) -> list[str]:
+    """The ``coma_*`` family names as PromQL sees them (counters with their ``_total``)."""
+    return [f.name + "_total" if f.type == "counter" else f.name for f in registry.collect()
+            if f.name.startswith("coma_")]
+
+
+METRIC_NAMES: dict[str, list[str]] = {
+    "learner": family_names(LearnerMetrics().registry),
+    "worker": family_names(WorkerMetrics().registry),
+}
+
+
+class MetricsServer:
+    """A /metrics endpoint in a daemon thread; ``stop()`` frees its port."""
+
+    def __init__(self, port: int, registry: CollectorRegistry, addr: str = "0.0.0.0") -> None:
+        self._httpd, self._thread = start_http_server(port, addr=addr, registry=registry)
+        self.port: int = self._httpd.server_port
+
+    def stop(self) -> None:
+        self._httpd.shutdown()
+        self._httpd.server_close()
+        self._thread.join(timeout=5)
+
+    def __enter__(self) -> MetricsServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+_servers: dict[int, MetricsServer] = {}
+_servers_lock = threading.Lock()
+
+
+def start_metrics_server(port: int, registry: CollectorRegistry, addr: str = "0.0.0.0") -> int:
+    """Serve ``registry`` on ``addr:port`` (0: a free port) and return the port bound."""
+    server = MetricsServer(port, registry, addr)
+    with _servers_lock:
+        _servers[server.port] = server
+    return server.port
+
+
+def stop_metrics_server(port: int) -> None:
+    """Stop the server ``start_metrics_server`` returned ``port`` for (no-op if none)."""
+    with _servers_lock:
+        server = _servers.pop(port, None)
+    if server is not None:
+        server.stop()
