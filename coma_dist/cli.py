@@ -17,19 +17,28 @@ def _train(args: argparse.Namespace) -> int:
     from coma_dist.config import load_config
     from coma_dist.train.inline import train_inline
 
-    if not args.inline:
-        print("distributed training (coma-learner + coma-worker) is not available yet; "
-              "run with --inline", file=sys.stderr)
-        return 2
     cfg = load_config(args.config, args.overrides)
+    if not args.inline:
+        from learner.cluster import train_cluster
+
+        rc, summary = train_cluster(cfg, resume=args.resume, quiet=args.quiet)
+        if summary is None:
+            print("coma: the learner wrote no summary", file=sys.stderr)
+            return rc or 1
+        _print_summary(summary, args.json)
+        return rc
     summary = train_inline(cfg, resume=args.resume, quiet=args.quiet)
-    if args.json:
+    _print_summary(summary, args.json)
+    return 1 if summary.get("error") else 0
+
+
+def _print_summary(summary: dict, as_json: bool) -> None:
+    if as_json:
         print(json.dumps(summary))
     else:
         print(f"done: {summary['env_steps']:,} env steps in {summary['wall_s']:.0f}s "
               f"({summary['env_steps_per_s']:,.0f}/s); final {summary['curve_mode']} win rate "
               f"{summary['final_win_rate']}; run dir {summary['run_dir']}")
-    return 1 if summary.get("error") else 0
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -51,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train from a YAML config")
     train.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
     train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. algo=central_v t_max=200000")
-    train.add_argument("--inline", action="store_true", help="simulator, actor and learner in one process")
+    train.add_argument("--inline", action="store_true",
+                       help="simulator, actor and learner in one process (default: a local cluster, "
+                            "coma-learner + `workers=N` coma-worker processes)")
     train.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
     train.add_argument("--quiet", action="store_true", help="no progress lines")
     train.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -1,0 +1,202 @@
+"""``coma train CONFIG`` without ``--inline``: a learner and N workers as processes on this machine.
+
+The supervisor writes the resolved config once, starts ``coma-learner`` on free ports
+(it reports them in ``<run_dir>/endpoints.json``), then N ``coma-worker`` processes with
+thread counts that add up to the cores (the learner gets what the workers leave). The
+learner's progress line is the cluster's. A worker that dies is restarted with back-off
+(``cluster.restart_workers`` times; the learner carries on with the others meanwhile).
+Ctrl-C or SIGTERM stops the learner first (it checkpoints), then the workers. The exit
+status is non-zero when any part failed: the learner's own status, or 1 when a worker
+exhausted its restarts; 130 after an interrupt.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from coma_dist.config import Config, save_config
+from coma_dist.service.process import cores, thread_env
+from coma_dist.train.inline import default_run_dir
+
+START_TIMEOUT_S = 120.0
+STOP_TIMEOUT_S = 30.0
+WORKER_SEED_STRIDE = 10_007
+
+
+def plan_threads(cfg: Config, n_cores: int) -> tuple[int, int, int]:
+    """(workers, threads per worker, learner threads): never more threads than cores in total."""
+    c = cfg.cluster
+    workers = c.workers or max(1, n_cores - 1)
+    learner = c.learner_threads or max(1, n_cores - workers * c.worker_threads)
+    return workers, c.worker_threads, learner
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    restart_at: float = 0.0
+    failed: bool = False
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(self.argv, env=self.env)
+
+    def poll(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+
+class LocalCluster:
+    def __init__(self, cfg: Config, resume: bool = False, quiet: bool = False) -> None:
+        self.cfg, self.resume, self.quiet = cfg, resume, quiet
+        self.run_dir = Path(default_run_dir(cfg))
+        self.n_workers, self.worker_threads, self.learner_threads = plan_threads(cfg, cores())
+        self.interrupted = False
+        self.learner: Child | None = None
+        self.workers: list[Child] = []
+
+    # ------------------------------------------------------------ starting
+    def _env(self, threads: int) -> dict[str, str]:
+        env = dict(os.environ, **thread_env(threads))
+        root = str(Path(__file__).resolve().parent.parent)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        return env
+
+    def _start_learner(self) -> dict:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        resolved = self.run_dir / "cluster_config.yaml"
+        save_config(self.cfg, resolved)
+        ends_file = self.run_dir / "endpoints.json"
+        ends_file.unlink(missing_ok=True)
+        argv = [sys.executable, "-m", "learner.cli", str(resolved), "--episode-port", "0", "--param-port", "0",
+                "--control-port", "0", "--threads", str(self.learner_threads), "--endpoints-file", str(ends_file)]
+        argv += ["--resume"] if self.resume else []
+        argv += ["--quiet"] if self.quiet else []
+        self.learner = Child("learner", argv, self._env(self.learner_threads))
+        self.learner.start()
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if ends_file.exists():
+                try:
+                    return json.loads(ends_file.read_text())
+                except json.JSONDecodeError:  # being written
+                    pass
+            if self.learner.poll() is not None:
+                raise ClusterError(f"the learner exited with status {self.learner.poll()} before listening")
+            time.sleep(0.05)
+        raise ClusterError(f"the learner did not start listening within {START_TIMEOUT_S:.0f}s")
+
+    def _worker_argv(self, i: int, ends: dict, restarts: int) -> list[str]:
+        c = self.cfg.cluster
+        seed = self.cfg.seed + WORKER_SEED_STRIDE * (i + 1) + 1_000_003 * restarts
+        argv = [sys.executable, "-m", "workers.cli", "--learner", "127.0.0.1",
+                "--episode-port", str(ends["episode_port"]), "--param-port", str(ends["param_port"]),
+                "--control-port", str(ends["control_port"]), "--seed", str(seed), "--id", f"w{i}",
+                "--threads", str(self.worker_threads), "--device", "cpu"]
+        if c.worker_metrics_port:
+            argv += ["--metrics-port", str(c.worker_metrics_port + i)]
+        if c.worker_envs:
+            argv += ["--envs", str(c.worker_envs)]
+        if c.curve:
+            argv += ["--keys-dir", c.keys_dir]
+        return argv + (["--quiet"] if self.quiet else [])
+
+    # ------------------------------------------------------------ running
+    def run(self) -> int:
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            ends = self._start_learner()
+            if not self.quiet:
+                print(f"coma: local cluster: learner ({self.learner_threads} threads) + {self.n_workers} workers "
+                      f"({self.worker_threads} thread each) on {cores()} cores; run dir {self.run_dir}", flush=True)
+            self.ends = ends
+            for i in range(self.n_workers):
+                child = Child(f"w{i}", self._worker_argv(i, ends, 0), self._env(self.worker_threads))
+                child.start()
+                self.workers.append(child)
+            return self._supervise()
+        except ClusterError as exc:
+            print(f"coma: error: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            self._stop_all()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.interrupted = True
+        if self.learner is not None and self.learner.poll() is None:
+            self.learner.proc.send_signal(signal.SIGTERM)
+
+    def _supervise(self) -> int:
+        restart_cap = self.cfg.cluster.restart_workers
+        while True:
+            rc = self.learner.poll()
+            if rc is not None:
+                break
+            now = time.monotonic()
+            for i, w in enumerate(self.workers):
+                code = w.poll()
+                if code is None or code == 0 or w.failed or self.interrupted:
+                    continue
+                if w.restart_at == 0.0:
+                    if w.restarts >= restart_cap or code == 2:  # 2: refused or misconfigured, a retry won't help
+                        w.failed = True
+                        print(f"coma: worker {w.name} exited with status {code}; no restarts left", file=sys.stderr)
+                        continue
+                    w.restart_at = now + min(2.0**w.restarts, 30.0)
+                    print(f"coma: worker {w.name} exited with status {code}; restarting", file=sys.stderr)
+                elif now >= w.restart_at:
+                    w.restarts += 1
+                    w.restart_at = 0.0
+                    w.argv = self._worker_argv(i, self.ends, w.restarts)
+                    w.start()
+            time.sleep(0.1)
+        self._wait_workers()
+        if self.interrupted:
+            return 130
+        if rc != 0:
+            return rc
+        return 1 if any(w.failed for w in self.workers) else 0
+
+    def _wait_workers(self) -> None:
+        """After the learner's goodbye the workers stop by themselves; stragglers get SIGTERM."""
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(w.poll() is None for w in self.workers):
+            time.sleep(0.05)
+
+    def _stop_all(self) -> None:
+        children = [c for c in [self.learner, *self.workers] if c is not None and c.poll() is None]
+        for child in children:
+            child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for child in children:
+            try:
+                child.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+
+
+class ClusterError(RuntimeError):
+    """A part of the local cluster could not start."""
+
+
+def train_cluster(cfg: Config, resume: bool = False, quiet: bool = False) -> tuple[int, dict | None]:
+    """Run the local cluster to the end; (exit status, the learner's summary if it wrote one)."""
+    cluster = LocalCluster(cfg, resume=resume, quiet=quiet)
+    summary_path = cluster.run_dir / "summary.json"
+    before = summary_path.stat().st_mtime if summary_path.exists() else None
+    rc = cluster.run()
+    if summary_path.exists() and summary_path.stat().st_mtime != before:
+        return rc, json.loads(summary_path.read_text())
+    return rc, None
