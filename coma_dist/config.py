@@ -77,6 +77,10 @@ class LearnerConfig:
     # because bootstrapping lets a stalling policy keep a stale high Q (the state has no clock), see docs/training.md
     timeout_bootstrap: bool = False
     max_nonfinite_updates: int = 10  # consecutive skipped non-finite updates before training stops
+    # policy lag of asynchronous workers: 'none' (on-policy update, as inline) or 'truncated_is' (IMPALA-style
+    # per-agent min(rho_bar, pi/mu) on the actor's advantage); docs/training.md has the measurement behind the default
+    off_policy_correction: str = "none"
+    is_rho_bar: float = 1.0  # truncation of the importance ratio
 
 
 @dataclass(frozen=True)
@@ -278,6 +282,9 @@ def validate(cfg: Config) -> Config:
         (lr.critic_train_mode in ("batched", "sequential"),
          f"learner.critic_train_mode must be batched or sequential, got {lr.critic_train_mode!r}"),
         (lr.max_nonfinite_updates > 0, "learner.max_nonfinite_updates must be > 0"),
+        (lr.off_policy_correction in ("none", "truncated_is"),
+         f"learner.off_policy_correction must be none or truncated_is, got {lr.off_policy_correction!r}"),
+        (lr.is_rho_bar > 0, f"learner.is_rho_bar must be > 0, got {lr.is_rho_bar}"),
         (cfg.env.n_envs > 0, f"env.n_envs must be > 0, got {cfg.env.n_envs}"),
         (cfg.t_max > 0, f"t_max must be > 0, got {cfg.t_max}"),
         (cfg.actor.hidden_dim > 0 and cfg.critic.hidden_dim > 0, "hidden_dim must be > 0"),

@@ -50,6 +50,8 @@ learner:
   standardise_rewards: false
   timeout_bootstrap: false        # true: bootstrap Q at time-outs (see docs/training.md)
   max_nonfinite_updates: 10
+  off_policy_correction: none     # none | truncated_is (per-agent min(is_rho_bar, pi/mu) on the advantage)
+  is_rho_bar: 1.0
 
 eval:
   interval: 10000       # env steps between evaluations

@@ -37,6 +37,7 @@ from coma_dist.algo.baseline import coma_advantages, counterfactual_baseline
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.losses import coma_actor_loss, critic_td_loss
 from coma_dist.algo.normalise import RunningMeanStd
+from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
 from coma_dist.algo.returns import td_lambda_targets
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import ALGOS, Config
@@ -226,6 +227,10 @@ class ActorCriticLearner:
         log_pi = masked_log_policy(logits, avail, eps)
         log_pi_taken = log_pi.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
         adv, baseline = advantages_for(self.critic.advantage, out, pi.detach(), actions, targets)
+        behaviour = batch.behaviour_probs[:, :t_len].float()
+        rho = importance_ratios(log_pi_taken.detach().exp(), behaviour)
+        if self.lcfg.off_policy_correction == "truncated_is":
+            adv = adv * truncated_importance_weights(log_pi_taken.exp(), behaviour, self.lcfg.is_rho_bar)
         ent = entropy(pi, log_pi)
         loss = coma_actor_loss(log_pi_taken, adv, mask, ent, self.lcfg.entropy_coef)
         norm = self._step(self.actor_opt, loss, list(self.actor.parameters()))
@@ -238,6 +243,9 @@ class ActorCriticLearner:
             "baseline_mean": float(baseline[m].mean()), "advantage_mean": float(a_valid.mean()),
             "advantage_std": float(a_valid.std()) if a_valid.numel() > 1 else 0.0,
             "pi_max": float(pi.detach().max(-1).values[m].mean()), "entropy": float(ent.detach()[m].mean()),
+            "is_ratio_mean": float(rho[m].mean()),
+            "is_ratio_truncated": float((rho[m] > self.lcfg.is_rho_bar).float().mean()),
+            "is_ratio_far": float(((rho[m] - 1).abs() > 0.2).float().mean()),
         }
 
     # ---------------------------------------------------------------- public
@@ -247,7 +255,8 @@ class ActorCriticLearner:
 
         A skipped (non-finite) batch returns NaN for the loss/diagnostic stats; the counters
         (``critic_steps``, ``target_updates``, ``nonfinite_skips``) are cumulative over the learner's life.
-        ``batch.behaviour_probs`` is not used (the learner is on-policy, as in pymarl).
+        ``batch.behaviour_probs`` gives the importance ratios pi/mu: always reported (``is_ratio_*``), and
+        applied, truncated at ``is_rho_bar``, when ``learner.off_policy_correction='truncated_is'``.
         """
         b = batch.to(self.device)
         self.counters["train_calls"] += 1
@@ -303,7 +312,8 @@ class ActorCriticLearner:
 
 
 STAT_NAMES = ("critic_loss", "actor_loss", "td_error_abs", "q_taken_mean", "baseline_mean", "advantage_mean",
-              "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm")
+              "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm", "is_ratio_mean",
+              "is_ratio_truncated", "is_ratio_far")
 
 
 def _mean(xs: list[float]) -> float:
