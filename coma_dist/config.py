@@ -110,14 +110,14 @@ class ClusterConfig:
     metrics_port: int = 9100  # learner /metrics (0: off)
     worker_metrics_port: int = 9101  # first worker /metrics port of a local cluster (0: off)
     workers: int = 0  # local cluster size; 0: sized to the cores
-    worker_envs: int = 0  # battles per worker; 0: env.n_envs
+    worker_envs: int = 0  # battles per worker; 0: env.n_envs (a local cluster splits env.n_envs over its workers)
     learner_threads: int = 0  # learner torch threads; 0: from the cores and the local processes
     worker_threads: int = 1  # torch threads per worker
     max_policy_lag: int = 4  # episodes whose oldest row is older than this many versions are dropped
-    intake_episodes: int = 48  # bounded learner intake (episodes); beyond it the sockets hold back
+    intake_episodes: int = 24  # bounded learner intake (episodes); beyond it the sockets hold back
     episodes_per_message: int = 4  # a worker sends when this many episodes finished (or after send_interval_s)
     send_interval_s: float = 0.05  # ... or when the oldest finished episode waited this long
-    send_hwm: int = 2  # worker PUSH high-water mark (messages): the backpressure
+    send_hwm: int = 1  # worker PUSH high-water mark (messages): the backpressure
     heartbeat_interval_s: float = 1.0
     liveness: int = 5  # missed heartbeat intervals before a peer is declared dead
     eval_task_timeout_s: float = 120.0  # an evaluation task not answered in this time is re-sent

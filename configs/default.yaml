@@ -73,14 +73,14 @@ cluster:                # the distributed service (coma-learner + coma-worker); 
   metrics_port: 9100    # learner /metrics (0: off)
   worker_metrics_port: 9101  # first worker /metrics port of a local cluster (0: off)
   workers: 0            # local cluster size (`workers=N`); 0: sized to the cores
-  worker_envs: 0        # battles per worker; 0: env.n_envs
+  worker_envs: 0        # battles per worker; 0: env.n_envs (split over the workers of a local cluster)
   learner_threads: 0    # 0: from the cores and the number of local processes
   worker_threads: 1
   max_policy_lag: 4     # versions; older episodes are dropped and counted
-  intake_episodes: 48   # bounded learner intake; beyond it the sockets hold back (backpressure)
+  intake_episodes: 24   # bounded learner intake; beyond it the sockets hold back (backpressure)
   episodes_per_message: 4
   send_interval_s: 0.05
-  send_hwm: 2           # worker PUSH high-water mark, in messages
+  send_hwm: 1           # worker PUSH high-water mark, in messages
   heartbeat_interval_s: 1.0
   liveness: 5           # missed intervals before a peer is dead
   eval_task_timeout_s: 120.0

@@ -2,7 +2,8 @@
 
 The supervisor writes the resolved config once, starts ``coma-learner`` on free ports
 (it reports them in ``<run_dir>/endpoints.json``), then N ``coma-worker`` processes with
-thread counts that add up to the cores (the learner gets what the workers leave). The
+thread counts that add up to the cores (the learner gets what the workers leave) and
+``env.n_envs`` battles split between them. The
 learner's progress line is the cluster's. A worker that dies is restarted with back-off
 (``cluster.restart_workers`` times; the learner carries on with the others meanwhile).
 Ctrl-C or SIGTERM stops the learner first (it checkpoints), then the workers. The exit
@@ -60,6 +61,9 @@ class LocalCluster:
         self.cfg, self.resume, self.quiet = cfg, resume, quiet
         self.run_dir = Path(default_run_dir(cfg))
         self.n_workers, self.worker_threads, self.learner_threads = plan_threads(cfg, cores())
+        # the battles of env.n_envs are split over the workers, so the cluster has as many in flight as inline
+        # (and the same policy-lag structure); cluster.worker_envs sets a per-worker count instead
+        self.worker_envs = cfg.cluster.worker_envs or max(1, -(-cfg.env.n_envs // self.n_workers))
         self.interrupted = False
         self.learner: Child | None = None
         self.workers: list[Child] = []
@@ -104,8 +108,7 @@ class LocalCluster:
                 "--threads", str(self.worker_threads), "--device", "cpu"]
         if c.worker_metrics_port:
             argv += ["--metrics-port", str(c.worker_metrics_port + i)]
-        if c.worker_envs:
-            argv += ["--envs", str(c.worker_envs)]
+        argv += ["--envs", str(self.worker_envs)]
         if c.curve:
             argv += ["--keys-dir", c.keys_dir]
         return argv + (["--quiet"] if self.quiet else [])

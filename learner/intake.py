@@ -5,10 +5,9 @@ while the intake holds ``capacity`` episodes, so ZeroMQ's high-water marks push 
 wait back to the workers (their PUSH blocks and they stop stepping).
 
 Policy lag of a row = the learner's version when the row is trained on minus the
-version that chose its action. An episode whose *oldest* row lags more than
-``max_policy_lag`` versions is dropped (and counted): every row the learner trains on
-is at most that stale. Row lags are tallied in ``lag_counts`` (index = lag) for the
-benchmark and the Prometheus histogram gets one observation per episode (its oldest row).
+version that chose its action (``coma_dist/train/lag.py``). An episode whose *oldest*
+row lags more than ``max_policy_lag`` versions is dropped (and counted): every row the
+learner trains on is at most that stale.
 """
 
 from __future__ import annotations
@@ -17,14 +16,15 @@ from collections import deque
 
 import numpy as np
 
-LAG_BINS = 65  # lag_counts[-1] collects every lag >= 64
+from coma_dist.train.lag import LagTally
 
 
 class EpisodeIntake:
     def __init__(self, capacity: int, max_policy_lag: int) -> None:
         self.capacity, self.max_policy_lag = capacity, max_policy_lag
         self.queue: deque[dict] = deque()
-        self.lag_counts = np.zeros(LAG_BINS, np.int64)
+        self.lags = LagTally()
+        self.last_oldest_lags = np.zeros(0, np.int64)  # per episode of the last batch taken
         self.dropped_stale = 0
 
     def __len__(self) -> int:
@@ -53,26 +53,17 @@ class EpisodeIntake:
         if len(self.queue) < k:
             return None
         batch = [self.queue.popleft() for _ in range(k)]
-        for e in batch:
-            lag = np.minimum(version - e["version"], LAG_BINS - 1)
-            self.lag_counts += np.bincount(lag, minlength=LAG_BINS)
+        self.last_oldest_lags = self.lags.add(batch, version)
         return batch
-
-    def lag_quantile(self, q: float) -> float:
-        """A quantile of the row lags trained on so far (NaN before the first batch)."""
-        total = self.lag_counts.sum()
-        if total == 0:
-            return float("nan")
-        return float(np.searchsorted(np.cumsum(self.lag_counts), q * total, side="left"))
 
     def state_dict(self) -> dict:
         import torch
 
         return {"queue": [{k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v)
                            for k, v in e.items()} for e in self.queue],
-                "lag_counts": torch.from_numpy(self.lag_counts.copy()), "dropped_stale": self.dropped_stale}
+                "lags": self.lags.state_dict(), "dropped_stale": self.dropped_stale}
 
     def load_state_dict(self, sd: dict) -> None:
         self.queue = deque({k: (v.numpy() if hasattr(v, "numpy") else v) for k, v in e.items()} for e in sd["queue"])
-        self.lag_counts = sd["lag_counts"].numpy().copy()
+        self.lags.load_state_dict(sd["lags"])
         self.dropped_stale = int(sd["dropped_stale"])

@@ -1,4 +1,4 @@
-"""Which workers are alive: Paranoid-Pirate liveness on a monotonic clock.
+"""Which workers are alive (Paranoid-Pirate liveness on a monotonic clock) and their send credit.
 
 Any message from a worker refreshes it; a worker silent for ``liveness`` heartbeat
 intervals is declared dead (its evaluation task goes back to the queue). A worker
@@ -19,6 +19,7 @@ class WorkerEntry:
     joined: float
     last_seen: float
     task: str | None = None  # the evaluation task it is running
+    credit: int = 0  # episodes it may still send (granted, not yet received)
     tasks_done: int = 0
     info: dict = field(default_factory=dict)
 
@@ -54,6 +55,13 @@ class Roster:
         for w in dead:
             del self.workers[w.identity]
         return dead
+
+    def by_sender(self, sender: str) -> WorkerEntry | None:
+        """The worker whose routing id is ``sender`` (episodes carry it in their header)."""
+        return self.workers.get(sender.encode())
+
+    def outstanding(self) -> int:
+        return sum(w.credit for w in self.workers.values())
 
     def idle(self) -> list[WorkerEntry]:
         """Workers without a task, those that have done the fewest first (spreads the tasks)."""

@@ -70,7 +70,9 @@ class LearnerService:
         self.version = self.t_env = self.episodes = self.updates = self.eval_index = 0
         self.next_eval, self.wall_s, self.eval_env_steps = 0, 0.0, 0
         self.last_test_win: float | None = None
-        self.intake = EpisodeIntake(self.c.intake_episodes, self.c.max_policy_lag)
+        # credit keeps queued + in-flight episodes within the intake; it must hold a batch plus one message
+        self.capacity = max(self.c.intake_episodes, cfg.learner.batch_episodes + self.c.episodes_per_message)
+        self.intake = EpisodeIntake(self.capacity, self.c.max_policy_lag)
         self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness)
         self.tasks = TaskBoard(self.c.eval_task_timeout_s)
         self.metrics = LearnerMetrics()
@@ -192,6 +194,12 @@ class LearnerService:
         except WireError as err:
             self._bad("episodes", err)
             return
+        entry = self.roster.by_sender(msg.sender)
+        if entry is None or entry.credit < len(episodes):  # unknown sender, or more than it was granted
+            self.metrics.episodes_dropped.labels(reason="no_credit").inc(len(episodes))
+            self.log("no_credit", f"dropped {len(episodes)} episodes from {msg.sender[:40]!r} beyond its credit")
+            return
+        entry.credit -= len(episodes)
         self.intake.add(episodes)
         self.metrics.episodes_received.inc(len(episodes))
         self.metrics.env_steps_received.inc(sum(e["length"] for e in episodes))
@@ -290,12 +298,35 @@ class LearnerService:
                     w.task = None
             self.metrics.eval_tasks.labels(event="resent").inc()
         self._assign_tasks()
+        self.grant_credit()
         now = time.monotonic()
         if now - self._last_heartbeat >= self.c.heartbeat_interval_s:
             self._last_heartbeat = now
             beat = m.make(m.HEARTBEAT, sender="learner", version=self.version, session=self.session)
             for identity in list(self.roster.workers):
                 self._send_control(identity, beat)
+
+    def grant_credit(self) -> None:
+        """Hand out send credit in message-sized chunks, to the workers holding the least, within capacity.
+
+        Queued plus granted-but-unsent episodes never exceed the intake's capacity, so no
+        episode waits in a socket or kernel buffer for longer than the intake takes to drain:
+        this, not the high-water marks, is what bounds the policy lag that queueing adds.
+        """
+        chunk = self.c.episodes_per_message
+        free = self.capacity - len(self.intake) - self.roster.outstanding()
+        grants: dict[bytes, int] = {}
+        workers = list(self.roster.workers.values())
+        while free >= chunk and workers:
+            entry = min(workers, key=lambda w: (w.credit, w.joined))
+            if entry.credit >= 2 * chunk:
+                break
+            entry.credit += chunk
+            grants[entry.identity] = grants.get(entry.identity, 0) + chunk
+            free -= chunk
+        for identity, n in grants.items():
+            if not self._send_control(identity, m.make(m.CREDIT, sender="learner", episodes=n, session=self.session)):
+                self.roster.workers[identity].credit -= n
 
     def _assign_tasks(self) -> None:
         for entry in self.roster.idle():
@@ -342,7 +373,7 @@ class LearnerService:
     # ------------------------------------------------------------ training
     def train_once(self, episodes: list[dict]) -> dict:
         started = time.perf_counter()
-        lags = np.array([self.version - int(e["version"].min()) for e in episodes])
+        lags = self.intake.last_oldest_lags
         batch = episodes_to_batch(episodes)
         steps = int(sum(e["length"] for e in episodes))
         self.t_env += steps
@@ -431,6 +462,7 @@ class LearnerService:
                 batch = self.intake.take(k, self.version)
                 if batch is None:
                     continue
+                self.grant_credit()
                 record = self.train_once(batch)
                 self.wall_s = time.monotonic() - started
                 record["steps_per_s"] = self.t_env / max(self.wall_s, 1e-9)
@@ -458,8 +490,9 @@ class LearnerService:
             self.metrics.episodes_dropped.labels(reason="stale").inc(len(stale))
 
     def _progress_extra(self) -> str:
-        p50, mx = self.intake.lag_quantile(0.5), self.intake.lag_quantile(1.0)
-        return f"workers {len(self.roster)} | lag p50 {p50:.0f} max {mx:.0f} | intake {len(self.intake)}"
+        lag = self.intake.lags.summary()
+        return (f"workers {len(self.roster)} | lag p50 {lag['policy_lag_p50']:.0f} max {lag['policy_lag_max']:.0f} "
+                f"| intake {len(self.intake)}")
 
     def run_final_evaluation(self) -> None:
         """The final test on workers; the learner keeps serving control traffic while it waits."""
@@ -500,10 +533,7 @@ class LearnerService:
         summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
                         "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "cluster",
                         "version": self.version, "eval_env_steps": self.eval_env_steps,
-                        "policy_lag_p50": p.lag_quantile(0.5), "policy_lag_p95": p.lag_quantile(0.95),
-                        "policy_lag_max": p.lag_quantile(1.0), "episodes_dropped_stale": p.dropped_stale,
-                        "lag_counts": p.lag_counts[: int(np.flatnonzero(p.lag_counts).max()) + 1].tolist()
-                        if p.lag_counts.any() else []})
+                        "episodes_dropped_stale": p.dropped_stale, **p.lags.summary()})
         self.run.write_summary(summary)
         return summary
 

@@ -10,9 +10,11 @@ Life cycle (Paranoid Pirate, with the Clone pattern for parameters):
 1. connect all three sockets (SUB subscribed first), send hello, wait for welcome
    (its parameters are the snapshot) or refuse (exit 2 with the learner's reason);
 2. loop: adopt newer parameters from the broadcast (never an older version of this
-   session), answer tasks, heartbeat, then either retry a send that the learner's
-   backpressure held back (without stepping: memory stays bounded) or step the
-   battles once with the same ``StreamingCollector`` the inline trainer uses;
+   session), answer tasks, heartbeat, then either retry a send that the sockets held
+   back, or wait while it has no send credit and a message's worth of finished
+   episodes (the learner's backpressure: memory stays bounded), or step the battles
+   once with the same ``StreamingCollector`` the inline trainer uses; episodes go out
+   only against credit the learner granted;
 3. when the learner has been silent for ``liveness`` intervals, close the sockets and
    reconnect with exponential back-off (1 s doubling to 32 s). A learner that comes
    back as a new session (restarted) replaces the parameters, and the episodes in
@@ -127,6 +129,7 @@ class RolloutWorker:
     def _connect(self) -> None:
         o = self.opts
         identity = f"{self.name}-{secrets.token_hex(4)}".encode()
+        self.identity, self.credit = identity.decode(), 0  # a new identity starts with no credit
         max_bytes = self.cfg.cluster.max_message_bytes if self.cfg else Limits().max_message_bytes
         hwm = self.cfg.cluster.send_hwm if self.cfg else 2
         self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
@@ -194,6 +197,10 @@ class RolloutWorker:
                 last_beat = now
             if self.pending is not None:
                 self._flush(now)
+                continue
+            if self.credit == 0 and len(self.collector.finished) >= k:  # the learner wants no more yet
+                self.sockets.control.poll(10, zmq.POLLIN)
+                self.metrics.blocked_seconds.inc(time.monotonic() - now)
                 continue
             steps = self.collector.step(self.epsilon)
             self.env_steps += steps
@@ -281,6 +288,10 @@ class RolloutWorker:
     def _on_control(self, msg: Message) -> str | None:
         if msg.type == m.HEARTBEAT:
             return None
+        if msg.type == m.CREDIT:
+            if msg.body["session"] == self.session and 0 < msg.body["episodes"] <= 1 << 16:
+                self.credit = min(self.credit + msg.body["episodes"], 1 << 20)
+            return None
         if msg.type == m.EVAL_TASK:
             self._evaluate(msg)
             return None
@@ -301,13 +312,15 @@ class RolloutWorker:
             return
         if self.first_finished_at is None:
             self.first_finished_at = now
-        if finished >= k or now - self.first_finished_at >= self.cfg.cluster.send_interval_s:
-            episodes = self.collector.pop_finished(k)
+        sendable = min(finished, k, self.credit)
+        if sendable and (sendable == k or now - self.first_finished_at >= self.cfg.cluster.send_interval_s):
+            episodes = self.collector.pop_finished(sendable)
+            self.credit -= sendable
             self.recent.extend((e["return"], e["won"]) for e in episodes)
             self.metrics.rolling_return.set(float(np.mean([r for r, _ in self.recent])))
             self.metrics.rolling_win.set(float(np.mean([w for _, w in self.recent])))
             self.seq += 1
-            self.pending = encode(pack_episodes(episodes, self.session, sender=self.name, seq=self.seq))
+            self.pending = encode(pack_episodes(episodes, self.session, sender=self.identity, seq=self.seq))
             self.pending_episodes = len(episodes)
             self.first_finished_at = now if self.collector.finished else None
             self._flush(now)

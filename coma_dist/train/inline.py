@@ -21,6 +21,7 @@ from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
 from coma_dist.train.evaluate import evaluate
+from coma_dist.train.lag import LagTally
 from coma_dist.train.plots import plot_curves
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
@@ -85,6 +86,7 @@ class InlineTrainer:
         self.t_env, self.episodes, self.updates, self.next_eval = 0, 0, 0, 0
         self.last_test_win: float | None = None
         self.wall_s = 0.0
+        self.lags = LagTally()  # same-process policy lag of the streaming collector (docs/training.md)
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_payload(self) -> dict:
@@ -94,7 +96,7 @@ class InlineTrainer:
                          "next_eval": self.next_eval, "wall_s": self.wall_s},
             "rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
             "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
-            "collector": self.collector.state_dict(),
+            "collector": self.collector.state_dict(), "lags": self.lags.state_dict(),
             "config": config_to_dict(self.cfg), "env_info": dict(self.info),
         }
 
@@ -113,6 +115,8 @@ class InlineTrainer:
         self.eval_generator.set_state(ckpt["rng"]["eval"])
         load_env_state(self.env, ckpt["env"])
         self.collector.load_state_dict(ckpt["collector"])
+        if "lags" in ckpt:
+            self.lags.load_state_dict(ckpt["lags"])
         load_env_state(self.eval_env, ckpt["eval_env"])
         self.run.truncate_metrics(self.t_env)
         evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
@@ -147,6 +151,8 @@ class InlineTrainer:
                 epsilon = epsilon_at(cfg.exploration, self.t_env, self.episodes)
                 self.collector.policy_version = self.updates
                 batch, stats = self.collector.collect(epsilon)
+                self.lags.add([{"version": v, "length": len(v) - 1} for v in self.collector.last_episodes_versions],
+                              self.updates)
                 self.t_env += stats.env_steps
                 self.episodes += len(stats.lengths)
                 train_stats = self.learner.train(batch.to(self.device), self.t_env, self.episodes)
@@ -178,7 +184,8 @@ class InlineTrainer:
         plot_curves(records, self.run.curves_path, f"{self.cfg.env.map} {self.cfg.algo}")
         summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
         summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
-                        "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed})
+                        "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "inline",
+                        **self.lags.summary()})
         self.run.write_summary(summary)
         return summary
 

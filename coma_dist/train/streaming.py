@@ -71,6 +71,7 @@ class StreamingCollector:
         while len(self.finished) < self.batch_episodes:
             self.step(epsilon)
         episodes = self.pop_finished(self.batch_episodes)
+        self.last_episodes_versions = [e["version"] for e in episodes]  # for the caller's policy-lag tally
         return episodes_to_batch(episodes), episode_stats(episodes)
 
     def pop_finished(self, max_episodes: int | None = None) -> list[dict]:

@@ -18,6 +18,7 @@ as a metrics label; nothing is pickled and nothing is evaluated.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 
@@ -75,7 +76,12 @@ def _header(msg: Message, arrays: list[tuple[str, np.ndarray]]) -> bytes:
 
 
 def _contiguous(msg: Message) -> list[tuple[str, np.ndarray]]:
-    return [(k, np.ascontiguousarray(v)) for k, v in msg.arrays.items()]
+    """C-order, little-endian copies where needed (a big-endian array is byte-swapped, not relabelled)."""
+    out = []
+    for k, v in msg.arrays.items():
+        a = np.asarray(v)
+        out.append((k, np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))))
+    return out
 
 
 def encode(msg: Message) -> list:
@@ -131,12 +137,12 @@ def _array_spec(spec, limits: Limits) -> tuple[str, np.dtype, tuple[int, ...], i
     if not (isinstance(spec, list) and len(spec) == 3 and isinstance(spec[0], str) and isinstance(spec[2], list)):
         raise WireError("fields", "array spec must be [name, dtype, shape]")
     name, code, shape = spec
-    if code not in DTYPES:
+    if not isinstance(code, str) or code not in DTYPES:
         raise WireError("dtype", f"array {name!r} has dtype {code!r} (allowed: {sorted(DTYPES)})")
     if len(shape) > limits.max_rank or not all(isinstance(d, int) and 0 <= d < 1 << 31 for d in shape):
         raise WireError("shape", f"array {name!r} has shape {shape!r}")
     dtype = DTYPES[code]
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    nbytes = math.prod(shape) * dtype.itemsize  # Python ints: an int64 product can wrap to a small size
     if nbytes > limits.max_message_bytes:
         raise WireError("oversized", f"array {name!r} declares {nbytes} bytes")
     return name, dtype, tuple(shape), nbytes
@@ -152,7 +158,9 @@ def _finish(head: dict, buffers: list[memoryview], limits: Limits, nbytes: int) 
             raise WireError("fields", f"array {name!r} appears twice")
         if dtype == np.bool_ and size and int(np.frombuffer(buf, np.uint8).max()) > 1:
             raise WireError("values", f"array {name!r}: bool bytes other than 0 and 1")
-        arrays[name] = np.frombuffer(buf, dtype=dtype).reshape(shape) if size else np.zeros(shape, dtype)
+        arr = np.frombuffer(buf, dtype=dtype).reshape(shape) if size else np.zeros(shape, dtype)
+        arr.flags.writeable = False  # zmq.Frame buffers are writable; a decoded message must not be
+        arrays[name] = arr
     from coma_dist.wire.messages import check_message  # the schemas need the codec's error type
 
     msg = Message(type=head["t"], body=head["b"], arrays=arrays, sender=head["s"], seq=head["q"], nbytes=nbytes)

@@ -9,6 +9,7 @@ hello          worker -> learner      control   worker id, env spec (or null), b
 welcome        learner -> worker      control   session, version, epsilon, config, spec, params
 refuse         learner -> worker      control   why the hello was refused
 heartbeat      both ways              control   liveness (+ the sender's version)
+credit         learner -> worker      control   how many more episodes the worker may send
 params         learner -> workers     params    session, version, epsilon, params (one frame)
 episodes       worker -> learner      episodes  finished episodes, packed (``wire/episodes.py``)
 eval_task      learner -> worker      control   task id, params, battles, seed, greedy
@@ -30,6 +31,7 @@ from coma_dist.wire.codec import DTYPES, Message, WireError
 
 HELLO, WELCOME, REFUSE, HEARTBEAT = "hello", "welcome", "refuse", "heartbeat"
 PARAMS, EPISODES, EVAL_TASK, EVAL_RESULT, BYE = "params", "episodes", "eval_task", "eval_result", "bye"
+CREDIT = "credit"
 
 _INT_BOUND = 1 << 62
 _STR_LIMIT = 256
@@ -42,6 +44,7 @@ BODIES: dict[str, dict[str, tuple[type, ...]]] = {
               "heartbeat_s": (float,), "liveness": (int,)},
     REFUSE: {"reason": (str,)},
     HEARTBEAT: {"version": (int,), "session": (str,)},
+    CREDIT: {"episodes": (int,), "session": (str,)},
     PARAMS: {"session": (str,), "version": (int,), "epsilon": (float,)},
     EPISODES: {"session": (str,)},
     EVAL_TASK: {"task": (str,), "session": (str,), "version": (int,), "episodes": (int,), "seed": (int,),
