@@ -147,7 +147,17 @@ class Config:
 
 # ---------------------------------------------------------------- loading
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+def _config_dir() -> Path:
+    """$COMA_CONFIG_DIR, else the checkout's configs/ (editable install), else ./configs (a plain install)."""
+    import os
+
+    if os.environ.get("COMA_CONFIG_DIR"):
+        return Path(os.environ["COMA_CONFIG_DIR"])
+    beside = Path(__file__).resolve().parent.parent / "configs"
+    return beside if beside.is_dir() else Path.cwd() / "configs"
+
+
+CONFIG_DIR = _config_dir()
 SHORTCUTS = {"map": "env.map", "n_envs": "env.n_envs", "workers": "cluster.workers"}
 
 

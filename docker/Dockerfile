@@ -5,6 +5,7 @@
 FROM python:3.11-slim
 ARG PIP_EXTRA=""
 ENV PYTHONUNBUFFERED=1 \
+    COMA_CONFIG_DIR=/opt/coma-dist/configs \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN pip install ${PIP_EXTRA} "torch==2.13.0"

@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="this worker's own config YAML (checked against the learner's)")
     p.add_argument("--id", dest="name", default="", help="worker name in logs (default host-pid)")
     p.add_argument("--keys-dir", default="", help="CURVE keys (server.key and clients/NAME.key_secret)")
+    p.add_argument("--give-up-s", type=float, default=0.0,
+                   help="exit (status 3) after this many seconds without a learner (0: keep trying)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -51,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         opts = WorkerOptions(learner=args.learner, episode_port=args.episode_port, param_port=args.param_port,
                              control_port=args.control_port, envs=args.envs, seed=args.seed, name=args.name,
                              device=args.device, metrics_port=args.metrics_port, keys_dir=args.keys_dir,
-                             config=cfg, quiet=args.quiet)
+                             config=cfg, give_up_s=args.give_up_s, quiet=args.quiet)
         return RolloutWorker(opts, StopFlag().install()).run()
     except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
         print(f"coma-worker: error: {exc}", file=sys.stderr)

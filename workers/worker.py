@@ -65,6 +65,7 @@ class WorkerOptions:
     metrics_port: int = 0
     keys_dir: str = ""
     config: Config | None = None  # --config: the worker's own config (its env spec is checked at hello)
+    give_up_s: float = 0.0  # stop (exit 3) after this long without a learner; 0: keep trying
     quiet: bool = False
 
 
@@ -105,26 +106,48 @@ class RolloutWorker:
     # ------------------------------------------------------------ the outer loop
     def run(self) -> int:
         """0 after a clean stop or the learner's shutdown, 2 when refused."""
-        backoff = 1.0
+        backoff, alone_since = 1.0, time.monotonic()
         try:
             while not self.stop:
-                self._connect()
-                try:
-                    outcome = self._session()
-                except Refused as exc:
-                    self._say(f"refused: {exc}")
-                    return 2
-                finally:
-                    self._disconnect()
-                if outcome in ("shutdown", "stop"):
-                    return 0
+                problem = self._resolve()
+                if problem is None:
+                    self._connect()
+                    try:
+                        outcome = self._session()
+                    except Refused as exc:
+                        self._say(f"refused: {exc}")
+                        return 2
+                    finally:
+                        self._disconnect()
+                    if outcome in ("shutdown", "stop"):
+                        return 0
+                    if outcome == "lost":
+                        backoff, alone_since = 1.0, time.monotonic()
+                    problem = self._why(outcome)
                 self.metrics.reconnects.inc()
-                self._say(f"learner lost; reconnecting in {backoff:.0f}s")
+                if self.opts.give_up_s and time.monotonic() - alone_since > self.opts.give_up_s:
+                    self._say(f"{problem}; giving up after {self.opts.give_up_s:.0f}s")
+                    return 3
+                self._say(f"{problem}; retrying in {backoff:.0f}s")
                 self._sleep(backoff)
                 backoff = min(2 * backoff, MAX_BACKOFF_S)
             return 0
         finally:
             self.ctx.term()
+
+    def _resolve(self) -> str | None:
+        """None when the learner's host name resolves, else why not (DNS may come up later)."""
+        try:
+            pysocket.getaddrinfo(self.opts.learner, self.opts.control_port)
+        except OSError as exc:
+            return f"cannot resolve learner host {self.opts.learner!r} ({exc.strerror or exc})"
+        return None
+
+    def _why(self, outcome: str) -> str:
+        url = f"{self.opts.learner}:{self.opts.control_port}"
+        if outcome == "silent":
+            return f"no answer from the learner at {url} within {HELLO_TIMEOUT_S:.0f}s"
+        return f"lost the learner at {url}"
 
     def _connect(self) -> None:
         o = self.opts
@@ -173,7 +196,7 @@ class RolloutWorker:
     def _session(self) -> str:
         welcome = self._hello()
         if welcome is None:
-            return "stop" if self.stop else "lost"
+            return "stop" if self.stop else "silent"
         self._on_welcome(welcome)
         self.metrics.learner_connected.set(1)
         self._say(f"connected to {self.opts.learner} (session {self.session}, version {self.version})")

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Debian packages the tests need: a real Prometheus server (+ promtool) and docker-compose
+# (to validate the compose file; no engine is needed). Installed only when missing.
+set -euo pipefail
+need=()
+command -v prometheus >/dev/null 2>&1 || need+=(prometheus)
+command -v promtool >/dev/null 2>&1 || need+=(prometheus)
+command -v docker-compose >/dev/null 2>&1 || need+=(docker-compose)
+[ ${#need[@]} -eq 0 ] && exit 0
+if [ "$(id -u)" -ne 0 ] || ! command -v apt-get >/dev/null 2>&1; then
+  echo "scripts/system_deps.sh: missing ${need[*]} and cannot apt-get install them (not root or no apt);" \
+       "the tests that need them will skip (and fail under CI)" >&2
+  exit 0
+fi
+export DEBIAN_FRONTEND=noninteractive
+apt-get update -qq
+apt-get install -y -qq --no-install-recommends $(printf '%s\n' "${need[@]}" | sort -u) >/dev/null
