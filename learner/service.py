@@ -49,6 +49,7 @@ from learner.tasks import TaskBoard, summarise_job
 
 EVAL_SEED_STRIDE = 100_003  # evaluation k plays battles seeded base + k * stride
 MAX_EPISODES_PER_MESSAGE = 256
+MAX_WORKERS = 4096  # a flood of hellos from made-up identities cannot grow the roster past this
 DRAIN_PER_PUMP = 64
 
 
@@ -164,12 +165,7 @@ class LearnerService:
             poller.register(socks.episodes, zmq.POLLIN)
         ready = dict(poller.poll(timeout_ms))
         if socks.control in ready:
-            for _ in range(DRAIN_PER_PUMP):
-                try:
-                    frames = socks.control.recv_multipart(flags=zmq.NOBLOCK, copy=False)
-                except zmq.Again:
-                    break
-                self.on_control(frames)
+            self._drain_control()
         if socks.episodes in ready:
             for _ in range(DRAIN_PER_PUMP):
                 if self.intake.full:
@@ -178,7 +174,7 @@ class LearnerService:
                     frames = socks.episodes.recv_multipart(flags=zmq.NOBLOCK, copy=False)
                 except zmq.Again:
                     break
-                self.on_episodes(frames)
+                self._guarded("episodes", self.on_episodes, frames)
         self.metrics.intake_depth.set(len(self.intake))
 
     def on_episodes(self, frames: list) -> None:
@@ -245,6 +241,9 @@ class LearnerService:
                 return
         if not 0 <= body["envs"] <= 65536:  # 0: the learner's config decides
             self._refuse(identity, "envs", f"worker {body['worker']!r} asks for {body['envs']} battles")
+            return
+        if identity not in self.roster.workers and len(self.roster) >= MAX_WORKERS:
+            self._refuse(identity, "full", f"the learner already has {MAX_WORKERS} workers")
             return
         old = self.roster.leave(identity)
         if old is not None and old.task is not None:
@@ -511,14 +510,25 @@ class LearnerService:
             self._say("final evaluation did not complete (no worker answered); the summary has none")
 
     def pump_control_only(self, timeout_ms: int) -> None:
-        socks = self.sockets
-        if socks.control.poll(timeout_ms, zmq.POLLIN):
-            for _ in range(DRAIN_PER_PUMP):
-                try:
-                    frames = socks.control.recv_multipart(flags=zmq.NOBLOCK, copy=False)
-                except zmq.Again:
-                    break
-                self.on_control(frames)
+        if self.sockets.control.poll(timeout_ms, zmq.POLLIN):
+            self._drain_control()
+
+    def _drain_control(self) -> None:
+        for _ in range(DRAIN_PER_PUMP):
+            try:
+                frames = self.sockets.control.recv_multipart(flags=zmq.NOBLOCK, copy=False)
+            except zmq.Again:
+                break
+            self._guarded("control", self.on_control, frames)
+
+    def _guarded(self, socket: str, handler, frames: list) -> None:
+        """A message that trips a bug of ours is counted and logged; the daemon stays up."""
+        try:
+            handler(frames)
+        except NonFiniteError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - one bad message must never end training
+            self._bad(socket, WireError("internal", f"{type(exc).__name__}: {exc}"))
 
     def say_goodbye(self, reason: str = "shutdown") -> None:
         bye = m.make(m.BYE, sender="learner", reason=reason)

@@ -89,7 +89,7 @@ class TaskBoard:
         """Tasks out longer than the timeout; they go back to the queue (and are returned)."""
         now = self.clock()
         late = [t for t in self.tasks.values() if t.assigned_to is not None and now - t.sent_at > self.timeout_s]
-        for task in late:
+        for task in reversed(late):  # requeue puts each at the front: keep their order
             self.requeue(task.id)
         return late
 
