@@ -100,6 +100,18 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class DEConfig:
+    """DE-COMA's differential evolution over the shared actor (defaults: the DE-COMA paper's Table 2)."""
+
+    np: int = 10  # population size NP (DE/rand/1 needs >= 4)
+    rounds: int = 5  # DE generations per invocation
+    f: float = 0.7  # mutation factor F in (0, 2]
+    cr: float = 0.7  # binomial crossover rate CR in [0, 1]
+    crossover: str = "element"  # 'element' (classic) or 'tensor' (whole parameter tensors)
+    min_epsilon: float = 0.05  # the paper's epsilon floor for DE-COMA
+
+
+@dataclass(frozen=True)
 class ClusterConfig:
     """The distributed service: sockets, sizes and liveness (``coma-learner`` / ``coma-worker``)."""
 
@@ -143,6 +155,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
+    de: DEConfig = field(default_factory=DEConfig)
 
 
 # ---------------------------------------------------------------- loading
@@ -313,6 +326,7 @@ def validate(cfg: Config) -> Config:
     ]
     problems += [msg for ok, msg in checks if not ok]
     problems += check_cluster(cfg.cluster)
+    problems += check_de(cfg.de)
     problems += check_env(cfg.env)
     if problems:
         raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
@@ -339,6 +353,18 @@ def check_cluster(c: ClusterConfig) -> list[str]:
         (c.max_message_bytes >= 1024, "cluster.max_message_bytes must be >= 1024"),
         (not c.curve or bool(c.keys_dir), "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`)"),
         (c.restart_workers >= 0, "cluster.restart_workers must be >= 0"),
+    ]
+    return [msg for ok, msg in checks if not ok]
+
+
+def check_de(d: DEConfig) -> list[str]:
+    checks = [
+        (d.np >= 4, f"de.np must be >= 4 (DE/rand/1 draws three members besides the target), got {d.np}"),
+        (d.rounds >= 1, f"de.rounds must be >= 1, got {d.rounds}"),
+        (0.0 < d.f <= 2.0, f"de.f must be in (0, 2], got {d.f}"),
+        (0.0 <= d.cr <= 1.0, f"de.cr must be in [0, 1], got {d.cr}"),
+        (d.crossover in ("element", "tensor"), f"de.crossover must be element or tensor, got {d.crossover!r}"),
+        (0.0 <= d.min_epsilon <= 1.0, f"de.min_epsilon must be in [0, 1], got {d.min_epsilon}"),
     ]
     return [msg for ok, msg in checks if not ok]
 

@@ -88,3 +88,11 @@ cluster:                # the distributed service (coma-learner + coma-worker); 
   curve: false          # CURVE encryption + client-key allow-list on every socket
   keys_dir: ""          # made by `coma keys DIR`
   restart_workers: 3    # local cluster: restarts per worker before it is given up
+
+de:                     # DE-COMA (algo=de_coma): differential evolution over the shared actor
+  np: 10                # population size (>= 4)
+  rounds: 5             # DE generations per invocation
+  f: 0.7                # mutation factor, (0, 2]
+  cr: 0.7               # crossover rate, [0, 1]
+  crossover: element    # element | tensor (whole parameter tensors)
+  min_epsilon: 0.05     # the DE-COMA paper's epsilon floor
