@@ -17,7 +17,7 @@ from coma_dist import __version__
 
 UPDATE_SECONDS_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
 LAG_VERSION_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32)
-DROP_REASONS = ("stale", "session", "intake_full", "shutdown")
+DROP_REASONS = ("stale", "session", "no_credit", "intake_full", "shutdown")
 EVAL_EVENTS = ("sent", "completed", "resent", "late")
 
 

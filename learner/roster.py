@@ -25,8 +25,10 @@ class WorkerEntry:
 
 
 class Roster:
-    def __init__(self, heartbeat_s: float, liveness: int, clock=time.monotonic) -> None:
+    def __init__(self, heartbeat_s: float, liveness: int, clock=time.monotonic, task_timeout_s: float = 0.0) -> None:
         self.timeout_s = heartbeat_s * liveness
+        # a worker playing an evaluation task sends no heartbeat until it is done: the task's timeout applies
+        self.busy_timeout_s = max(self.timeout_s, task_timeout_s)
         self.clock = clock
         self.workers: dict[bytes, WorkerEntry] = {}
 
@@ -51,7 +53,8 @@ class Roster:
     def expire(self) -> list[WorkerEntry]:
         """Remove and return the workers that have been silent too long."""
         now = self.clock()
-        dead = [w for w in self.workers.values() if now - w.last_seen > self.timeout_s]
+        dead = [w for w in self.workers.values()
+                if now - w.last_seen > (self.timeout_s if w.task is None else self.busy_timeout_s)]
         for w in dead:
             del self.workers[w.identity]
         return dead

@@ -74,7 +74,7 @@ class LearnerService:
         # credit keeps queued + in-flight episodes within the intake; it must hold a batch plus one message
         self.capacity = max(self.c.intake_episodes, cfg.learner.batch_episodes + self.c.episodes_per_message)
         self.intake = EpisodeIntake(self.capacity, self.c.max_policy_lag)
-        self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness)
+        self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness, task_timeout_s=self.c.eval_task_timeout_s)
         self.tasks = TaskBoard(self.c.eval_task_timeout_s)
         self.metrics = LearnerMetrics()
         self.metrics.set_build_info(PROTOCOL_VERSION)
@@ -186,16 +186,17 @@ class LearnerService:
             if msg.body["session"] != self.session:
                 self.metrics.episodes_dropped.labels(reason="session").inc(len(msg.arrays["lengths"]))
                 return
+            declared = len(msg.arrays["lengths"])
+            entry = self.roster.by_sender(msg.sender)
+            if entry is None or entry.credit < declared:  # unknown sender, or more than it was granted
+                self.metrics.episodes_dropped.labels(reason="no_credit").inc(declared)
+                self.log("no_credit", f"dropped {declared} episodes from {msg.sender[:40]!r} beyond its credit")
+                return
+            entry.credit -= declared  # spent by the worker whether or not the contents pass
             episodes = unpack_episodes(msg, self.spec, self.version, MAX_EPISODES_PER_MESSAGE)
         except WireError as err:
             self._bad("episodes", err)
             return
-        entry = self.roster.by_sender(msg.sender)
-        if entry is None or entry.credit < len(episodes):  # unknown sender, or more than it was granted
-            self.metrics.episodes_dropped.labels(reason="no_credit").inc(len(episodes))
-            self.log("no_credit", f"dropped {len(episodes)} episodes from {msg.sender[:40]!r} beyond its credit")
-            return
-        entry.credit -= len(episodes)
         self.intake.add(episodes)
         self.metrics.episodes_received.inc(len(episodes))
         self.metrics.env_steps_received.inc(sum(e["length"] for e in episodes))

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import zmq
 
-from coma_dist.config import Config, ConfigError, build_dataclass, validate
+from coma_dist.config import ClusterConfig, Config, ConfigError, build_dataclass, validate
 from coma_dist.envs import make_env
 from coma_dist.metrics import WorkerMetrics, start_metrics_server
 from coma_dist.nn.actor import RNNActor, load_flat_parameters
@@ -86,7 +86,8 @@ class RolloutWorker:
         self.version = -1
         self.epsilon = 0.0
         self.collector: StreamingCollector | None = None
-        self.pending: list | None = None
+        self.pending: list | None = None  # encoded frames held back by the socket
+        self.pending_list: list[dict] = []  # ... and the episodes in them
         self.first_finished_at: float | None = None
         self.sockets: WorkerSockets | None = None
         self.ctx = zmq.Context()
@@ -153,8 +154,11 @@ class RolloutWorker:
         o = self.opts
         identity = f"{self.name}-{secrets.token_hex(4)}".encode()
         self.identity, self.credit = identity.decode(), 0  # a new identity starts with no credit
-        max_bytes = self.cfg.cluster.max_message_bytes if self.cfg else Limits().max_message_bytes
-        hwm = self.cfg.cluster.send_hwm if self.cfg else 2
+        if self.pending is not None:  # made for the old identity and credit: back to the queue, re-sent on credit
+            self.collector.finished.extendleft(reversed(self.pending_list))
+            self.pending, self.pending_list = None, []
+        cluster = self.cfg.cluster if self.cfg else ClusterConfig()
+        max_bytes, hwm = cluster.max_message_bytes, cluster.send_hwm
         self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
                                       identity, hwm, max_bytes, self.keys)
 
@@ -247,7 +251,10 @@ class RolloutWorker:
                 self.pending, self.first_finished_at = None, None
             self.session, self.version = b["session"], -1
         self.heartbeat_s, self.liveness = b["heartbeat_s"], b["liveness"]
-        self._adopt(b["version"], b["epsilon"], msg.arrays["params"], force=True)
+        try:
+            self._adopt(b["version"], b["epsilon"], msg.arrays["params"], force=True)
+        except ValueError as exc:
+            raise Refused(f"the learner's parameters do not fit this worker's actor: {exc}") from None
 
     def _adopt(self, version: int, epsilon: float, params: np.ndarray, force: bool = False) -> None:
         if version <= self.version and not force:
@@ -344,7 +351,7 @@ class RolloutWorker:
             self.metrics.rolling_win.set(float(np.mean([w for _, w in self.recent])))
             self.seq += 1
             self.pending = encode(pack_episodes(episodes, self.session, sender=self.identity, seq=self.seq))
-            self.pending_episodes = len(episodes)
+            self.pending_list = episodes
             self.first_finished_at = now if self.collector.finished else None
             self._flush(now)
 
@@ -357,9 +364,9 @@ class RolloutWorker:
             self.metrics.blocked_seconds.inc(time.monotonic() - now)
             return
         self.metrics.messages_sent.inc()
-        self.metrics.episodes.inc(self.pending_episodes)
+        self.metrics.episodes.inc(len(self.pending_list))
         self.metrics.wire_sent_bytes.inc(sum(len(f) for f in self.pending))
-        self.pending = None
+        self.pending, self.pending_list = None, []
 
     # ------------------------------------------------------------ building
     def _envs(self) -> int:
