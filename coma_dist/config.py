@@ -21,7 +21,8 @@ from pathlib import Path
 
 import yaml
 
-ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv")
+ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv", "de_coma")
+BASE_ALGO = {"de_coma": "coma"}  # DE-COMA trains COMA's critic and actor; DE works on top
 
 
 @dataclass(frozen=True)
@@ -101,14 +102,22 @@ class LoggingConfig:
 
 @dataclass(frozen=True)
 class DEConfig:
-    """DE-COMA's differential evolution over the shared actor (defaults: the DE-COMA paper's Table 2)."""
+    """DE-COMA's differential evolution over the shared actor (defaults: the DE-COMA paper's Table 2;
+    its minimum epsilon 0.05 is ``exploration.epsilon_finish`` in ``configs/algs/de_coma.yaml``)."""
 
     np: int = 10  # population size NP (DE/rand/1 needs >= 4)
     rounds: int = 5  # DE generations per invocation
     f: float = 0.7  # mutation factor F in (0, 2]
     cr: float = 0.7  # binomial crossover rate CR in [0, 1]
-    crossover: str = "element"  # 'element' (classic) or 'tensor' (whole parameter tensors)
-    min_epsilon: float = 0.05  # the paper's epsilon floor for DE-COMA
+    crossover: str = "element"  # 'element' (classic) or 'tensor' (whole parameter blocks)
+    # the schedule the paper leaves open (docs/de_coma.md says why these defaults)
+    interval: int = 100_000  # training env steps between DE invocations (the first at this many steps)
+    episodes: int = 8  # battles that score one member; every member of an invocation plays the same battles
+    sigma: float = 0.02  # std of the Gaussian perturbations that seed the population around the actor
+    keep_population: bool = True  # keep members between invocations (member 0 is always the current actor)
+    reentry: str = "if_better"  # 'if_better': the best member replaces the actor only if it beats it on the
+    #                             same battles; 'replace': it always does
+    greedy: bool = True  # fitness battles with argmax actions (deterministic given the battles)
 
 
 @dataclass(frozen=True)
@@ -364,7 +373,10 @@ def check_de(d: DEConfig) -> list[str]:
         (0.0 < d.f <= 2.0, f"de.f must be in (0, 2], got {d.f}"),
         (0.0 <= d.cr <= 1.0, f"de.cr must be in [0, 1], got {d.cr}"),
         (d.crossover in ("element", "tensor"), f"de.crossover must be element or tensor, got {d.crossover!r}"),
-        (0.0 <= d.min_epsilon <= 1.0, f"de.min_epsilon must be in [0, 1], got {d.min_epsilon}"),
+        (d.interval >= 1, f"de.interval must be >= 1, got {d.interval}"),
+        (1 <= d.episodes <= 1024, f"de.episodes must be in 1..1024, got {d.episodes}"),
+        (d.sigma >= 0, f"de.sigma must be >= 0, got {d.sigma}"),
+        (d.reentry in ("if_better", "replace"), f"de.reentry must be if_better or replace, got {d.reentry!r}"),
     ]
     return [msg for ok, msg in checks if not ok]
 

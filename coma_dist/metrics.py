@@ -92,6 +92,14 @@ class LearnerMetrics(_DaemonMetrics):
                                       "Env steps spent in evaluation tasks (not counted as training).", registry=r)
         self.refused_workers = Counter("coma_learner_workers_refused_total",
                                        "Worker hellos refused, by reason.", ("reason",), registry=r)
+        self.de_generation = Gauge("coma_learner_de_generation", "DE-COMA generations completed.", registry=r)
+        self.de_fitness = Gauge("coma_learner_de_fitness", "DE-COMA population fitness (average return), by stat.",
+                                ("stat",), registry=r)
+        _touch(self.de_fitness, "stat", ("best", "mean", "worst"))
+        self.de_diversity = Gauge("coma_learner_de_diversity",
+                                  "Mean pairwise Euclidean distance between population members.", registry=r)
+        self.de_replacements = Counter("coma_learner_de_replacements_total",
+                                       "Times the best DE member replaced the actor.", registry=r)
 
 
 class WorkerMetrics(_DaemonMetrics):

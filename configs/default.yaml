@@ -1,6 +1,6 @@
 # Defaults for every run. Layers merged over this, later winning:
 #   configs/algs/<algo>.yaml <- configs/envs/<map>.yaml <- the experiment file <- key=value overrides
-algo: coma              # coma | iac_v | iac_q | central_v | central_qv
+algo: coma              # coma | iac_v | iac_q | central_v | central_qv | de_coma
 t_max: 1000000          # env-step budget (agent-steps counted once per battle step)
 seed: 0
 run_dir: ""             # default runs/<map>_<algo>_s<seed>
@@ -94,5 +94,10 @@ de:                     # DE-COMA (algo=de_coma): differential evolution over th
   rounds: 5             # DE generations per invocation
   f: 0.7                # mutation factor, (0, 2]
   cr: 0.7               # crossover rate, [0, 1]
-  crossover: element    # element | tensor (whole parameter tensors)
-  min_epsilon: 0.05     # the DE-COMA paper's epsilon floor
+  crossover: element    # element | tensor (whole parameter blocks)
+  interval: 100000      # training env steps between DE invocations
+  episodes: 8           # battles scoring one member (the same battles for every member of an invocation)
+  sigma: 0.02           # perturbation std seeding the population around the actor
+  keep_population: true # keep members between invocations (member 0 is always the current actor)
+  reentry: if_better    # if_better | replace: how the best member re-enters COMA
+  greedy: true          # fitness with argmax actions

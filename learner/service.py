@@ -31,7 +31,7 @@ from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
 from coma_dist.metrics import LearnerMetrics, start_metrics_server
-from coma_dist.nn.actor import flat_parameters
+from coma_dist.nn.actor import flat_parameters, load_flat_parameters
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.episodes import episodes_to_batch
@@ -84,6 +84,12 @@ class LearnerService:
         self.sockets: LearnerSockets | None = None
         self.ctx: zmq.Context | None = None
         self.auth = None
+        self.de = None
+        if cfg.algo == "de_coma":  # DE-COMA: fitness battles go to the workers as evaluation tasks
+            from learner.de_coordinator import DECoordinator
+
+            self.de = DECoordinator(cfg, self.learner.actor, self._submit_fitness)
+        self.de_env_steps = 0
         self.final_job: str | None = None
         self.final_record: dict | None = None
         self._last_heartbeat = 0.0
@@ -354,7 +360,37 @@ class LearnerService:
                                 {"t_env": self.t_env, "episodes": self.episodes, "final": final})
         return job.id
 
+    def _submit_fitness(self, params: np.ndarray, episodes: int, seed: int, meta: dict) -> str:
+        mode = "greedy" if self.cfg.de.greedy else "sampled"
+        return self.tasks.submit("fitness", params, self.version, episodes, seed, [mode], meta).id
+
+    def _evolve(self) -> None:
+        """DE-COMA: start an invocation when due; log its generations; adopt its best member as a new version."""
+        self.de.step(self.t_env)
+        for record in self.de.take_records():
+            self.run.log({**record, "de_env_steps": self.de_env_steps})
+            if record["event"] != "reentry":
+                self.metrics.de_generation.set(record["generation"])
+                for stat in ("best", "mean", "worst"):
+                    self.metrics.de_fitness.labels(stat=stat).set(record[f"{stat}_fitness"])
+                self.metrics.de_diversity.set(record["diversity"])
+        vector = self.de.take_result()
+        if vector is not None:
+            load_flat_parameters(self.learner.actor, torch.from_numpy(vector))
+            self.metrics.de_replacements.inc()
+            self.version += 1
+            self.publish()
+
     def on_job_done(self, job) -> None:
+        if job.kind == "fitness":
+            if self.de is None or not self.de.owns(job.id):  # e.g. a job of an invocation lost to a resume
+                self.metrics.eval_tasks.labels(event="late").inc()
+                return
+            returns = np.concatenate([r["returns"] for r in job.results.values()])
+            self.de_env_steps += int(sum(int(np.sum(r["lengths"])) for r in job.results.values()))
+            self.de.on_job_done(job.id, returns, self.t_env)
+            self._evolve()
+            return
         record = {"kind": "eval", "t_env": job.meta["t_env"], "episodes": job.meta["episodes"],
                   "final": job.meta["final"], "version": job.version}
         for mode, res in summarise_job(job).items():
@@ -414,6 +450,7 @@ class LearnerService:
                          "wall_s": self.wall_s, "eval_env_steps": self.eval_env_steps},
             "rng": {"torch": torch.random.get_rng_state()},
             "intake": self.intake.state_dict(),
+            **({"de": self.de.state_dict(), "de_env_steps": self.de_env_steps} if self.de is not None else {}),
             "config": config_to_dict(self.cfg), "env_info": dict(self.info),
         }
 
@@ -431,6 +468,9 @@ class LearnerService:
         self.wall_s, self.eval_env_steps = float(c["wall_s"]), int(c["eval_env_steps"])
         torch.random.set_rng_state(ckpt["rng"]["torch"])
         self.intake.load_state_dict(ckpt["intake"])
+        if self.de is not None and "de" in ckpt:
+            self.de.load_state_dict(ckpt["de"])
+            self.de_env_steps = int(ckpt["de_env_steps"])
         self.run.truncate_metrics(self.t_env)
         evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
         self.last_test_win = evals[-1].get("greedy_win_rate", evals[-1].get("sampled_win_rate")) if evals else None
@@ -458,6 +498,8 @@ class LearnerService:
                 if cfg.eval.interval and self.t_env >= self.next_eval:
                     self.submit_evaluation()
                     self.next_eval = _next_multiple(self.t_env, cfg.eval.interval)
+                if self.de is not None:
+                    self._evolve()
                 self._count_stale()
                 batch = self.intake.take(k, self.version)
                 if batch is None:
@@ -545,6 +587,9 @@ class LearnerService:
                         "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "cluster",
                         "version": self.version, "eval_env_steps": self.eval_env_steps,
                         "episodes_dropped_stale": p.dropped_stale, **p.lags.summary()})
+        if self.de is not None:
+            summary.update({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
+                            "de_env_steps": self.de_env_steps})
         self.run.write_summary(summary)
         return summary
 

@@ -46,6 +46,10 @@ LEARNER_ATTRS = {
     "eval_tasks": "coma_learner_eval_tasks_total",
     "eval_env_steps": "coma_learner_eval_env_steps_total",
     "refused_workers": "coma_learner_workers_refused_total",
+    "de_generation": "coma_learner_de_generation",
+    "de_fitness": "coma_learner_de_fitness",
+    "de_diversity": "coma_learner_de_diversity",
+    "de_replacements": "coma_learner_de_replacements_total",
     "build_info": "coma_build_info",
 }
 WORKER_ATTRS = {
@@ -73,6 +77,7 @@ LABELS = {
     "coma_learner_wire_sent_bytes_total": ("socket",),
     "coma_learner_eval_tasks_total": ("event",),
     "coma_learner_workers_refused_total": ("reason",),
+    "coma_learner_de_fitness": ("stat",),
     "coma_worker_bad_messages_total": ("reason",),
     "coma_build_info": ("version", "protocol"),
 }

@@ -155,26 +155,20 @@ def population_diversity(population: np.ndarray) -> float:
     return total / (n * (n - 1) / 2)
 
 
-def de_generation(
-    population: np.ndarray,
-    fitness: np.ndarray,
-    evaluate: Callable[[np.ndarray], np.ndarray],
-    f: float,
-    cr: float,
-    rng: np.random.Generator,
-    groups: list[slice] | None = None,
-) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
-    """One synchronous DE generation; population [NP, P], fitness [NP] -> new ones and stats.
+def de_trials(population: np.ndarray, f: float, cr: float, rng: np.random.Generator,
+              groups: list[slice] | None = None) -> np.ndarray:
+    """All NP trials [NP, P] from the *current* population: per i, de_mutate then de_crossover (that rng order)."""
+    mutants = (de_mutate(population, i, f, rng) for i in range(population.shape[0]))
+    return np.stack([de_crossover(population[i], v, cr, rng, groups) for i, v in enumerate(mutants)])
 
-    Every trial comes from the *current* population (per i: de_mutate, then de_crossover, in that
-    rng order) and ``evaluate(trials [NP, P]) -> [NP]`` is called once for the whole batch.
-    """
+
+def de_selection(population: np.ndarray, fitness: np.ndarray, trials: np.ndarray,
+                 trial_fitness: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """Greedy one-to-one selection of every member against its trial -> new population, fitness, stats."""
     n = population.shape[0]
-    mutants = (de_mutate(population, i, f, rng) for i in range(n))  # a generator: mutate i, then cross i
-    trials = np.stack([de_crossover(population[i], v, cr, rng, groups) for i, v in enumerate(mutants)])  # [NP, P]
-    trial_fitness = np.asarray(evaluate(trials), dtype=np.float64)
+    trial_fitness = np.asarray(trial_fitness, dtype=np.float64)
     if trial_fitness.shape != (n,):
-        raise ValueError(f"evaluate must return fitness of shape ({n},), got {trial_fitness.shape}")
+        raise ValueError(f"trial fitness must have shape ({n},), got {trial_fitness.shape}")
     new_pop, new_fit, replaced = population.copy(), np.asarray(fitness, dtype=np.float64).copy(), 0
     for i in range(n):
         new_pop[i], new_fit[i], won = de_select(population[i], new_fit[i], trials[i], trial_fitness[i])
@@ -188,6 +182,27 @@ def de_generation(
         "diversity": population_diversity(new_pop),
     }
     return new_pop, new_fit, stats
+
+
+def de_generation(
+    population: np.ndarray,
+    fitness: np.ndarray,
+    evaluate: Callable[[np.ndarray], np.ndarray],
+    f: float,
+    cr: float,
+    rng: np.random.Generator,
+    groups: list[slice] | None = None,
+) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+    """One synchronous DE generation; population [NP, P], fitness [NP] -> new ones and stats.
+
+    ``evaluate(trials [NP, P]) -> [NP]`` is called once for the whole batch; the DE coordinator
+    does the same in two halves (``de_trials``, then ``de_selection`` when the farmed-out scores are in).
+    """
+    trials = de_trials(population, f, cr, rng, groups)
+    trial_fitness = np.asarray(evaluate(trials), dtype=np.float64)
+    if trial_fitness.shape != (population.shape[0],):
+        raise ValueError(f"evaluate must return fitness of shape ({population.shape[0]},), got {trial_fitness.shape}")
+    return de_selection(population, fitness, trials, trial_fitness)
 
 
 def initial_population(

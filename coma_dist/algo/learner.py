@@ -40,7 +40,7 @@ from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
 from coma_dist.algo.returns import td_lambda_targets
 from coma_dist.algo.schedules import epsilon_at
-from coma_dist.config import ALGOS, Config
+from coma_dist.config import ALGOS, BASE_ALGO, Config
 from coma_dist.envs.protocol import EnvInfo
 from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.critics import CriticOutput, make_critic
@@ -100,7 +100,7 @@ class ActorCriticLearner:
         self.n_agents, self.n_actions = env_info["n_agents"], env_info["n_actions"]
         self.actor = RNNActor(actor_input_dim(env_info, cfg.actor), cfg.actor.hidden_dim, self.n_actions)
         self.actor.to(self.device)
-        self.critic = make_critic(cfg.algo, env_info, cfg).to(self.device)
+        self.critic = make_critic(BASE_ALGO.get(cfg.algo, cfg.algo), env_info, cfg).to(self.device)
         self.target_critic = copy.deepcopy(self.critic)
         self.target_critic.requires_grad_(False)
         if self.lcfg.critic_train_mode not in ("batched", "sequential"):

@@ -20,6 +20,7 @@ from coma_dist.algo.learner import NonFiniteError, make_learner
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
+from coma_dist.nn.actor import load_flat_parameters
 from coma_dist.train.evaluate import evaluate
 from coma_dist.train.lag import LagTally
 from coma_dist.train.plots import plot_curves
@@ -87,6 +88,12 @@ class InlineTrainer:
         self.last_test_win: float | None = None
         self.wall_s = 0.0
         self.lags = LagTally()  # same-process policy lag of the streaming collector (docs/training.md)
+        self.de, self.farm = None, None
+        if cfg.algo == "de_coma":  # the DE coordinator with battles played in this process
+            from learner.de_coordinator import DECoordinator, LocalFarm
+
+            self.farm = LocalFarm(cfg, self.device)
+            self.de = DECoordinator(cfg, self.learner.actor, self.farm.submit)
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_payload(self) -> dict:
@@ -98,6 +105,7 @@ class InlineTrainer:
             "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
             "collector": self.collector.state_dict(), "lags": self.lags.state_dict(),
             "config": config_to_dict(self.cfg), "env_info": dict(self.info),
+            **({"de": self.de.state_dict(), "de_env_steps": self.farm.env_steps} if self.de is not None else {}),
         }
 
     def save_checkpoint(self) -> None:
@@ -117,6 +125,9 @@ class InlineTrainer:
         self.collector.load_state_dict(ckpt["collector"])
         if "lags" in ckpt:
             self.lags.load_state_dict(ckpt["lags"])
+        if self.de is not None and "de" in ckpt:
+            self.de.load_state_dict(ckpt["de"])
+            self.farm.env_steps = int(ckpt["de_env_steps"])
         load_env_state(self.eval_env, ckpt["eval_env"])
         self.run.truncate_metrics(self.t_env)
         evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
@@ -157,6 +168,8 @@ class InlineTrainer:
                 self.episodes += len(stats.lengths)
                 train_stats = self.learner.train(batch.to(self.device), self.t_env, self.episodes)
                 self.updates += 1
+                if self.de is not None:
+                    self._evolve()
                 self.wall_s = time.monotonic() - started
                 self.run.log({"kind": "train", "t_env": self.t_env, "episodes": self.episodes, "epsilon": epsilon,
                               "train_win_rate": float(stats.won.mean()), "train_return": float(stats.returns.mean()),
@@ -179,6 +192,16 @@ class InlineTrainer:
         self.run_evaluation(final=True)
         return self.finish()
 
+    def _evolve(self) -> None:
+        """DE-COMA: start an invocation when due, play its battles here, log it, adopt its best member."""
+        self.de.step(self.t_env)
+        self.farm.run(self.de, self.t_env)
+        for record in self.de.take_records():
+            self.run.log({**record, "de_env_steps": self.farm.env_steps})
+        vector = self.de.take_result()
+        if vector is not None:
+            load_flat_parameters(self.learner.actor, torch.from_numpy(vector))
+
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
         records = self.run.read_metrics()
         plot_curves(records, self.run.curves_path, f"{self.cfg.env.map} {self.cfg.algo}")
@@ -186,6 +209,9 @@ class InlineTrainer:
         summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
                         "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "inline",
                         **self.lags.summary()})
+        if self.de is not None:
+            summary.update({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
+                            "de_env_steps": self.farm.env_steps})
         self.run.write_summary(summary)
         return summary
 

@@ -1,0 +1,214 @@
+"""The DE coordinator: DE-COMA's evolution of the shared actor, scored by farmed-out battles.
+
+Every ``de.interval`` training env steps an *invocation* runs, while COMA keeps training:
+
+1. member 0 of the population becomes the current actor (the first time, the rest are
+   the actor plus N(0, sigma^2) noise; later, with ``de.keep_population``, the evolved
+   members stay); every member is scored on the invocation's battles;
+2. ``de.rounds`` generations: NP trials (DE/rand/1 + binomial crossover), each scored
+   on the same battles, then greedy one-to-one selection (``coma_dist/algo/de.py``);
+3. re-entry: the actor as it is *now* (COMA trained during the invocation) is scored on
+   the same battles; the best member replaces it if it scores higher
+   (``de.reentry=if_better``) or always (``replace``).
+
+A member's fitness is its average return over ``de.episodes`` battles, all seeded from
+one seed per invocation, so every comparison is on the same battles. Scoring goes
+through a *farm*: ``submit(params, episodes, seed, meta) -> job id``, answered later by
+``on_job_done(job)`` with per-battle returns. The learner daemon's farm is the task
+board (workers play the battles over the control socket, re-sent when a worker dies or
+times out); the inline trainer's plays them in process. Vectors are kept in the paper's
+order (``de.encode``) and sent in the wire's order (``flat_parameters``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from coma_dist.algo.de import (
+    DEState,
+    de_selection,
+    de_trials,
+    decode,
+    encode,
+    initial_population,
+    population_diversity,
+    tensor_groups,
+)
+from coma_dist.config import Config
+from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters
+
+DE_SEED_OFFSET = 2_000_029  # fitness battles never share seeds with training or test battles
+
+
+class DECoordinator:
+    def __init__(self, cfg: Config, actor: RNNActor, submit: Callable[[np.ndarray, int, int, dict], str]) -> None:
+        self.cfg, self.d, self.actor, self.submit = cfg, cfg.de, actor, submit
+        self.rng = np.random.default_rng(cfg.seed + DE_SEED_OFFSET)
+        self.groups = tensor_groups(actor) if self.d.crossover == "tensor" else None
+        self.scratch = RNNActor(actor.input_dim, actor.hidden_dim, actor.n_actions)
+        self.state: DEState | None = None
+        self.next_at = self.d.interval
+        self.invocation = 0
+        self.phase = "idle"  # idle | population | trials | actor
+        self.pending: dict[str, int] = {}  # job id -> member index
+        self.scores: np.ndarray = np.zeros(0)
+        self.trials: np.ndarray | None = None
+        self.round = 0
+        self.seed = 0
+        self.replacements = 0
+        self.records: list[dict] = []  # one per generation (and per re-entry), for the run's metrics.jsonl
+        self.result: np.ndarray | None = None  # a vector (wire order) for the learner to load, once
+
+    # ------------------------------------------------------------ driving
+    def step(self, t_env: int) -> None:
+        """Start an invocation when one is due (called from the training loop)."""
+        if self.phase == "idle" and t_env >= self.next_at:
+            self.next_at = (t_env // self.d.interval + 1) * self.d.interval
+            self._start(t_env)
+
+    def _start(self, t_env: int) -> None:
+        self.invocation += 1
+        self.t_env_started = t_env
+        self.seed = self.cfg.seed + DE_SEED_OFFSET + self.invocation * 100_003
+        center = encode(self.actor)
+        if self.state is None or not self.d.keep_population:
+            pop = initial_population(center, self.d.np, self.d.sigma, self.rng)
+            self.state = DEState(pop, np.full(self.d.np, np.nan), self.state.generation if self.state else 0)
+        else:
+            self.state.population[0] = center
+        self.round = 0
+        self._score("population", self.state.population)
+
+    def _score(self, phase: str, vectors: np.ndarray) -> None:
+        self.phase, self.pending = phase, {}
+        self.scores = np.full(len(vectors), np.nan)
+        for i, vec in enumerate(vectors):
+            meta = {"invocation": self.invocation, "phase": phase, "member": i, "generation": self.state.generation}
+            self.pending[self.submit(self.to_wire(vec), self.d.episodes, self.seed, meta)] = i
+
+    def to_wire(self, vec: np.ndarray) -> np.ndarray:
+        decode(np.ascontiguousarray(vec, np.float32), self.scratch)
+        return flat_parameters(self.scratch).numpy().astype(np.float32)
+
+    def from_wire(self, flat: np.ndarray) -> np.ndarray:
+        load_flat_parameters(self.scratch, torch.from_numpy(np.asarray(flat, np.float32)))
+        return encode(self.scratch)
+
+    # ------------------------------------------------------------ results
+    def owns(self, job_id: str) -> bool:
+        return job_id in self.pending
+
+    def on_job_done(self, job_id: str, returns: np.ndarray, t_env: int) -> None:
+        """A member's battles are in: its fitness is their mean return; advance when all are."""
+        if job_id not in self.pending:
+            return  # not ours, or from an invocation a resume abandoned
+        i = self.pending.pop(job_id)
+        fitness = float(np.mean(returns)) if len(returns) and np.isfinite(returns).all() else float("nan")
+        self.scores[i] = fitness
+        if self.pending:
+            return
+        if self.phase == "population":
+            self.state.fitness = self.scores.copy()
+            self._log(t_env, "population", {"best": np.nanmax(self.scores), "mean": np.nanmean(self.scores),
+                                            "worst": np.nanmin(self.scores), "replaced": 0})
+            self._next_round()
+        elif self.phase == "trials":
+            s = self.state
+            s.population, s.fitness, stats = de_selection(s.population, s.fitness, self.trials, self.scores)
+            s.generation += 1
+            self._log(t_env, "generation", stats)
+            self._next_round()
+        elif self.phase == "actor":
+            self._reenter(t_env, fitness)
+
+    def _next_round(self) -> None:
+        if self.round < self.d.rounds:
+            self.round += 1
+            self.trials = de_trials(self.state.population, self.d.f, self.d.cr, self.rng, self.groups)
+            self._score("trials", self.trials)
+        else:  # score the actor as COMA has trained it meanwhile, on the same battles
+            self.current = encode(self.actor)
+            self._score("actor", self.current[None])
+
+    def _reenter(self, t_env: int, actor_fitness: float) -> None:
+        best, best_fitness = self.state.best()
+        better = np.isfinite(best_fitness) and (not np.isfinite(actor_fitness) or best_fitness > actor_fitness)
+        replace = self.d.reentry == "replace" or better
+        if replace:
+            self.result = self.to_wire(best)
+            self.replacements += 1
+        self.records.append({"kind": "de", "event": "reentry", "t_env": t_env, "invocation": self.invocation,
+                             "generation": self.state.generation, "best_fitness": best_fitness,
+                             "actor_fitness": actor_fitness, "replaced_actor": bool(replace)})
+        self.phase = "idle"
+
+    def _log(self, t_env: int, event: str, stats: dict) -> None:
+        self.records.append({"kind": "de", "event": event, "t_env": t_env, "invocation": self.invocation,
+                             "generation": self.state.generation, "best_fitness": float(stats["best"]),
+                             "mean_fitness": float(stats["mean"]), "worst_fitness": float(stats["worst"]),
+                             "replaced": int(stats["replaced"]),
+                             "diversity": float(stats.get("diversity", population_diversity(self.state.population)))})
+
+    def take_result(self) -> np.ndarray | None:
+        """The vector the actor should become (wire order), once per re-entry that replaces it."""
+        result, self.result = self.result, None
+        return result
+
+    def take_records(self) -> list[dict]:
+        records, self.records = self.records, []
+        return records
+
+    # ------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict:
+        """The population between invocations; an invocation in flight is started afresh after a resume."""
+        return {"state": self.state.state_dict() if self.state is not None else {}, "next_at": self.next_at,
+                "invocation": self.invocation, "replacements": self.replacements,
+                "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, sd: dict) -> None:
+        if sd["state"]:
+            self.state = DEState(np.zeros((1, 1), np.float32), np.zeros(1))
+            self.state.load_state_dict(sd["state"])
+        self.next_at, self.invocation = int(sd["next_at"]), int(sd["invocation"])
+        self.replacements = int(sd["replacements"])
+        self.rng.bit_generator.state = sd["rng"]
+        self.phase, self.pending = "idle", {}
+
+
+
+class LocalFarm:
+    """The inline trainer's farm: fitness battles played in this process, in submission order."""
+
+    def __init__(self, cfg: Config, device: torch.device) -> None:
+        self.cfg, self.device = cfg, device
+        self.queue: list[tuple[str, np.ndarray, int, int]] = []
+        self.env_steps = 0
+        self._ids = 0
+        self.actor: RNNActor | None = None
+
+    def submit(self, params: np.ndarray, episodes: int, seed: int, meta: dict) -> str:
+        self._ids += 1
+        job_id = f"local-{self._ids}"
+        self.queue.append((job_id, params, episodes, seed))
+        return job_id
+
+    def run(self, coordinator: DECoordinator, t_env: int) -> None:
+        """Play every queued job (and the ones their results queue) and hand the returns back."""
+        from coma_dist.envs import make_env
+        from coma_dist.train.rollout import RolloutCollector
+
+        while self.queue:
+            job_id, params, episodes, seed = self.queue.pop(0)
+            env = make_env(self.cfg.env, seed=seed, n_envs=episodes)
+            if self.actor is None:
+                a = coordinator.actor
+                self.actor = RNNActor(a.input_dim, a.hidden_dim, a.n_actions).to(self.device).eval()
+            load_flat_parameters(self.actor, torch.from_numpy(params))
+            collector = RolloutCollector(env, self.actor, self.cfg.actor, env.get_env_info(), self.device,
+                                         torch.Generator().manual_seed(seed))
+            _, stats = collector.collect(epsilon=0.0, record=False, greedy=self.cfg.de.greedy)
+            self.env_steps += int(stats.lengths.sum())
+            coordinator.on_job_done(job_id, stats.returns, t_env)
