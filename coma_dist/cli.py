@@ -77,8 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", action="store_true")
 
     from coma_dist.keys_cli import add_keys_command
+    from coma_dist.report_cli import add_report_command
 
     add_keys_command(sub)
+    add_report_command(sub)
     try:
         from coma_dist.sim.cli import add_sim_commands
     except ImportError:  # the simulator CLI is optional at import time
@@ -110,6 +112,10 @@ def main(argv: list[str] | None = None) -> int:
             from coma_dist.keys_cli import run_keys
 
             return run_keys(args)
+        if args.command == "report":
+            from coma_dist.report_cli import run_report
+
+            return run_report(args)
         from coma_dist.sim.cli import run_sim
 
         return run_sim(args)

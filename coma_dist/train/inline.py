@@ -225,10 +225,15 @@ class InlineTrainer:
 
 
 def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall_s: float) -> dict:
-    """Final figures plus the DE-COMA paper's statistic: mean/std/max/min of the test win-rate curve."""
+    """Final figures plus the DE-COMA paper's statistic: mean/std/max/min of the test win-rate curve.
+
+    The curve is the scheduled evaluations; the final (larger) evaluation is reported on its own
+    and left out of the curve, as ``coma report`` does (it is the curve only when there is nothing else).
+    """
     evals = [r for r in records if r.get("kind") == "eval"]
     mode = "greedy" if evals and "greedy_win_rate" in evals[-1] else "sampled"
-    curve = np.array([r[f"{mode}_win_rate"] for r in evals if f"{mode}_win_rate" in r], dtype=np.float64)
+    points = [r for r in evals if not r.get("final")] or evals
+    curve = np.array([r[f"{mode}_win_rate"] for r in points if f"{mode}_win_rate" in r], dtype=np.float64)
     last = evals[-1] if evals else {}
     train = [r for r in records if r.get("kind") == "train"]
     return {
@@ -241,7 +246,7 @@ def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall
         "curve_std_win_rate": float(curve.std()) if curve.size else None,
         "curve_max_win_rate": float(curve.max()) if curve.size else None,
         "curve_min_win_rate": float(curve.min()) if curve.size else None,
-        "mean_return": float(np.mean([r[f"{mode}_return"] for r in evals])) if evals else None,
+        "mean_return": float(np.mean([r[f"{mode}_return"] for r in points])) if points else None,
         "nonfinite_skips": int(train[-1].get("nonfinite_skips", 0)) if train else 0,
     }
 
