@@ -34,9 +34,9 @@ from coma_dist.metrics import LearnerMetrics, start_metrics_server
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
-from coma_dist.train.episodes import episodes_to_batch
+from coma_dist.train.episodes import action_frequencies, action_names, episodes_to_batch
 from coma_dist.train.inline import EVAL_SEED_OFFSET, default_run_dir, resolve_device, summarise
-from coma_dist.train.plots import plot_curves
+from coma_dist.train.plots import plot_action_frequencies, plot_curves
 from coma_dist.train.progress import Progress
 from coma_dist.train.run_dir import RunDir, load_checkpoint
 from coma_dist.wire import messages as m
@@ -439,7 +439,8 @@ class LearnerService:
                 "train_return": float(np.mean([e["return"] for e in episodes])),
                 "train_length": float(np.mean([e["length"] for e in episodes])),
                 "policy_lag_mean": float(lags.mean()), "policy_lag_max": int(lags.max()),
-                "workers": len(self.roster), "intake": len(self.intake), "update_s": took, **stats}
+                "workers": len(self.roster), "intake": len(self.intake), "update_s": took,
+                "action_freq": action_frequencies(batch, self.info["n_actions"]), **stats}
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_payload(self) -> dict:
@@ -580,7 +581,10 @@ class LearnerService:
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
         records = self.run.read_metrics()
-        plot_curves(records, self.run.curves_path, f"{self.cfg.env.map} {self.cfg.algo} (cluster)")
+        title = f"{self.cfg.env.map} {self.cfg.algo} (cluster)"
+        plot_curves(records, self.run.curves_path, title)
+        plot_action_frequencies(records, self.run.root / "actions.png", title,
+                                action_names(self.cfg.env.name, self.info["n_actions"]))
         summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
         p = self.intake
         summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),

@@ -64,3 +64,17 @@ def episodes_to_batch(episodes: list[dict]) -> EpisodeBatch:
         truncated=stack("truncated", t_max, False),
         filled=torch.arange(t_max)[None, :] < lengths[:, None],
     )
+
+
+def action_frequencies(batch: EpisodeBatch, n_actions: int) -> list[float]:
+    """Share of each action among the agent-steps of a batch (DE-COMA's section 5.3 diversity analysis)."""
+    taken = batch.actions[:, : batch.max_t][batch.filled.bool()]  # [steps, N]
+    counts = torch.bincount(taken.reshape(-1), minlength=n_actions).double()
+    return (counts / counts.sum().clamp_min(1)).tolist()
+
+
+def action_names(env_name: str, n_actions: int) -> list[str]:
+    """SMAC's action layout for our simulator (no-op, stop, 4 moves, one attack per enemy), else a0, a1, ..."""
+    if env_name == "smac_sim" and n_actions > 6:
+        return ["no-op", "stop", "north", "south", "east", "west"] + [f"attack {k}" for k in range(n_actions - 6)]
+    return [f"a{k}" for k in range(n_actions)]

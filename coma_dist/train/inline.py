@@ -21,9 +21,10 @@ from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
 from coma_dist.nn.actor import load_flat_parameters
+from coma_dist.train.episodes import action_frequencies, action_names
 from coma_dist.train.evaluate import evaluate
 from coma_dist.train.lag import LagTally
-from coma_dist.train.plots import plot_curves
+from coma_dist.train.plots import plot_action_frequencies, plot_curves
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.run_dir import RunDir, load_checkpoint
@@ -174,7 +175,8 @@ class InlineTrainer:
                 self.run.log({"kind": "train", "t_env": self.t_env, "episodes": self.episodes, "epsilon": epsilon,
                               "train_win_rate": float(stats.won.mean()), "train_return": float(stats.returns.mean()),
                               "train_length": float(stats.lengths.mean()),
-                              "steps_per_s": self.t_env / max(self.wall_s, 1e-9), **train_stats})
+                              "steps_per_s": self.t_env / max(self.wall_s, 1e-9),
+                              "action_freq": action_frequencies(batch, self.info["n_actions"]), **train_stats})
                 if not self.quiet:
                     progress.update(self.t_env, self.episodes, float(stats.won.mean()), float(stats.returns.mean()),
                                     epsilon, self.last_test_win)
@@ -205,6 +207,8 @@ class InlineTrainer:
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
         records = self.run.read_metrics()
         plot_curves(records, self.run.curves_path, f"{self.cfg.env.map} {self.cfg.algo}")
+        plot_action_frequencies(records, self.run.root / "actions.png", f"{self.cfg.env.map} {self.cfg.algo}",
+                                action_names(self.cfg.env.name, self.info["n_actions"]))
         summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
         summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
                         "map": self.cfg.env.map, "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "inline",

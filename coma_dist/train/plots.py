@@ -1,4 +1,4 @@
-"""curves.png: test win rate and return against env steps, from metrics.jsonl records."""
+"""curves.png (test win rate and return) and actions.png (action shares early in training) from metrics.jsonl."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def plot_curves(records: list[dict], path: Path, title: str) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    evals = [r for r in records if r.get("kind") == "eval"]
+    evals = sorted((r for r in records if r.get("kind") == "eval" and not r.get("final")), key=lambda r: r["t_env"])
     fig, (ax_win, ax_ret) = plt.subplots(1, 2, figsize=(11, 4))
     for mode, style in (("greedy", "-"), ("sampled", "--")):
         pts = [(r["t_env"], r[f"{mode}_win_rate"], r[f"{mode}_return"]) for r in evals if f"{mode}_win_rate" in r]
@@ -30,6 +30,36 @@ def plot_curves(records: list[dict], path: Path, title: str) -> bool:
     for ax in (ax_win, ax_ret):
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
+
+
+def plot_action_frequencies(records: list[dict], path: Path, title: str, names: list[str],
+                            until_t: int = 250_000) -> bool:
+    """Stacked shares of each action per update over the first ``until_t`` env steps (DE-COMA paper, 5.3).
+
+    A policy that has collapsed early shows one band swallowing the others; a diverse one keeps
+    several. Returns False when there is nothing to draw or no matplotlib.
+    """
+    rows = [r for r in records if r.get("kind") == "train" and "action_freq" in r and r["t_env"] <= until_t]
+    if not rows:
+        return False
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    steps = [r["t_env"] for r in rows]
+    shares = list(zip(*(r["action_freq"] for r in rows), strict=True))  # [A][updates]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.stackplot(steps, shares, labels=names[: len(shares)], alpha=0.85)
+    ax.set(xlabel="env steps", ylabel="share of agent-steps", ylim=(0, 1), xlim=(steps[0], steps[-1]),
+           title=f"{title}: actions taken, first {until_t:,} env steps")
+    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
