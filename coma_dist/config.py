@@ -118,6 +118,7 @@ class DEConfig:
     reentry: str = "if_better"  # 'if_better': the best member replaces the actor only if it beats it on the
     #                             same battles; 'replace': it always does
     greedy: bool = True  # fitness battles with argmax actions (deterministic given the battles)
+    count_in_budget: bool = False  # True: fitness env steps count toward t_max (a budget equal to COMA's in total)
 
 
 @dataclass(frozen=True)

@@ -101,3 +101,4 @@ de:                     # DE-COMA (algo=de_coma): differential evolution over th
   keep_population: true # keep members between invocations (member 0 is always the current actor)
   reentry: if_better    # if_better | replace: how the best member re-enters COMA
   greedy: true          # fitness with argmax actions
+  count_in_budget: false  # true: fitness env steps count toward t_max

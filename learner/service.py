@@ -360,6 +360,10 @@ class LearnerService:
                                 {"t_env": self.t_env, "episodes": self.episodes, "final": final})
         return job.id
 
+    def _budget_extra(self) -> int:
+        """Env steps besides training that count toward t_max (DE fitness with de.count_in_budget)."""
+        return self.de_env_steps if self.de is not None and self.cfg.de.count_in_budget else 0
+
     def _submit_fitness(self, params: np.ndarray, episodes: int, seed: int, meta: dict) -> str:
         mode = "greedy" if self.cfg.de.greedy else "sampled"
         return self.tasks.submit("fitness", params, self.version, episodes, seed, [mode], meta).id
@@ -493,7 +497,7 @@ class LearnerService:
         error = None
         self.publish()
         try:
-            while self.t_env < cfg.t_max and not self.stop:
+            while self.t_env + self._budget_extra() < cfg.t_max and not self.stop:
                 self.pump(0 if len(self.intake) >= k else 20)
                 self.housekeeping()
                 if cfg.eval.interval and self.t_env >= self.next_eval:

@@ -156,7 +156,7 @@ class InlineTrainer:
         next_ckpt = self._next_multiple(self.t_env, cfg.logging.checkpoint_interval)
         started = time.monotonic() - self.wall_s
         try:
-            while self.t_env < cfg.t_max:
+            while self.t_env + self._budget_extra() < cfg.t_max:
                 if cfg.eval.interval and self.t_env >= self.next_eval:
                     self.run_evaluation()
                     self.next_eval = self._next_multiple(self.t_env, cfg.eval.interval)
@@ -193,6 +193,10 @@ class InlineTrainer:
         self.save_checkpoint()  # before the final evaluation, so a resumed run replays the same evals
         self.run_evaluation(final=True)
         return self.finish()
+
+    def _budget_extra(self) -> int:
+        """Env steps besides training that count toward t_max (DE fitness with de.count_in_budget)."""
+        return self.farm.env_steps if self.de is not None and self.cfg.de.count_in_budget else 0
 
     def _evolve(self) -> None:
         """DE-COMA: start an invocation when due, play its battles here, log it, adopt its best member."""

@@ -1,0 +1,77 @@
+"""COMA and DE-COMA side by side at the same budget, then `coma report` with the DE-COMA paper's figures.
+
+    python bench/de_vs_coma.py 3m 8m 2s3z --seeds 3 --steps 1000000 [--cluster] [--workers N] [key=value ...]
+
+Runs (map x seed x algorithm) one after another (never two at once: they would share the
+cores), each in ``--out/<map>_<algo>_s<seed>``, evaluating every 5,000 env steps (32 greedy
+battles, the DE-COMA paper's schedule) and a final 128-battle test. DE-COMA's fitness battles
+count toward its budget (``de.count_in_budget=true``), so both algorithms spend the same number
+of env steps in total; pass ``de.count_in_budget=false`` to give DE-COMA its fitness steps on
+top. Then writes ``--out/report/report.md`` (Table 3 and Table 8 statistics, Friedman ranks,
+learning curves with a band over seeds) and prints its main table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from coma_dist.config import load_config, split_overrides  # noqa: E402
+from coma_dist.report import write_report  # noqa: E402
+
+ALGOS = ("coma", "de_coma")
+
+
+def run_one(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
+    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
+    cluster = [f"workers={args.workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
+    cfg = load_config(f"configs/{map_name}.yaml" if Path(f"configs/{map_name}.yaml").exists() else None,
+                      [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
+                       "eval.interval=5000", "eval.episodes=32", "eval.final_episodes=128", "eval.sampled=false",
+                       "de.count_in_budget=true", f"run_dir={run_dir}", *(cluster if args.cluster else []),
+                       *overrides])
+    started = time.monotonic()
+    if args.cluster:
+        from learner.cluster import train_cluster
+
+        rc, summary = train_cluster(cfg, quiet=True)
+        if rc != 0 or summary is None:
+            raise SystemExit(f"{run_dir}: the local cluster failed (status {rc})")
+    else:
+        from coma_dist.train.inline import train_inline
+
+        summary = train_inline(cfg, quiet=True)
+    took = time.monotonic() - started
+    print(f"de_vs_coma: {map_name} {algo} seed {seed}: curve mean {summary['curve_mean_win_rate']:.3f}, final "
+          f"{summary['final_win_rate']:.3f}, {summary['env_steps']:,} training + {summary.get('de_env_steps', 0):,} "
+          f"fitness env steps in {took:.0f}s", file=sys.stderr, flush=True)
+    return run_dir
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("maps", nargs="+", help="map names, e.g. 3m 8m 2s3z 2s_vs_1sc")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--out", default="runs/de_vs_coma")
+    ap.add_argument("--cluster", action="store_true", help="train each run as a local cluster (default: inline)")
+    ap.add_argument("--workers", type=int, default=1)
+    args, extra = ap.parse_known_args()
+    overrides, unknown = split_overrides(extra)
+    maps = [m for m in args.maps if "=" not in m]
+    overrides += [m for m in args.maps if "=" in m]
+    if unknown:
+        ap.error(f"unrecognized arguments: {' '.join(unknown)}")
+    runs = [run_one(m, algo, seed, args, overrides) for m in maps for seed in range(args.seeds) for algo in ALGOS]
+    report = write_report(runs, Path(args.out) / "report", mode="greedy", paper="de_coma")
+    print(report.read_text())
+    print(f"de_vs_coma: report in {report}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
