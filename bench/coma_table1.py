@@ -1,0 +1,105 @@
+"""The COMA paper's Table 1 on our simulator: heuristic, IAC-V, IAC-Q, central-V, central-QV and COMA.
+
+    python bench/coma_table1.py [bw_3m bw_5m bw_5w bw_2d_3z] --seeds 3 --steps 1000000 [--cluster] [key=value ...]
+
+The paper's StarCraft maps are our ``bw_*`` maps (Brood War rosters, a local field of view of
+the unit's range, the paper's reward: ``reward_kind: coma`` in each map file). Per map the
+heuristic (``focus_fire``: every agent shoots the enemy with the lowest health in range, the
+paper's hand-coded baseline) plays ``--heuristic-episodes`` battles; every algorithm trains for
+``--steps`` env steps per seed and its final policy plays the final 128-battle evaluation (the
+paper's statistic: mean win % of the final policies). Then ``coma report --paper coma_table1``
+prints our table beside the paper's (COMA 87 / 81 / 82 / 47).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from coma_dist.config import load_config, save_config, split_overrides  # noqa: E402
+from coma_dist.report import write_report  # noqa: E402
+
+MAPS = ("bw_3m", "bw_5m", "bw_5w", "bw_2d_3z")
+ALGOS = ("iac_v", "iac_q", "central_v", "central_qv", "coma")
+HEURISTIC_SEED = 2_000_003
+
+
+def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
+    """Focus fire as a run directory the report reads like the trained ones (one evaluation point)."""
+    from coma_dist.sim.cli import play_episodes
+    from coma_dist.sim.engine import BatchedSim
+    from coma_dist.sim.policies import make_policy
+
+    run_dir = out / f"{map_name}_heuristic_s{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    sim = BatchedSim(map_name, n_envs=min(episodes, 256), seed=HEURISTIC_SEED + seed)
+    stats = play_episodes(sim, make_policy("focus_fire", sim, seed), episodes)
+    cfg = load_config(None, [f"map={map_name}", f"seed={seed}", f"run_dir={run_dir}"])
+    save_config(cfg, run_dir / "config.yaml")
+    point = {"kind": "eval", "t_env": 0, "episodes": 0, "greedy_win_rate": stats["win_rate"],
+             "greedy_return": stats["mean_return"], "greedy_length": stats["mean_length"]}
+    lines = [point, {**point, "final": True, "greedy_episodes": episodes}]
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    summary = {"map": map_name, "algo": "heuristic", "policy": "focus_fire", "seed": seed, "env_steps": 0,
+               "wall_s": 0.0, "final_win_rate": stats["win_rate"], "final_greedy_win_rate": stats["win_rate"]}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return run_dir
+
+
+def trained_run(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
+    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
+    cluster = [f"workers={args.workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
+    cfg = load_config(None, [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
+                             "eval.interval=20000", "eval.final_episodes=128", "eval.sampled=false",
+                             f"run_dir={run_dir}", *(cluster if args.cluster else []), *overrides])
+    started = time.monotonic()
+    if args.cluster:
+        from learner.cluster import train_cluster
+
+        rc, summary = train_cluster(cfg, quiet=True)
+        if rc != 0 or summary is None:
+            raise SystemExit(f"{run_dir}: the local cluster failed (status {rc})")
+    else:
+        from coma_dist.train.inline import train_inline
+
+        summary = train_inline(cfg, quiet=True)
+    print(f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} "
+          f"({time.monotonic() - started:.0f}s)", file=sys.stderr, flush=True)
+    return run_dir
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("maps", nargs="*", default=list(MAPS))
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--heuristic-episodes", type=int, default=1000)
+    ap.add_argument("--algos", default=",".join(ALGOS), help="comma-separated subset of " + ",".join(ALGOS))
+    ap.add_argument("--out", default="runs/coma_table1")
+    ap.add_argument("--cluster", action="store_true", help="train each run as a local cluster (default: inline)")
+    ap.add_argument("--workers", type=int, default=1)
+    args, extra = ap.parse_known_args()
+    overrides, unknown = split_overrides(extra)
+    if unknown:
+        ap.error(f"unrecognized arguments: {' '.join(unknown)}")
+    maps = [m for m in args.maps if "=" not in m] or list(MAPS)
+    overrides += [m for m in args.maps if "=" in m]
+    out = Path(args.out)
+    runs = []
+    for map_name in maps:
+        runs += [heuristic_run(map_name, seed, args.heuristic_episodes, out) for seed in range(args.seeds)]
+        runs += [trained_run(map_name, algo, seed, args, overrides)
+                 for algo in args.algos.split(",") for seed in range(args.seeds)]
+    report = write_report(runs, out / "report", mode="greedy", paper="coma_table1")
+    print(report.read_text())
+    print(f"coma_table1: report in {report}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
