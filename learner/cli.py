@@ -79,7 +79,6 @@ def serve(cfg, args: argparse.Namespace) -> int:
             raise OSError(f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
                           f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}") from None
         summary = service.serve()
-        service.say_goodbye()
     finally:
         service.close()
     if args.json:

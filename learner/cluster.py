@@ -164,9 +164,9 @@ class LocalCluster:
                     w.argv = self._worker_argv(i, self.ends, w.restarts)
                     w.start()
             time.sleep(0.1)
-        self._wait_workers()
-        if self.interrupted:
+        if self.interrupted:  # the workers wait for a resumed learner; this cluster is done with them
             return 130
+        self._wait_workers()
         if rc != 0:
             return rc
         return 1 if any(w.failed for w in self.workers) else 0

@@ -527,8 +527,10 @@ class LearnerService:
         self.save_checkpoint()
         if self.stop or error:
             self._say("stopping: checkpoint saved" if self.stop else "stopping after an error")
+            self.say_goodbye("learner stopping")  # not 'shutdown': the workers wait for a resumed learner
             return self.finish(interrupted=True, error=error)
         self.run_final_evaluation()
+        self.say_goodbye("shutdown")  # before the plots: a worker must not give up on a silent learner first
         return self.finish()
 
     def _count_stale(self) -> None:

@@ -4,7 +4,7 @@
 socket                learner          worker             limits
 ====================  ===============  =================  ==========================================
 episodes              PULL bind        PUSH connect       worker SNDHWM ``send_hwm`` (backpressure),
-                                                          learner RCVHWM 1 per worker, MAXMSGSIZE
+                                                          learner RCVHWM 2 per worker, MAXMSGSIZE
 params                PUB bind         SUB connect        CONFLATE on SUB (newest parameters win),
                                                           learner SNDHWM 2 (a slow worker is skipped)
 control               ROUTER bind      DEALER connect     ROUTER_MANDATORY (no silent drops),
@@ -79,7 +79,7 @@ def bind_learner(ctx: zmq.Context, ends: Endpoints, max_message_bytes: int, keys
             secure_server(sock, keys)
     for sock in (episodes, control):
         sock.setsockopt(zmq.MAXMSGSIZE, max_message_bytes)
-    episodes.setsockopt(zmq.RCVHWM, 1)
+    episodes.setsockopt(zmq.RCVHWM, 2)  # 1 starves a CURVE PULL in libzmq 4.3.5 (poll says POLLIN, recv EAGAIN)
     params.setsockopt(zmq.SNDHWM, 2)
     control.setsockopt(zmq.ROUTER_MANDATORY, 1)
     control.setsockopt(zmq.SNDHWM, 64)
