@@ -135,7 +135,7 @@ class ClusterConfig:
     worker_envs: int = 0  # battles per worker; 0: env.n_envs (a local cluster splits env.n_envs over its workers)
     learner_threads: int = 0  # learner torch threads; 0: from the cores and the local processes
     worker_threads: int = 1  # torch threads per worker
-    max_policy_lag: int = 4  # episodes whose oldest row is older than this many versions are dropped
+    max_policy_lag: int = 8  # episodes whose oldest row is older than this many versions are dropped
     intake_episodes: int = 24  # bounded learner intake (episodes); beyond it the sockets hold back
     episodes_per_message: int = 4  # a worker sends when this many episodes finished (or after send_interval_s)
     send_interval_s: float = 0.05  # ... or when the oldest finished episode waited this long

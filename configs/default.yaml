@@ -76,7 +76,7 @@ cluster:                # the distributed service (coma-learner + coma-worker); 
   worker_envs: 0        # battles per worker; 0: env.n_envs (split over the workers of a local cluster)
   learner_threads: 0    # 0: from the cores and the number of local processes
   worker_threads: 1
-  max_policy_lag: 4     # versions; older episodes are dropped and counted
+  max_policy_lag: 8     # versions; older episodes are dropped and counted (docs/training.md)
   intake_episodes: 24   # bounded learner intake; beyond it the sockets hold back (backpressure)
   episodes_per_message: 4
   send_interval_s: 0.05

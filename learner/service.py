@@ -323,10 +323,8 @@ class LearnerService:
         free = self.capacity - len(self.intake) - self.roster.outstanding()
         grants: dict[bytes, int] = {}
         workers = list(self.roster.workers.values())
-        while free >= chunk and workers:
+        while free >= chunk and workers:  # no per-worker cap: a lone worker may fill the whole intake
             entry = min(workers, key=lambda w: (w.credit, w.joined))
-            if entry.credit >= 2 * chunk:
-                break
             entry.credit += chunk
             grants[entry.identity] = grants.get(entry.identity, 0) + chunk
             free -= chunk
