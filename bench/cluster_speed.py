@@ -57,6 +57,7 @@ import numpy as np  # noqa: E402
 
 from coma_dist.config import Config, load_config, split_overrides  # noqa: E402
 from coma_dist.service.process import THREAD_VARS, cores, thread_env  # noqa: E402
+from coma_dist.train.lag import lag_quantile  # noqa: E402
 
 SCRAPE_INTERVAL_S = 1.0
 LAG_BINS = 65  # as the learner's tally: the last bin holds every lag >= 64
@@ -85,14 +86,6 @@ while True:
 # ---------------------------------------------------------------- helpers
 def say(text: str) -> None:
     print(f"cluster_speed: {text}", file=sys.stderr, flush=True)
-
-
-def lag_quantile(counts: np.ndarray, q: float) -> float:
-    """The learner's quantile rule for a lag histogram (NaN before any row)."""
-    total = counts.sum()
-    if total == 0:
-        return float("nan")
-    return float(np.searchsorted(np.cumsum(counts), q * total, side="left"))
 
 
 class Ticker:

@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from coma_dist.config import load_config, save_config, split_overrides  # noqa: E402
 from coma_dist.report import write_report  # noqa: E402
+from learner.cluster import cluster_overrides, train_summary  # noqa: E402
 
 MAPS = ("bw_3m", "bw_5m", "bw_5w", "bw_2d_3z")
 ALGOS = ("iac_v", "iac_q", "central_v", "central_qv", "coma")
@@ -53,21 +54,12 @@ def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
 
 def trained_run(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
     run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
-    cluster = [f"workers={args.workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
+    cluster = cluster_overrides(args.workers)
     cfg = load_config(None, [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
                              "eval.interval=20000", "eval.final_episodes=128", "eval.sampled=false",
                              f"run_dir={run_dir}", *(cluster if args.cluster else []), *overrides])
     started = time.monotonic()
-    if args.cluster:
-        from learner.cluster import train_cluster
-
-        rc, summary = train_cluster(cfg, quiet=True)
-        if rc != 0 or summary is None:
-            raise SystemExit(f"{run_dir}: the local cluster failed (status {rc})")
-    else:
-        from coma_dist.train.inline import train_inline
-
-        summary = train_inline(cfg, quiet=True)
+    summary = train_summary(cfg, cluster=args.cluster)
     print(f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} "
           f"({time.monotonic() - started:.0f}s)", file=sys.stderr, flush=True)
     return run_dir

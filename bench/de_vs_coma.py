@@ -22,29 +22,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from coma_dist.config import load_config, split_overrides  # noqa: E402
 from coma_dist.report import write_report  # noqa: E402
+from learner.cluster import cluster_overrides, train_summary  # noqa: E402
 
 ALGOS = ("coma", "de_coma")
 
 
 def run_one(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
     run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
-    cluster = [f"workers={args.workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
+    cluster = cluster_overrides(args.workers)
     cfg = load_config(f"configs/{map_name}.yaml" if Path(f"configs/{map_name}.yaml").exists() else None,
                       [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
                        "eval.interval=5000", "eval.episodes=32", "eval.final_episodes=128", "eval.sampled=false",
                        "de.count_in_budget=true", f"run_dir={run_dir}", *(cluster if args.cluster else []),
                        *overrides])
     started = time.monotonic()
-    if args.cluster:
-        from learner.cluster import train_cluster
-
-        rc, summary = train_cluster(cfg, quiet=True)
-        if rc != 0 or summary is None:
-            raise SystemExit(f"{run_dir}: the local cluster failed (status {rc})")
-    else:
-        from coma_dist.train.inline import train_inline
-
-        summary = train_inline(cfg, quiet=True)
+    summary = train_summary(cfg, cluster=args.cluster)
     took = time.monotonic() - started
     print(f"de_vs_coma: {map_name} {algo} seed {seed}: curve mean {summary['curve_mean_win_rate']:.3f}, final "
           f"{summary['final_win_rate']:.3f}, {summary['env_steps']:,} training + {summary.get('de_env_steps', 0):,} "

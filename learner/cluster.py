@@ -203,3 +203,20 @@ def train_cluster(cfg: Config, resume: bool = False, quiet: bool = False) -> tup
     if summary_path.exists() and summary_path.stat().st_mtime != before:
         return rc, json.loads(summary_path.read_text())
     return rc, None
+
+
+def train_summary(cfg: Config, cluster: bool, quiet: bool = True) -> dict:
+    """Train ``cfg`` inline or as a local cluster and return the summary (benchmarks run many such runs)."""
+    if not cluster:
+        from coma_dist.train.inline import train_inline
+
+        return train_inline(cfg, quiet=quiet)
+    rc, summary = train_cluster(cfg, quiet=quiet)
+    if rc != 0 or summary is None:
+        raise ClusterError(f"{default_run_dir(cfg)}: the local cluster failed (status {rc})")
+    return summary
+
+
+def cluster_overrides(workers: int) -> list[str]:
+    """A local cluster of ``workers`` with its metrics servers off (benchmarks and tests)."""
+    return [f"workers={workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]

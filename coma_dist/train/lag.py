@@ -14,7 +14,8 @@ import numpy as np
 LAG_BINS = 65  # the last bin collects every lag >= 64
 
 
-def _quantile(counts: np.ndarray, q: float) -> float:
+def lag_quantile(counts: np.ndarray, q: float) -> float:
+    """The q-quantile of a lag histogram (index = lag); NaN before any row."""
     total = counts.sum()
     if total == 0:
         return float("nan")
@@ -38,10 +39,10 @@ class LagTally:
 
     def summary(self) -> dict:
         last = int(np.flatnonzero(self.rows).max()) + 1 if self.rows.any() else 0
-        return {"policy_lag_p50": _quantile(self.rows, 0.5), "policy_lag_p95": _quantile(self.rows, 0.95),
-                "policy_lag_max": _quantile(self.rows, 1.0), "policy_lag_mean": float(
+        return {"policy_lag_p50": lag_quantile(self.rows, 0.5), "policy_lag_p95": lag_quantile(self.rows, 0.95),
+                "policy_lag_max": lag_quantile(self.rows, 1.0), "policy_lag_mean": float(
                     (np.arange(LAG_BINS) * self.rows).sum() / max(self.rows.sum(), 1)),
-                "send_lag_p50": _quantile(self.sends, 0.5), "send_lag_max": _quantile(self.sends, 1.0),
+                "send_lag_p50": lag_quantile(self.sends, 0.5), "send_lag_max": lag_quantile(self.sends, 1.0),
                 "lag_counts": self.rows[:last].tolist()}
 
     def state_dict(self) -> dict:
