@@ -323,8 +323,13 @@ class LearnerService:
         free = self.capacity - len(self.intake) - self.roster.outstanding()
         grants: dict[bytes, int] = {}
         workers = list(self.roster.workers.values())
-        while free >= chunk and workers:  # no per-worker cap: a lone worker may fill the whole intake
+        # a fair share each: a lone worker may fill the intake (a smaller cap throttled it into lockstep
+        # with the learner), while a stalled worker can hold no more than its share
+        share = max(chunk, self.capacity // max(1, len(workers)))
+        while free >= chunk and workers:
             entry = min(workers, key=lambda w: (w.credit, w.joined))
+            if entry.credit + chunk > share:
+                break
             entry.credit += chunk
             grants[entry.identity] = grants.get(entry.identity, 0) + chunk
             free -= chunk
