@@ -323,9 +323,10 @@ class LearnerService:
         free = self.capacity - len(self.intake) - self.roster.outstanding()
         grants: dict[bytes, int] = {}
         workers = list(self.roster.workers.values())
-        # a fair share each: a lone worker may fill the intake (a smaller cap throttled it into lockstep
-        # with the learner), while a stalled worker can hold no more than its share
-        share = max(chunk, self.capacity // max(1, len(workers)))
+        # a share each, never more than half the intake: a stalled worker (or the first of several to join)
+        # cannot hoard the credit, while a lone worker keeps enough to go on stepping through an update
+        # (a cap of two messages throttled it into lockstep with the learner)
+        share = max(chunk, self.capacity // max(2, len(workers)))
         while free >= chunk and workers:
             entry = min(workers, key=lambda w: (w.credit, w.joined))
             if entry.credit + chunk > share:

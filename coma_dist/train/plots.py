@@ -29,7 +29,8 @@ def plot_curves(records: list[dict], path: Path, title: str) -> bool:
     ax_ret.set(xlabel="env steps", ylabel="episode return", title=f"{title}: return")
     for ax in (ax_win, ax_ret):
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="lower right")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
