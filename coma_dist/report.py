@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 MODES = ("greedy", "sampled")
 PAPERS = ("de_coma", "coma_table1", "none")
@@ -121,16 +120,13 @@ def _read_json(path: Path, root: Path) -> dict:
 
 
 def _read_config(root: Path) -> dict:
-    path = root / "config.yaml"
-    if not path.is_file():
-        raise ReportError(f"{root}: no config.yaml")
+    """The run's resolved config.yaml, read with the config loader's own checks."""
+    from coma_dist.config import ConfigError, load_yaml
+
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ReportError(f"{path}: not valid YAML ({exc})") from exc
-    if not isinstance(data, dict):
-        raise ReportError(f"{path}: expected a mapping")
-    return data
+        return load_yaml(root / "config.yaml")
+    except ConfigError as exc:
+        raise ReportError(f"{root}: {exc}") from None
 
 
 def _read_metrics(root: Path) -> list[dict]:

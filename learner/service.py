@@ -323,10 +323,11 @@ class LearnerService:
         free = self.capacity - len(self.intake) - self.roster.outstanding()
         grants: dict[bytes, int] = {}
         workers = list(self.roster.workers.values())
-        # a share each, never more than half the intake: a stalled worker (or the first of several to join)
-        # cannot hoard the credit, while a lone worker keeps enough to go on stepping through an update
-        # (a cap of two messages throttled it into lockstep with the learner)
-        share = max(chunk, self.capacity // max(2, len(workers)))
+        # an equal share each: a lone worker may fill the intake (a cap of two messages throttled it into
+        # lockstep with the learner, and half the intake made it wait on credit through evaluations: 49% of
+        # its episodes went stale). Credit already granted is not taken back: a worker that stalls holding
+        # it holds that share until it is declared dead (cluster.liveness x heartbeat_interval_s).
+        share = max(chunk, self.capacity // max(1, len(workers)))
         while free >= chunk and workers:
             entry = min(workers, key=lambda w: (w.credit, w.joined))
             if entry.credit + chunk > share:

@@ -15,12 +15,14 @@ DE_SETTINGS = ["algo=de_coma", "de.interval=1000", "de.np=4", "de.rounds=1", "de
 def test_every_member_gets_a_fitness_when_a_worker_dies_mid_evaluation(tmp_path):
     with Daemons(tmp_path) as d:
         learner = d.learner(*DE_SETTINGS, t_max=200_000)
-        frozen = d.worker(learner, name="frozen", seed=1)
+        # the steady worker joins first: the credit it holds keeps training going while the other is frozen
         d.worker(learner, name="steady", seed=2)
+        wait_until(metric_reaches(learner, "coma_learner_workers_connected", 1), 60, "the steady worker", d)
+        frozen = d.worker(learner, name="frozen", seed=1)
         wait_until(metric_reaches(learner, "coma_learner_workers_connected", 2), 60, "both workers", d)
-        # freeze it once it has built its battles and follows the learner, before the first DE invocation
+        # freeze it once it has built its battles and follows the learner; the next fitness task it is
+        # handed (invocations come every 1,000 env steps) is never answered
         wait_until(lambda: "connected to" in frozen.stdout(), 60, "the frozen worker ready", d)
-        assert learner.metric("coma_learner_eval_tasks_total", {"event": "sent"}) == 0
         frozen.send(signal.SIGSTOP)
         # a fitness task went to the frozen worker and came back to the queue after the timeout
         wait_until(metric_reaches(learner, "coma_learner_eval_tasks_total", 1, {"event": "resent"}), 60,
