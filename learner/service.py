@@ -74,6 +74,7 @@ class LearnerService:
         # credit keeps queued + in-flight episodes within the intake; it must hold a batch plus one message
         self.capacity = max(self.c.intake_episodes, cfg.learner.batch_episodes + self.c.episodes_per_message)
         self.intake = EpisodeIntake(self.capacity, self.c.max_policy_lag)
+        self._stale_exported = 0
         self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness, task_timeout_s=self.c.eval_task_timeout_s)
         self.tasks = TaskBoard(self.c.eval_task_timeout_s)
         self.metrics = LearnerMetrics()
@@ -283,8 +284,11 @@ class LearnerService:
 
     def _worker_gone(self, identity: bytes, timed_out: bool) -> None:
         entry = self.roster.leave(identity)
-        if entry is None:
-            return
+        if entry is not None:
+            self._forget(entry, timed_out)
+
+    def _forget(self, entry, timed_out: bool) -> None:
+        """A worker off the roster: its task goes back to the queue, the counts follow."""
         if entry.task is not None:
             self.tasks.requeue(entry.task)
             self.metrics.eval_tasks.labels(event="resent").inc()
@@ -296,8 +300,7 @@ class LearnerService:
     # ------------------------------------------------------------ housekeeping
     def housekeeping(self) -> None:
         for entry in self.roster.expire():
-            self.roster.workers[entry.identity] = entry  # let _worker_gone do the bookkeeping
-            self._worker_gone(entry.identity, timed_out=True)
+            self._forget(entry, timed_out=True)
         for task in self.tasks.expired():
             for w in self.roster.workers.values():
                 if w.task == task.id:
@@ -478,6 +481,7 @@ class LearnerService:
         self.wall_s, self.eval_env_steps = float(c["wall_s"]), int(c["eval_env_steps"])
         torch.random.set_rng_state(ckpt["rng"]["torch"])
         self.intake.load_state_dict(ckpt["intake"])
+        self._stale_exported = self.intake.dropped_stale
         if self.de is not None and "de" in ckpt:
             self.de.load_state_dict(ckpt["de"])
             self.de_env_steps = int(ckpt["de_env_steps"])
@@ -510,8 +514,8 @@ class LearnerService:
                     self.next_eval = _next_multiple(self.t_env, cfg.eval.interval)
                 if self.de is not None:
                     self._evolve()
-                self._count_stale()
                 batch = self.intake.take(k, self.version)
+                self._count_stale()
                 if batch is None:
                     continue
                 self.grant_credit()
@@ -539,9 +543,11 @@ class LearnerService:
         return self.finish()
 
     def _count_stale(self) -> None:
-        stale = self.intake.drop_stale(self.version)
-        if stale:
-            self.metrics.episodes_dropped.labels(reason="stale").inc(len(stale))
+        """Export the stale episodes ``intake.take`` dropped since the last call."""
+        new = self.intake.dropped_stale - self._stale_exported
+        if new:
+            self.metrics.episodes_dropped.labels(reason="stale").inc(new)
+            self._stale_exported = self.intake.dropped_stale
 
     def _progress_extra(self) -> str:
         lag = self.intake.lags.summary()
