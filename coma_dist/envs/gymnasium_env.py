@@ -11,7 +11,8 @@ Mapping (docs/envs.md):
 * avail actions (``action_mask: auto``, default): ``info["action_mask"]`` when the env puts one
   there, else the env's ``get_avail_actions()`` / ``action_masks()`` when it has one, else
   lbforaging's own per-player valid actions (it turns an invalid action into NONE: LOAD
-  only next to food, no move into a wall or an occupied cell), else all available;
+  only next to food, no move into a wall or an occupied cell), else, for rware, the actions
+  its step does not turn into NOOP (``RwareMask``), else all available;
   ``action_mask: off`` makes every action available (EPyMARL's wrapper); agents with fewer
   actions than the largest get the missing ones masked;
 * state: the env's ``get_state()`` / ``state()`` when it has one, else the
@@ -92,8 +93,11 @@ def mask_reader(raw, n_agents: int, n_actions: int):
     fn = first_method(raw, ("get_avail_actions", "action_masks"))
     if fn is not None:
         return fn
-    if type(raw).__module__.startswith("lbforaging.") and hasattr(raw, "_valid_actions"):
+    module = type(raw).__module__
+    if module.startswith("lbforaging.") and hasattr(raw, "_valid_actions"):
         return LbforagingMask(raw, n_agents, n_actions)  # its public get_valid_actions() is the joint product
+    if module.startswith("rware.") and n_actions == len(RwareMask.ACTIONS) and hasattr(raw, "highways"):
+        return RwareMask(raw, n_agents)
     return None
 
 
@@ -123,6 +127,42 @@ class LbforagingMask:
                 mask[a, [int(getattr(x, "value", x)) for x in actions]] = True
             mask.flags.writeable = False
             self.masks[key] = mask
+        return mask
+
+
+class RwareMask:
+    """[n, 5] bool: rware's actions minus those its ``step`` turns into NOOP whatever the others do.
+
+    FORWARD off the grid's edge, or into a standing shelf while carrying one (rware cancels that
+    move before resolving collisions); TOGGLE_LOAD with nothing to pick up, or to put a shelf down
+    on a highway. rware has no mask of its own; NOOP, LEFT and RIGHT are always available, and a
+    FORWARD that another agent's move may block stays available (collisions depend on the joint action).
+    """
+
+    ACTIONS = ("NOOP", "FORWARD", "LEFT", "RIGHT", "TOGGLE_LOAD")
+    AHEAD = {"UP": (0, -1), "DOWN": (0, 1), "LEFT": (-1, 0), "RIGHT": (1, 0)}  # (dx, dy) per Direction name
+
+    def __init__(self, raw, n_agents: int) -> None:
+        self.raw, self.n_agents = raw, n_agents
+
+    def __call__(self) -> np.ndarray:
+        raw = self.raw
+        agents_layer, shelves_layer = raw.grid[0], raw.grid[1]  # rware's _LAYER_AGENTS, _LAYER_SHELFS
+        rows, cols = raw.grid_size
+        mask = np.ones((self.n_agents, len(self.ACTIONS)), bool)
+        for a, agent in enumerate(raw.agents):
+            dx, dy = self.AHEAD[agent.dir.name]
+            tx, ty = min(max(agent.x + dx, 0), cols - 1), min(max(agent.y + dy, 0), rows - 1)
+            carrying = agent.carrying_shelf is not None
+            if (tx, ty) == (agent.x, agent.y):
+                mask[a, 1] = False
+            elif carrying and shelves_layer[ty, tx]:
+                other = agents_layer[ty, tx]
+                mask[a, 1] = bool(other) and raw.agents[other - 1].carrying_shelf is not None
+            if carrying:  # put down anywhere but on a highway
+                mask[a, 4] = not raw.highways[agent.y, agent.x]
+            else:  # pick up the shelf beneath, if there is one
+                mask[a, 4] = bool(shelves_layer[agent.y, agent.x])
         return mask
 
 

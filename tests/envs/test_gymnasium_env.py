@@ -1,7 +1,8 @@
-"""The gymnasium adapter on a fake env (the mapping, pinned) and on lbforaging (the real thing)."""
+"""The gymnasium adapter on a fake env (the mapping, pinned) and on lbforaging / rware (the real thing)."""
 
 from __future__ import annotations
 
+import copy as copy_module
 import sys
 
 import numpy as np
@@ -180,6 +181,59 @@ def test_lbforaging_masks_are_its_valid_actions():
         if out[1] or out[2]:  # terminated or truncated
             _, _, avail = copy.reset(seed=int(rng.integers(1 << 30)))
     assert loads > 0  # the walk met food
+
+
+def _rware_snapshot(raw) -> tuple:
+    agents = tuple((a.x, a.y, a.dir, a.carrying_shelf.id if a.carrying_shelf else 0) for a in raw.agents)
+    return agents, tuple((s.x, s.y) for s in raw.shelfs), tuple(s.id for s in raw.request_queue)
+
+
+def _rware_outcome(raw, agent: int, action: int) -> tuple:
+    """The warehouse after one step in which only ``agent`` acts (a deep copy; ``raw`` is untouched)."""
+    trial = copy_module.deepcopy(raw)
+    joint = [0] * len(raw.agents)
+    joint[agent] = action
+    rewards = trial.step(joint)[1]
+    agents = tuple((a.x, a.y, a.dir, a.carrying_shelf.id if a.carrying_shelf else 0) for a in trial.agents)
+    return agents, tuple((s.x, s.y) for s in trial.shelfs), tuple(s.id for s in trial.request_queue), list(rewards)
+
+
+def _rware_agent_ahead(raw, agent) -> bool:
+    dx, dy = {"UP": (0, -1), "DOWN": (0, 1), "LEFT": (-1, 0), "RIGHT": (1, 0)}[agent.dir.name]
+    x, y = agent.x + dx, agent.y + dy
+    rows, cols = raw.grid_size
+    return 0 <= x < cols and 0 <= y < rows and bool(raw.grid[0, y, x])
+
+
+def test_rware_masks_are_exactly_the_actions_its_step_makes_a_noop():
+    """Alone, a masked FORWARD / TOGGLE_LOAD leaves the warehouse as NOOP would, an available one changes it
+    (except a FORWARD into an agent that stands still: that one may move away in a joint step)."""
+    need("rware")
+    from coma_dist.envs.gymnasium_env import GymnasiumCopy
+
+    copy = GymnasiumCopy("rware-tiny-2ag-v2", {}, "sum", 0, True)
+    raw, rng = copy.env.unwrapped, np.random.default_rng(0)
+    _, _, avail = copy.reset(seed=5)
+    checked, used = np.zeros((2, 5), int), np.zeros(5, int)
+    for _ in range(300):
+        assert avail[:, [0, 2, 3]].all()  # NOOP, LEFT, RIGHT always do what they say
+        for a, agent in enumerate(raw.agents):
+            noop = _rware_outcome(raw, a, 0)
+            for u in (1, 4):
+                same = _rware_outcome(raw, a, u) == noop
+                if not avail[a, u]:
+                    assert same, f"agent {a}: masked action {u} is not a no-op"
+                elif not (u == 1 and _rware_agent_ahead(raw, agent)):
+                    assert not same, f"agent {a}: available action {u} does nothing"
+                checked[int(avail[a, u]), u] += 1
+        # walk with a bias toward FORWARD and TOGGLE_LOAD so that shelves get carried
+        actions = (rng.random(avail.shape) * avail * [1, 3, 1, 1, 3]).argmax(-1)
+        used += np.bincount(actions, minlength=5)
+        _, _, avail, out = copy.step(actions)
+        if out[1] or out[2]:
+            _, _, avail = copy.reset(seed=int(rng.integers(1 << 30)))
+    assert (checked[:, [1, 4]] >= 10).all(), checked  # both actions seen masked and available
+    assert (used > 0).all()
 
 
 def test_action_mask_off_makes_every_action_available():
