@@ -183,11 +183,6 @@ def test_lbforaging_masks_are_its_valid_actions():
     assert loads > 0  # the walk met food
 
 
-def _rware_snapshot(raw) -> tuple:
-    agents = tuple((a.x, a.y, a.dir, a.carrying_shelf.id if a.carrying_shelf else 0) for a in raw.agents)
-    return agents, tuple((s.x, s.y) for s in raw.shelfs), tuple(s.id for s in raw.request_queue)
-
-
 def _rware_outcome(raw, agent: int, action: int) -> tuple:
     """The warehouse after one step in which only ``agent`` acts (a deep copy; ``raw`` is untouched)."""
     trial = copy_module.deepcopy(raw)
