@@ -231,6 +231,31 @@ def test_rware_masks_are_exactly_the_actions_its_step_makes_a_noop():
     assert (used > 0).all()
 
 
+def test_rware_forward_into_a_carrying_agent_stays_available_and_into_a_standing_shelf_does_not():
+    """The joint-action cases: behind an agent that carries its shelf away a FORWARD succeeds; into a shelf
+    that stands (its agent only walks under it) rware cancels it whatever that agent does."""
+    need("rware")
+    from coma_dist.envs.gymnasium_env import GymnasiumCopy
+
+    copy = GymnasiumCopy("rware-tiny-2ag-v2", {}, "sum", 0, True)
+    raw = copy.env.unwrapped
+    copy.reset(seed=1)
+    right = type(raw.agents[0].dir).RIGHT
+    for carried_ahead, moves in ((True, True), (False, False)):
+        copy.reset(seed=1)
+        back, front = raw.agents
+        for agent, shelf, x in ((back, raw.shelfs[0], 3), (front, raw.shelfs[1], 4)):  # row 0: a highway
+            agent.x, agent.y, agent.dir = x, 0, right
+            shelf.x, shelf.y = x, 0
+            agent.carrying_shelf = shelf if (agent is back or carried_ahead) else None
+        raw._recalc_grid()
+        mask = copy._avail({})
+        assert mask[0, 1] == moves and mask[1, 1]  # FORWARD of the one behind, of the one in front
+        assert not mask[0, 4]  # a carried shelf is never put down on a highway
+        raw.step([1, 1])
+        assert (back.x, front.x) == ((4, 5) if moves else (3, 5))
+
+
 def test_action_mask_off_makes_every_action_available():
     need("lbforaging")
     args = {"id": "Foraging-8x8-2p-3f-v3", "action_mask": "off"}
