@@ -194,7 +194,9 @@ def _rware_outcome(raw, agent: int, action: int) -> tuple:
 
 
 def _rware_agent_ahead(raw, agent) -> bool:
-    dx, dy = {"UP": (0, -1), "DOWN": (0, 1), "LEFT": (-1, 0), "RIGHT": (1, 0)}[agent.dir.name]
+    from coma_dist.envs.gymnasium_env import RwareMask
+
+    dx, dy = RwareMask.AHEAD[agent.dir.name]
     x, y = agent.x + dx, agent.y + dy
     rows, cols = raw.grid_size
     return 0 <= x < cols and 0 <= y < rows and bool(raw.grid[0, y, x])
