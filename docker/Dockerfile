@@ -17,8 +17,11 @@ COPY workers workers
 COPY learner learner
 COPY configs configs
 # Not editable: the image holds a plain install; the three commands must land on PATH.
+# The simulator's numba kernels are compiled here, into the installed package's cache, so a worker
+# starts in well under a second instead of compiling them for a few seconds (as root: the cache is read-only later).
 RUN pip install ".[viz]" \
-    && coma --help >/dev/null && coma-learner --help >/dev/null && coma-worker --help >/dev/null
+    && coma --help >/dev/null && coma-learner --help >/dev/null && coma-worker --help >/dev/null \
+    && python -c "from coma_dist.sim.engine import BatchedSim; BatchedSim('3m'); BatchedSim('MMM')"
 
 # Run unprivileged; /runs is where the learner writes run directories (a volume in compose).
 RUN useradd --create-home --uid 10001 coma && mkdir /runs && chown coma:coma /runs

@@ -179,6 +179,7 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
 
 Retarget = Callable[..., tuple[np.ndarray, np.ndarray]]
 TieBits = Callable[[np.ndarray], np.ndarray]
+Shots = Callable[..., np.ndarray]
 NONE = np.int64(LOOPS) << np.int64(24)  # event key of a unit that does not fire this step
 
 
@@ -272,33 +273,21 @@ def _apply_hits(k: Consts, d: np.ndarray, hits: np.ndarray, armor: np.ndarray, s
     return shield, health
 
 
-def combat_ordered(k: Consts, st: SimState, sc: Scratch, tie_bits: TieBits, retarget: Retarget) -> None:
+def combat_ordered(k: Consts, st: SimState, sc: Scratch, tie_bits: TieBits, retarget: Retarget,
+                   shots: Shots | None = None) -> None:
     """Fire in game-loop order, then heal (writes health, shield, energy, cooldown, alive, shot, damaged, target).
 
     ``tie_bits(rows)`` gives the [R, U] same-loop tie bits of battles ``rows`` (drawn only for the
     battles that need the ordered queue). ``retarget`` is the enemy AI's re-acquisition after a kill
-    (enemy_ai.enemy_retarget bound to the consts), called on the queue's sub-batch.
+    (enemy_ai.enemy_retarget bound to the consts), called on the queue's sub-batch. ``shots``, when
+    given (kernels.ordered_shots), does the event scan and the queue in one compiled pass instead.
     """
     cd = st.unit_cooldown
     ready = sc.ready  # the engine's ready_loop of this step's cooldowns (shared with the mid-step reaction)
     sc.damaged[:] = False
-    f, ft, loop, pf = _fire_events(k, st, sc, ready)
     fire_loop = np.full(cd.shape, LOOPS, np.int32)  # the loop each unit fired on
-    alive = sc.live
-    if f.size:
-        hard = _hard_battles(k, st, f, ft, pf)
-        ordered = hard[f // k.u]
-        if not ordered.any():
-            _land(k, st, sc, f, ft, pf)
-            fire_loop.reshape(-1)[f] = loop
-        else:
-            easy = ~ordered
-            if easy.any():
-                _land(k, st, sc, f[easy], ft[easy], pf[easy])
-                fire_loop.reshape(-1)[f[easy]] = loop[easy]
-            alive = sc.live.copy()
-            _queue(k, st, sc, hard.nonzero()[0], f[ordered], loop[ordered], tie_bits, retarget, alive, fire_loop,
-                   ready)
+    alive = (shots(k, st, sc, fire_loop) if shots is not None
+             else _numpy_shots(k, st, sc, fire_loop, tie_bits, retarget))
     # a weapon that became ready after the last loop (cooldown in (7/16, 1/2]) fires at the next step's
     # loop 0 and keeps its negative remainder; a weapon ready earlier and not fired simply stays ready
     fired = fire_loop < LOOPS
@@ -322,6 +311,33 @@ def combat_ordered(k: Consts, st: SimState, sc: Scratch, tie_bits: TieBits, reta
             st.unit_alive &= ~died
             st.unit_target[died] = -1
             sc.live &= ~died
+
+
+def _numpy_shots(k: Consts, st: SimState, sc: Scratch, fire_loop: np.ndarray, tie_bits: TieBits,
+                 retarget: Retarget) -> np.ndarray:
+    """The step's shots as whole-array work: events, the commuting battles in bulk, the rest through the queue.
+
+    Writes health, shield, target, ``fire_loop`` and sc.damaged; returns the alive flags after the
+    shots (sc.live itself when nobody can have died).
+    """
+    ready = sc.ready
+    f, ft, loop, pf = _fire_events(k, st, sc, ready)
+    alive = sc.live
+    if f.size:
+        hard = _hard_battles(k, st, f, ft, pf)
+        ordered = hard[f // k.u]
+        if not ordered.any():
+            _land(k, st, sc, f, ft, pf)
+            fire_loop.reshape(-1)[f] = loop
+        else:
+            easy = ~ordered
+            if easy.any():
+                _land(k, st, sc, f[easy], ft[easy], pf[easy])
+                fire_loop.reshape(-1)[f[easy]] = loop[easy]
+            alive = sc.live.copy()
+            _queue(k, st, sc, hard.nonzero()[0], f[ordered], loop[ordered], tie_bits, retarget, alive, fire_loop,
+                   ready)
+    return alive
 
 
 class _Queue:

@@ -137,6 +137,7 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         loop_idx=np.arange(LOOPS, dtype=np.int32)[:, None, None],
         loop_col=np.arange(LOOPS, dtype=np.int32)[:, None],  # [L, 1] for flat [L, K] work
         loop_t_col=(np.arange(LOOPS, dtype=f32) * f32(LOOP_DT))[:, None],
+        loop_t_flat=np.arange(LOOPS, dtype=f32) * f32(LOOP_DT),  # [L] (kernels.py)
         slot_of=np.tile(np.arange(u, dtype=np.int64), n_envs),  # [B * U] slot of a flat unit index
         shot_sig=shot_sig, uniform_shots=len(set(shot_sig[armed].tolist())) <= 1,
         # no shields and single hits: a shot's HP loss is max(damage - armour, 0.5), no per-hit shield rule
@@ -154,12 +155,18 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         scan_reach_ae=np.ascontiguousarray((t.scan_range[n:, None] + t.radius[None, :n]).astype(f32).T),  # [n, m]
         can_hit_ae=np.ascontiguousarray((t.damage[n:, :n] > 0).T), ally_col=np.arange(n, dtype=np.int32)[:, None],
         scan_reach_ee=(t.scan_range[n:, None, None] + t.radius[None, n:, None]).astype(f32),
+        scan_reach_ee2=np.square((t.scan_range[n:, None] + t.radius[None, n:]).astype(f32)),  # [m, m] (kernels.py)
+        reach_ea_em=(t.attack_range[n:, None] + t.radius[n:, None] + t.radius[None, :n]).astype(f32),  # [m, n]
         can_hit_ea=(t.damage[n:, :n] > 0)[:, :, None], can_hit=t.damage > 0,
+        scan_reach_em=(t.scan_range[n:, None] + t.radius[None, :n]).astype(f32),  # [m, n] (kernels.py)
+        can_hit_em=np.ascontiguousarray(t.damage[n:, :n] > 0),
         all_hit_ea=bool((t.damage[n:, :n] > 0).all()), ally_slots=np.arange(n, dtype=np.int32),
         all_enemies_armed=bool((t.damage[n:].max(1) > 0).all()),
         damage_flat=t.damage.reshape(-1), slot_off=np.arange(u) * u,
         healer_key=np.where(healer[:n], 0.0, 1e4).astype(f32)[None, :, None],
-        heal_mask_ee=t.heal_mask[n:, n:, None], index_bits=max(1, math.ceil(math.log2(max(n, m, 2)))),
+        healer_key_flat=np.where(healer[:n], 0.0, 1e4).astype(f32),  # [n] (kernels.py)
+        heal_mask_ee=t.heal_mask[n:, n:, None], heal_mask_em=np.ascontiguousarray(t.heal_mask[n:, n:]),
+        index_bits=max(1, math.ceil(math.log2(max(n, m, 2)))),
         ally_w=(np.arange(u) < n).astype(f32), enemy_w=(np.arange(u) >= n).astype(f32),
         ally_fighter_w=((np.arange(u) < n) & ~healer).astype(f32),
         enemy_fighter_w=((np.arange(u) >= n) & ~healer).astype(f32),
@@ -173,7 +180,7 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         step_len=step_len, ground=ground,
         width=grid.shape[1], x_max=f32(t.map_size[0] - 1e-3), y_max=f32(t.map_size[1] - 1e-3),
         pathable_flat=grid.reshape(-1), any_blocked=bool((~grid).any()) and bool(ground.any()),
-        pair_i=pi, pair_j=pj, n_pairs=len(pi), pair_rs=rs, pair_rs2=(rs * rs)[:, None],
+        pair_i=pi, pair_j=pj, n_pairs=len(pi), pair_rs=rs, pair_rs2=(rs * rs)[:, None], pair_rs2_flat=rs * rs,
         pair_wi=sep_w[pi, pj].astype(f32), pair_wj=sep_w[pj, pi].astype(f32),
         pair_full_i=mobile[pi].astype(f32), pair_full_j=mobile[pj].astype(f32), any_sep=len(pi) > 0,
         matrix_damage=matrix, any_splash=bool((t.splash_kind > 0).any()),

@@ -163,7 +163,22 @@ class BatchedSim:
                            stop=zf(), moving=zb(), anchored=zb(), damaged=zb(), x0=zf(), y0=zf(), t_stop=zf(),
                            from_loop=np.zeros((b, u), np.int32), near=np.zeros((b, self.n_enemies), bool))
         self._loop = self.options.time_resolution == "loop"
+        self._shots, self._enemy_ai, self._midstep, self._separate = None, enemy_ai, enemy_ai_midstep, separate
+        if self._loop and self.options.kernels == "numba":
+            self._use_kernels()
         self.reset()
+
+    def _use_kernels(self) -> None:
+        """Bind the compiled shot queue (maps without splash) and mid-step reaction (kernels.py)."""
+        from coma_dist.sim import kernels
+
+        if not kernels.available():
+            raise ValueError("kernels='numba' needs the numba package (pip install numba); "
+                             "kernels='numpy' runs the same rules without it")
+        self._enemy_ai, self._midstep, self._separate = kernels.enemy_ai, kernels.enemy_midstep, kernels.separate
+        if not self.k.any_splash:
+            self._shots = kernels.ordered_shots
+        kernels.warm_up(self.k)
 
     # ----------------------------------------------------------------- features
     @property
@@ -285,17 +300,17 @@ class BatchedSim:
         if self._loop:  # orders first: the enemy sees this step's attackers from loop 0
             ally_orders(k, st, a, sc)
             t_orders = clock() - t1
-            enemy_ai(k, st, sc)
+            self._enemy_ai(k, st, sc)
             t2 = clock()
             move_units(k, st, sc)
             sc.from_loop.fill(0)
             sc.ready = ready_loop(st.unit_cooldown)  # cooldowns do not change before combat
-            enemy_ai_midstep(k, st, sc)
-            separate(k, st, sc)
+            self._midstep(k, st, sc)
+            self._separate(k, st, sc)
             t3 = clock()
             tie_bits = lambda rows: rng.step_bits(  # noqa: E731  only the battles whose shots need ordering
                 st.env_seed[rows], st.episode_index[rows], st.step_count[rows], k.u, rng.LOOP_TIES)
-            combat_ordered(k, st, sc, tie_bits, partial(enemy_retarget, k))
+            combat_ordered(k, st, sc, tie_bits, partial(enemy_retarget, k), self._shots)
             t4 = clock()
             t2 -= t_orders  # ally orders count as movement
         else:

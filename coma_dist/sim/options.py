@@ -42,6 +42,9 @@ class SimOptions:
     # 'loop': attacks and enemy reactions in game-loop order inside a step (SC2: 8 loops of 1/16 s);
     # 'step': the older rule, one decision per step and every attack of a step at once (docs/simulator.md)
     time_resolution: str = "loop"
+    # 'numba': the loop resolution's shot queue and mid-step reaction as compiled per-battle loops (kernels.py);
+    # 'numpy': the whole-array reference they are pinned to bit for bit (same results, ~2x slower step at B=32)
+    kernels: str = "numba"
     # SMAC rules that can be turned off (docs/simulator.md, "SMAC parity")
     attack_avail: str = "smac"  # 'smac': any living enemy within shoot range; 'can_damage': also damage > 0
     ally_order: str = "smac"  # 'smac': same-type ally slots sorted by (x, y) at reset; 'spawn': spawn-grid order
@@ -54,6 +57,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "attack_avail": ("smac", "can_damage"),
     "ally_order": ("smac", "spawn"),
     "time_resolution": ("loop", "step"),
+    "kernels": ("numba", "numpy"),
 }
 
 
