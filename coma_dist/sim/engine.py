@@ -29,6 +29,8 @@ import ctypes
 import math
 import sys
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -55,6 +57,27 @@ from coma_dist.sim.state import SimState
 from coma_dist.sim.tables import build_tables
 
 SPAWN_GAP = 0.05  # SMAClite spawn grid gap between neighbours
+
+
+@dataclass(frozen=True)
+class LoopPhases:
+    """The loop-resolution step's phases: the numpy reference (NUMPY_PHASES) or the compiled kernels (kernels.py).
+
+    Both give the same bits (tests/sim/test_kernels.py). ``shots`` None runs combat's numpy queue;
+    ``spawn`` None runs reset's numpy placement.
+    """
+
+    ally_orders: Callable
+    enemy_ai: Callable
+    move_units: Callable
+    midstep: Callable
+    separate: Callable
+    shots: Callable | None = None
+    spawn: Callable | None = None
+
+
+NUMPY_PHASES = LoopPhases(ally_orders=ally_orders, enemy_ai=enemy_ai, move_units=move_units, midstep=enemy_ai_midstep,
+                          separate=separate)
 
 
 _MALLOC_TUNED = False
@@ -163,22 +186,23 @@ class BatchedSim:
                            stop=zf(), moving=zb(), anchored=zb(), damaged=zb(), x0=zf(), y0=zf(), t_stop=zf(),
                            from_loop=np.zeros((b, u), np.int32), near=np.zeros((b, self.n_enemies), bool))
         self._loop = self.options.time_resolution == "loop"
-        self._shots, self._enemy_ai, self._midstep, self._separate = None, enemy_ai, enemy_ai_midstep, separate
-        if self._loop and self.options.kernels == "numba":
-            self._use_kernels()
+        names = self.tables.unit_names[: self.n_agents]  # SMAC's ally order: the type group of each slot
+        run = np.cumsum([0] + [a != b for a, b in zip(names, names[1:], strict=False)]).astype(np.int64)
+        self._order_keys = run if self.options.ally_order == "smac" else np.zeros(0, np.int64)
+        self._phases = self._kernel_phases() if self._loop and self.options.kernels == "numba" else NUMPY_PHASES
         self.reset()
 
-    def _use_kernels(self) -> None:
-        """Bind the compiled shot queue (maps without splash) and mid-step reaction (kernels.py)."""
+    def _kernel_phases(self) -> LoopPhases:
+        """The compiled phases (kernels.py), loaded now so that no step compiles; splash keeps combat's numpy queue."""
         from coma_dist.sim import kernels
 
         if not kernels.available():
             raise ValueError("kernels='numba' needs the numba package (pip install numba); "
                              "kernels='numpy' runs the same rules without it")
-        self._enemy_ai, self._midstep, self._separate = kernels.enemy_ai, kernels.enemy_midstep, kernels.separate
-        if not self.k.any_splash:
-            self._shots = kernels.ordered_shots
         kernels.warm_up(self.k)
+        return LoopPhases(ally_orders=kernels.ally_orders, enemy_ai=kernels.enemy_ai, move_units=kernels.move_units,
+                          midstep=kernels.enemy_midstep, separate=kernels.separate,
+                          shots=None if self.k.any_splash else kernels.ordered_shots, spawn=kernels.spawn_positions)
 
     # ----------------------------------------------------------------- features
     @property
@@ -219,24 +243,7 @@ class BatchedSim:
         idx = np.flatnonzero(mask)
         if idx.size == 0:
             return
-        pos = np.broadcast_to(self.spawn, (idx.size, self.k.u, 2)).copy()
-        jit = self.options.spawn_jitter
-        if jit > 0:
-            seed, ep = st.env_seed[idx, None], st.episode_index[idx, None]
-            slot = np.arange(self.k.u)[None]
-            jx = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_X) - 1) * jit
-            jy = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_Y) - 1) * jit
-            moved = pos + np.stack([jx, jy], -1).astype(np.float32)
-            moved[..., 0] = np.clip(moved[..., 0], 0, self.k.x_max)
-            moved[..., 1] = np.clip(moved[..., 1], 0, self.k.y_max)
-            cell = t.pathable[moved[..., 1].astype(int), moved[..., 0].astype(int)] | t.flying
-            pos = np.where(cell[..., None], moved, pos)
-        if self.options.ally_order == "smac":  # SMAC numbers agents by (unit type, x, y): same-type slots trade spawns
-            n, names = self.n_agents, t.unit_names[: self.n_agents]
-            run = np.cumsum([0] + [a != b for a, b in zip(names, names[1:], strict=False)])  # type group per slot
-            keys = np.broadcast_to(run, (idx.size, n))
-            order = np.lexsort((pos[:, :n, 1], pos[:, :n, 0], keys), axis=-1)
-            pos[:, :n] = np.take_along_axis(pos[:, :n], order[..., None], axis=1)
+        pos = self._spawn_positions(idx)
         st.unit_pos[idx] = pos
         st.unit_health[idx] = t.health_max
         st.unit_shield[idx] = t.shield_max
@@ -252,6 +259,31 @@ class BatchedSim:
         st.done[idx] = False
         st.won[idx] = False
         st.episode_index[idx] += 1
+
+    def _spawn_positions(self, idx: np.ndarray) -> np.ndarray:
+        """[K, U, 2] start positions of battles idx: spawn grid + per-episode jitter, SMAC's ally slot order."""
+        st, t = self.state, self.tables
+        if self._phases.spawn is not None:
+            return self._phases.spawn(self.k, self.spawn, st.env_seed[idx], st.episode_index[idx],
+                                      self.options.spawn_jitter, t.flying, self._order_keys)
+        pos = np.broadcast_to(self.spawn, (idx.size, self.k.u, 2)).copy()
+        jit = self.options.spawn_jitter
+        if jit > 0:
+            seed, ep = st.env_seed[idx, None], st.episode_index[idx, None]
+            slot = np.arange(self.k.u)[None]
+            jx = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_X) - 1) * jit
+            jy = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_Y) - 1) * jit
+            moved = pos + np.stack([jx, jy], -1).astype(np.float32)
+            moved[..., 0] = np.clip(moved[..., 0], 0, self.k.x_max)
+            moved[..., 1] = np.clip(moved[..., 1], 0, self.k.y_max)
+            cell = t.pathable[moved[..., 1].astype(int), moved[..., 0].astype(int)] | t.flying
+            pos = np.where(cell[..., None], moved, pos)
+        if self._order_keys.size:  # SMAC numbers agents by (unit type, x, y): same-type slots trade spawns
+            n = self.n_agents
+            keys = np.broadcast_to(self._order_keys, (idx.size, n))
+            order = np.lexsort((pos[:, :n, 1], pos[:, :n, 0], keys), axis=-1)
+            pos[:, :n] = np.take_along_axis(pos[:, :n], order[..., None], axis=1)
+        return pos
 
     # --------------------------------------------------------------------- step
     def _validate(self, actions: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -298,19 +330,20 @@ class BatchedSim:
         sc.x, sc.y = st.unit_pos[..., 0].copy(), st.unit_pos[..., 1].copy()
         np.add(st.unit_health, st.unit_shield, out=st.prev_hp_shield)
         if self._loop:  # orders first: the enemy sees this step's attackers from loop 0
-            ally_orders(k, st, a, sc)
+            ph = self._phases
+            ph.ally_orders(k, st, a, sc)
             t_orders = clock() - t1
-            self._enemy_ai(k, st, sc)
+            ph.enemy_ai(k, st, sc)
             t2 = clock()
-            move_units(k, st, sc)
+            ph.move_units(k, st, sc)
             sc.from_loop.fill(0)
             sc.ready = ready_loop(st.unit_cooldown)  # cooldowns do not change before combat
-            self._midstep(k, st, sc)
-            self._separate(k, st, sc)
+            ph.midstep(k, st, sc)
+            ph.separate(k, st, sc)
             t3 = clock()
             tie_bits = lambda rows: rng.step_bits(  # noqa: E731  only the battles whose shots need ordering
                 st.env_seed[rows], st.episode_index[rows], st.step_count[rows], k.u, rng.LOOP_TIES)
-            combat_ordered(k, st, sc, tie_bits, partial(enemy_retarget, k), self._shots)
+            combat_ordered(k, st, sc, tie_bits, partial(enemy_retarget, k), ph.shots)
             t4 = clock()
             t2 -= t_orders  # ally orders count as movement
         else:

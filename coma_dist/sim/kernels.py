@@ -23,6 +23,7 @@ import numpy as np
 
 from coma_dist.sim import rng
 from coma_dist.sim.consts import LOOP_DT, LOOPS
+from coma_dist.sim.movement import DIR_X, DIR_Y
 
 if TYPE_CHECKING:
     from coma_dist.sim.consts import Consts, Scratch
@@ -482,22 +483,124 @@ def enemy_ai(k: Consts, st: SimState, sc: Scratch) -> None:
               k.health_max)
 
 
+@_jit
+def _orders(n, u, actions, attack_offset, x, y, gx, gy, stop, moving, target, reach_base, radius, dir_x, dir_y):
+    """movement.ally_orders for every battle: attack orders chase a target, moves aim 2 away, stop / no-op stay."""
+    for b in range(actions.shape[0]):
+        for i in range(n):
+            a = actions[b, i]
+            attack = a >= 6
+            on, off = (_ONE, _ZERO) if attack else (_ZERO, _ONE)
+            tgt = np.int32(a - 5 + attack_offset[i] - 1) if attack else np.int32(-1)
+            safe, move = max(tgt, 0), min(a, 5)
+            gx[b, i] = x[b, safe] * on + (x[b, i] + dir_x[move]) * off
+            gy[b, i] = y[b, safe] * on + (y[b, i] + dir_y[move]) * off
+            stop[b, i] = (reach_base[i] + radius[safe]) * on
+            moving[b, i] = a >= 2
+            target[b, i] = tgt
+
+
+@_jit
+def _move(live, moving, x, y, gx, gy, stop, step_len, inv_speed_s, x0, y0, t_stop, anchored, x_max, y_max, ground,
+          any_blocked, grid, width):
+    """movement.move_units for every unit: toward its goal by at most step_len, held at its stop distance.
+
+    Writes the start positions into x0 / y0 and the end positions into x / y (in place).
+    """
+    for b in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            dx, dy = gx[b, i] - x[b, i], gy[b, i] - y[b, i]
+            dist = np.sqrt(dx * dx + dy * dy)
+            gap = dist - stop[b, i]
+            go = moving[b, i] and live[b, i]
+            travel = gap if gap > _ZERO else _ZERO
+            travel = (travel if travel < step_len[i] else step_len[i]) * (_ONE if go else _ZERO)
+            anchored[b, i] = go and stop[b, i] > _ZERO and gap <= step_len[i]
+            scale = travel / (dist if dist > _EPS6 else _EPS6)
+            x0[b, i], y0[b, i] = x[b, i], y[b, i]
+            t_stop[b, i] = travel * inv_speed_s[i]
+            x[b, i], y[b, i] = _settle(x[b, i], y[b, i], x[b, i] + dx * scale, y[b, i] + dy * scale, x_max, y_max,
+                                       ground[i], any_blocked, grid, width)
+
+
+def ally_orders(k: Consts, st: SimState, actions: np.ndarray, sc: Scratch) -> None:
+    """The kernel behind ``movement.ally_orders`` (writes the same fields)."""
+    _orders(k.n, k.u, actions, k.attack_offset, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.moving, st.unit_target,
+            k.reach_base, k.radius, DIR_X, DIR_Y)
+
+
+def move_units(k: Consts, st: SimState, sc: Scratch) -> None:
+    """The kernel behind ``movement.move_units``: the same fields, written in place (x0 / y0 / t_stop included)."""
+    _move(sc.live, sc.moving, sc.x, sc.y, sc.gx, sc.gy, sc.stop, k.step_len, k.inv_speed_s, sc.x0, sc.y0, sc.t_stop,
+          sc.anchored, k.x_max, k.y_max, k.ground, k.any_blocked, k.pathable_flat, k.width)
+
+
+@_jit
+def _after(g0, x0, y0, g1, x1, y1):
+    """(g0, x0, y0) sorts after (g1, x1, y1): np.lexsort's order over (group, x, y)."""
+    if g0 != g1:
+        return g0 > g1
+    if x0 != x1:
+        return x0 > x1
+    return y0 > y1
+
+
+@_jit
+def _spawn(spawn, seed, episode, jitter, x_max, y_max, flying, grid, width, purpose_x, purpose_y, group, n, out):
+    """reset's placement for K battles: jittered spawns (kept on walkable cells), same-type allies sorted by (x, y)."""
+    u = spawn.shape[0]
+    scale = np.float32(1.0 / (1 << 24))
+    for r in range(out.shape[0]):
+        for i in range(u):
+            px, py = spawn[i, 0], spawn[i, 1]
+            if jitter > _ZERO:  # rng.uniform of (seed, episode, slot, purpose), as in engine.reset
+                h = _mix(_mix(_mix(np.uint64(seed[r])) ^ np.uint64(episode[r])) ^ np.uint64(i))
+                ux = np.float32(_mix(h ^ purpose_x) >> np.uint64(40)) * scale
+                uy = np.float32(_mix(h ^ purpose_y) >> np.uint64(40)) * scale
+                mx = px + (np.float32(2) * ux - _ONE) * jitter
+                my = py + (np.float32(2) * uy - _ONE) * jitter
+                mx = min(max(mx, _ZERO), x_max)
+                my = min(max(my, _ZERO), y_max)
+                if flying[i] or grid[np.int64(my) * width + np.int64(mx)]:
+                    px, py = mx, my
+            out[r, i, 0], out[r, i, 1] = px, py
+        if group.size:  # SMAC's slot order: by type group, then x, then y (a stable insertion sort, like lexsort)
+            for i in range(1, n):
+                gi, xi, yi = group[i], out[r, i, 0], out[r, i, 1]
+                j = i - 1
+                while j >= 0 and _after(group[j], out[r, j, 0], out[r, j, 1], gi, xi, yi):
+                    out[r, j + 1, 0], out[r, j + 1, 1] = out[r, j, 0], out[r, j, 1]
+                    j -= 1
+                out[r, j + 1, 0], out[r, j + 1, 1] = xi, yi
+
+
+def spawn_positions(k: Consts, spawn: np.ndarray, seed: np.ndarray, episode: np.ndarray, jitter: float,
+                    flying: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """The kernel behind ``BatchedSim.reset``'s placement: [K, U, 2] positions (``group``: SMAC order keys or [])."""
+    out = np.empty((seed.size, k.u, 2), np.float32)
+    _spawn(spawn, seed, episode, np.float32(jitter), k.x_max, k.y_max, flying, k.pathable_flat, k.width,
+           np.uint64(rng.SPAWN_X), np.uint64(rng.SPAWN_Y), group, k.n, out)
+    return out
+
+
 def warm_up(k: Consts) -> None:
-    """Load (or compile) both kernels now, on zero battles, so the first step does not pay for it.
+    """Load (or compile) every kernel now, on zero battles, so that no step or reset pays for it.
 
     The arrays have the dtypes and layout the engine passes; a step with any other would compile a
-    second specialisation (a test checks that one step adds none).
+    second specialisation (a test checks that stepping adds none).
     """
-    u, m = k.u, k.m
+    u = k.u
     f32, i32, flag = (np.zeros((0, u), d) for d in (np.float32, np.int32, bool))
     per_b = np.zeros(0, np.int64)
     st = SimpleNamespace(unit_target=i32, unit_health=f32, unit_shield=f32, env_seed=per_b, episode_index=per_b,
-                         step_count=np.zeros(0, np.int32))
-    sc = SimpleNamespace(live=flag, ready=i32, from_loop=i32, x0=f32, y0=f32, x=f32, y=f32, t_stop=f32,
-                         damaged=flag, anchored=flag, near=np.zeros((0, m), bool))
-    enemy_ai(k, SimpleNamespace(unit_target=i32, unit_health=f32), SimpleNamespace(
-        live=flag, x=f32, y=f32, gx=f32, gy=f32, stop=f32, moving=flag, near=sc.near))
+                         step_count=np.zeros(0, np.int32), unit_pos=np.zeros((0, u, 2), np.float32))
+    sc = SimpleNamespace(live=flag, ready=i32, from_loop=i32, x0=f32, y0=f32, x=f32, y=f32, t_stop=f32, gx=f32,
+                         gy=f32, stop=f32, moving=flag, damaged=flag, anchored=flag, near=np.zeros((0, k.m), bool))
+    ally_orders(k, st, np.zeros((0, k.n), np.int64), sc)
+    enemy_ai(k, st, sc)
+    move_units(k, st, sc)
     enemy_midstep(k, st, sc)
-    separate(k, SimpleNamespace(unit_pos=np.zeros((0, u, 2), np.float32)), sc)
+    separate(k, st, sc)
     if not k.any_splash:
         ordered_shots(k, st, sc, i32)
+    spawn_positions(k, np.zeros((u, 2), np.float32), per_b, per_b, 0.5, np.zeros(u, bool), np.zeros(k.n, np.int64))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ class Counts:
 
 def _counting(monkeypatch: pytest.MonkeyPatch, counts: Counts) -> None:
     """Wrap the numpy phases the engine binds, counting the events each kernel must reproduce."""
-    midstep, retarget, separate = engine.enemy_ai_midstep, engine.enemy_retarget, engine.separate
+    midstep, separate, retarget = engine.NUMPY_PHASES.midstep, engine.NUMPY_PHASES.separate, engine.enemy_retarget
 
     def counted_midstep(k, st, sc):
         before = st.unit_target.copy()
@@ -44,9 +45,9 @@ def _counting(monkeypatch: pytest.MonkeyPatch, counts: Counts) -> None:
         separate(k, st, sc)
         counts.pushed += int((sc.x != x).sum())
 
-    monkeypatch.setattr(engine, "enemy_ai_midstep", counted_midstep)
+    counted = dataclasses.replace(engine.NUMPY_PHASES, midstep=counted_midstep, separate=counted_separate)
+    monkeypatch.setattr(engine, "NUMPY_PHASES", counted)
     monkeypatch.setattr(engine, "enemy_retarget", counted_retarget)
-    monkeypatch.setattr(engine, "separate", counted_separate)
 
 
 def _run_pair(map_name: str, policy: str, steps: int, n_envs: int = 12, seed: int = 5) -> Counts:
@@ -96,7 +97,7 @@ def test_retargets_after_a_kill_are_reproduced() -> None:
 def test_splash_maps_keep_the_numpy_queue(tmp_path) -> None:
     scenario = load_map_file(_splash_map(tmp_path, "marine"))
     sim = BatchedSim(scenario, kernels="numba")
-    assert sim._shots is None and sim._midstep is kernels.enemy_midstep
+    assert sim._phases.shots is None and sim._phases.midstep is kernels.enemy_midstep
     with pytest.raises(ValueError, match="splash"):
         kernels.ordered_shots(sim.k, sim.state, sim._sc, np.zeros((1, sim.k.u), np.int32))
     ref = BatchedSim(scenario, kernels="numpy")
@@ -113,19 +114,21 @@ def test_splash_maps_keep_the_numpy_queue(tmp_path) -> None:
 def test_a_step_compiles_nothing_after_the_warm_up() -> None:
     """warm_up passes the engine's dtypes and layouts: a step with others would compile mid-run (seconds)."""
     sim = BatchedSim("MMM", n_envs=4, kernels="numba")
-    jitted = (kernels._ordered_shots, kernels._midstep, kernels._enemy_ai, kernels._separate)
+    jitted = (kernels._ordered_shots, kernels._midstep, kernels._enemy_ai, kernels._separate, kernels._orders,
+              kernels._move, kernels._spawn)
     before = [len(f.signatures) for f in jitted]
     act = make_policy("attack_nearest", sim)
     for _ in range(40):
         sim.step(act(sim))
-    assert [len(f.signatures) for f in jitted] == before == [1, 1, 1, 1]
+        sim.reset(sim.state.done)
+    assert [len(f.signatures) for f in jitted] == before == [1] * len(jitted)
 
 
 def test_kernels_option_is_validated() -> None:
     with pytest.raises(ValueError, match=r"kernels must be one of 'numba', 'numpy', got 'jit'"):
         BatchedSim("3m", kernels="jit")
     assert BatchedSim("3m").options.kernels == "numba"
-    assert BatchedSim("3m", kernels="numpy")._midstep is engine.enemy_ai_midstep
+    assert BatchedSim("3m", kernels="numpy")._phases is engine.NUMPY_PHASES
 
 
 
@@ -165,3 +168,32 @@ def test_separation_against_walls_slides_or_stays_like_numpy(tmp_path) -> None:
     free = _pushed(scenario, xy, "numpy", walls=False)  # the same pushes without walls: who was held back, how
     held_x, held_y = (ref[..., i] != free[..., i] for i in (0, 1))
     assert (held_x & ~held_y).any() and (~held_x & held_y).any() and (held_x & held_y).any()
+
+
+def _spawns(scenario, kernels: str, **options) -> np.ndarray:
+    """[B, U, 2] start positions of 64 battles over three episodes each."""
+    sim = BatchedSim(scenario, n_envs=64, seed=3, kernels=kernels, **options)
+    out = [sim.state.unit_pos.copy()]
+    for _ in range(2):
+        sim.reset()
+        out.append(sim.state.unit_pos.copy())
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("options", [{}, {"spawn_jitter": 0.0}, {"ally_order": "spawn"}, {"spawn_jitter": 2.0}])
+def test_spawn_placement_equals_numpy(options: dict) -> None:
+    """Jitter, the walkable check and SMAC's (type, x, y) ally order; without jitter x ties and y decides."""
+    for name in ("8m", "MMM", "2s3z"):
+        assert np.array_equal(_spawns(name, "numba", **options), _spawns(name, "numpy", **options)), (name, options)
+
+
+def test_flying_spawns_keep_their_jitter_off_the_walkable_band(tmp_path) -> None:
+    text = (Path(__file__).parents[2] / "coma_dist/sim/data/maps/MMM.yaml").read_text()
+    path = tmp_path / "edge.yaml"  # MMM's allies at the band's edge: jitter often lands on unwalkable cells
+    path.write_text(text.replace("name: MMM", "name: edge").replace("at: [9, 16]}", "at: [9, 8.2]}"))
+    scenario = load_map_file(str(path))
+    fast, ref = _spawns(scenario, "numba"), _spawns(scenario, "numpy")
+    assert np.array_equal(fast, ref)
+    grid_spot = BatchedSim(scenario, spawn_jitter=0.0).spawn
+    assert (ref[:, :, 9, 1] < 8).any()  # the ally medivac (flying) keeps jitter over the unwalkable strip
+    assert (ref[:, :, :9] == grid_spot[:9]).all(-1).any()  # a ground unit jittered off the band stayed on its spot
