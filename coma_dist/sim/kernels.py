@@ -96,6 +96,30 @@ def _hit(d, n_hits, max_hits, armor, shield, health):
 
 
 @_jit
+def _first_in_reach(b, i, t, start, r2, x0, y0, x, y, t_stop, loop_t):
+    """The first loop >= start at which unit t is within squared reach r2 of unit i (consts.path), LOOPS if none."""
+    for lp in range(start, LOOPS):
+        lt = loop_t[lp]
+        dx = _at(x0[b, t], x[b, t], t_stop[b, t], lt) - _at(x0[b, i], x[b, i], t_stop[b, i], lt)
+        dy = _at(y0[b, t], y[b, t], t_stop[b, t], lt) - _at(y0[b, i], y[b, i], t_stop[b, i], lt)
+        if dx * dx + dy * dy <= r2:
+            return lp
+    return LOOPS
+
+
+@_jit
+def _acquisition_key(dist, scan_reach, hittable, attacking_me, healer_key, ally_healers):
+    """enemy_ai.acquisition_key for one (enemy, ally) pair: (key, is-candidate), the same float32 sums in order."""
+    in_scan = dist < scan_reach
+    cand = hittable and (in_scan or attacking_me)
+    key = dist if in_scan else _FAR + dist
+    key = key + (_ZERO if cand else _BIG)
+    if ally_healers:
+        key = key + healer_key
+    return key, cand
+
+
+@_jit
 def _retarget(b, me, loop, n, u, target, alive, ready, x0, y0, x, y, t_stop, loop_t, reach2_flat, scan_reach_em,
               can_hit_em, all_hit, healer_key, ally_healers):
     """enemy_ai.enemy_retarget for one enemy ``me`` of battle b whose target died on ``loop``: (took, first loop)."""
@@ -109,27 +133,15 @@ def _retarget(b, me, loop, n, u, target, alive, ready, x0, y0, x, y, t_stop, loo
         dy = _at(y0[b, a], y[b, a], t_stop[b, a], lt) - oy
         dist = np.sqrt(dx * dx + dy * dy)
         hittable = alive[b, a] and (all_hit or can_hit_em[e, a])
-        in_scan = dist < scan_reach_em[e, a]
-        cand = hittable and (in_scan or target[b, a] == me)
-        key = dist if in_scan else _FAR + dist
-        key = key + (_ZERO if cand else _BIG)
-        if ally_healers:
-            key = key + healer_key[a]
+        key, cand = _acquisition_key(dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a],
+                                     ally_healers)
         if a == 0 or key < best_key:
             best, best_key = a, key
         took = took or cand
     if not took:
         return False, LOOPS
-    start = max(ready[b, me], loop + 1)
-    first = LOOPS
-    r2 = reach2_flat[me * u + best]
-    for lp in range(start, LOOPS):
-        lt = loop_t[lp]
-        dx = _at(x0[b, best], x[b, best], t_stop[b, best], lt) - _at(x0[b, me], x[b, me], t_stop[b, me], lt)
-        dy = _at(y0[b, best], y[b, best], t_stop[b, best], lt) - _at(y0[b, me], y[b, me], t_stop[b, me], lt)
-        if dx * dx + dy * dy <= r2:
-            first = lp
-            break
+    first = _first_in_reach(b, me, best, max(ready[b, me], loop + 1), reach2_flat[me * u + best], x0, y0, x, y,
+                            t_stop, loop_t)
     target[b, me] = best
     return True, first
 
@@ -149,16 +161,11 @@ def _ordered_shots(n, u, simple, max_hits, live, target, ready, from_loop, x0, y
             t = target[b, i]
             if not live[b, i] or t < 0 or not live[b, t] or not armed_flat[i * u + t]:
                 continue
-            start = max(ready[b, i], from_loop[b, i])
-            r2 = reach2_flat[i * u + t]
-            for lp in range(start, LOOPS):
-                lt = loop_t[lp]
-                dx = _at(x0[b, t], x[b, t], t_stop[b, t], lt) - _at(x0[b, i], x[b, i], t_stop[b, i], lt)
-                dy = _at(y0[b, t], y[b, t], t_stop[b, t], lt) - _at(y0[b, i], y[b, i], t_stop[b, i], lt)
-                if dx * dx + dy * dy <= r2:
-                    pending[i] = np.int64(lp) << np.int64(24)
-                    n_events += 1
-                    break
+            lp = _first_in_reach(b, i, t, max(ready[b, i], from_loop[b, i]), reach2_flat[i * u + t], x0, y0, x, y,
+                                 t_stop, loop_t)
+            if lp < LOOPS:
+                pending[i] = np.int64(lp) << np.int64(24)
+                n_events += 1
         if n_events == 0:
             continue
         h = _battle_hash(seed[b], episode[b], step[b], purpose)
@@ -248,12 +255,8 @@ def _midstep(n, u, index_bits, live, target, near, ready, x0, y0, x, y, t_stop, 
                 dx, dy = x[b, me] - x[b, a], y[b, me] - y[b, a]
                 dist = np.sqrt(dx * dx + dy * dy)
                 hittable = live[b, a] and (all_hit or can_hit_ae[a, e])
-                in_scan = dist < scan_reach_ae[a, e]
-                cand = hittable and (in_scan or target[b, a] == me)
-                key = dist if in_scan else _FAR + dist
-                key = key + (_ZERO if cand else _BIG)
-                if ally_healers:
-                    key = key + healer_key[a]
+                key, cand = _acquisition_key(dist, scan_reach_ae[a, e], hittable, target[b, a] == me,
+                                             healer_key[a], ally_healers)
                 key_buf[0] = key
                 packed = (key_bits[0] & ~mask) | np.int32(a)
                 if a == 0 or packed < best_packed:
@@ -419,12 +422,8 @@ def _enemy_ai(n, u, index_bits, live, target, health, x, y, gx, gy, stop, moving
                 dist = np.sqrt(dx * dx + dy * dy)
                 attacking_me = target[b, a] == me
                 hittable = live[b, a] and (all_hit or can_hit_em[e, a])
-                in_scan = dist < scan_reach_em[e, a]
-                cand = hittable and (in_scan or attacking_me)
-                key = dist if in_scan else _FAR + dist
-                key = key + (_ZERO if cand else _BIG)
-                if ally_healers:
-                    key = key + healer_key[a]
+                key, cand = _acquisition_key(dist, scan_reach_em[e, a], hittable, attacking_me, healer_key[a],
+                                             ally_healers)
                 packed = _packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or packed < best_packed:
                     best_packed = packed
