@@ -1,19 +1,19 @@
-"""Compiled per-battle kernels for the loop-resolution step: the ordered shot queue and the mid-step reaction.
+"""Compiled per-battle kernels for the loop-resolution step and reset (``kernels='numba'``, the default).
 
-numpy pays a fixed cost per call, and the ordered queue makes a few hundred calls a step
-(rounds of whole-batch work per kill), so at tens of battles the loop-resolution step was
-call-bound: about twice the older simultaneous step. These kernels run the same rules
-battle by battle in plain loops compiled by numba, with the same float32 operations in the
-same order, so they give the same bits: a test pins them to the numpy phases
-(``combat.combat_ordered``'s event scan and queue, ``enemy_ai.enemy_ai_midstep``), which
-stay as the reference and behind ``kernels='numpy'``. Maps with splash (colossus, baneling)
-keep the numpy queue (``ordered_shots`` refuses them).
+numpy pays a fixed cost per call, and the loop-resolution step makes a few hundred calls
+(the ordered shot queue one round of whole-batch work per kill), so at tens of battles it
+was call-bound: about twice the older simultaneous step. These kernels run the same rules
+battle by battle in plain loops compiled by numba: ally orders, the loop-0 enemy AI,
+movement, the mid-step reaction, separation, the event scan and shot queue, and reset's
+spawn placement. They use the same float32 operations in the same order, so they give the
+same bits: tests/sim/test_kernels.py pins them to the numpy phases (movement.py,
+enemy_ai.py, combat.py, engine.reset), which stay as the reference (``kernels='numpy'``)
+and run combat on maps with splash (colossus, baneling: ``ordered_shots`` refuses them).
 
 Every battle's shots go through the sequential queue here: the numpy phase lets battles
 where no target can die skip it, which gives the same result, and in a compiled loop the
 queue costs no more than the skip.
 """
-
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -22,8 +22,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coma_dist.sim import rng
+from coma_dist.sim.combat import MIN_HP_DAMAGE, NONE
 from coma_dist.sim.consts import LOOP_DT, LOOPS
+from coma_dist.sim.enemy_ai import BIG, FAR
 from coma_dist.sim.movement import DIR_X, DIR_Y
+from coma_dist.sim.movement import EPS as MOVE_EPS
 
 if TYPE_CHECKING:
     from coma_dist.sim.consts import Consts, Scratch
@@ -34,13 +37,12 @@ try:
 except ImportError:  # pragma: no cover - numba is a core dependency
     numba = None
 
+# numba freezes module globals as typed constants: float32 ones keep the arithmetic in float32
 _F32 = np.float32
-_NONE = np.int64(LOOPS) << np.int64(24)  # combat.NONE: the key of a unit with no shot pending
-_FAR, _BIG = _F32(1e3), _F32(1e8)  # enemy_ai.FAR / BIG
+_NONE, _FAR, _BIG, _HALF, _EPS6 = NONE, FAR, BIG, MIN_HP_DAMAGE, MOVE_EPS
 _TINY = _F32(1e-9)  # positions_at_loops' floor on t_stop
-_EPS6 = _F32(1e-6)  # movement.EPS
-_ONE, _ZERO, _HALF = _F32(1.0), _F32(0.0), _F32(0.5)  # combat.MIN_HP_DAMAGE is 0.5
-_GOLDEN, _M1, _M2 = (np.uint64(int(v)) for v in (rng._GOLDEN, rng._M1, rng._M2))
+_ONE, _ZERO = _F32(1.0), _F32(0.0)
+_GOLDEN, _M1, _M2 = rng.GOLDEN, rng.M1, rng.M2
 
 
 def available() -> bool:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # splitmix64's constants (kernels.py mixes with them too)
+M1 = np.uint64(0xBF58476D1CE4E5B9)
+M2 = np.uint64(0x94D049BB133111EB)
 
 # purposes (one stream each)
 SPAWN_X = 1
@@ -23,9 +23,9 @@ LOOP_TIES = 3  # order of attacks that fall in the same game loop
 def splitmix64(x: np.ndarray) -> np.ndarray:
     """The splitmix64 finaliser, elementwise over uint64 (wrapping arithmetic)."""
     with np.errstate(over="ignore"):
-        z = x + _GOLDEN
-        z = (z ^ (z >> np.uint64(30))) * _M1
-        z = (z ^ (z >> np.uint64(27))) * _M2
+        z = x + GOLDEN
+        z = (z ^ (z >> np.uint64(30))) * M1
+        z = (z ^ (z >> np.uint64(27))) * M2
         return z ^ (z >> np.uint64(31))
 
 
@@ -46,11 +46,11 @@ def uniform(seed: np.ndarray, episode: np.ndarray, slot: np.ndarray, purpose: in
 
 def _mix_inplace(z: np.ndarray) -> np.ndarray:
     """:func:`splitmix64` on a uint64 array, in place (array arithmetic wraps silently: no errstate needed)."""
-    z += _GOLDEN
+    z += GOLDEN
     z ^= z >> np.uint64(30)
-    z *= _M1
+    z *= M1
     z ^= z >> np.uint64(27)
-    z *= _M2
+    z *= M2
     z ^= z >> np.uint64(31)
     return z
 
