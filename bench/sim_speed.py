@@ -8,6 +8,7 @@ cost grows with the number of units against the quadratic (pairwise) expectation
 
     .venv/bin/python bench/sim_speed.py                      # 3m, 2s3z, MMM, 27m_vs_30m x B = 1, 64, 1024
     .venv/bin/python bench/sim_speed.py --maps 3m --envs 1 64 --steps 50 --json
+    .venv/bin/python bench/sim_speed.py --maps 3m --envs 32 --kernels numba numpy   # compiled vs numpy phases
 """
 
 from __future__ import annotations
@@ -58,11 +59,24 @@ def steps_for(n_envs: int, steps: int | None) -> int:
     return 2000 if n_envs == 1 else 300 if n_envs <= 64 else 60
 
 
-def measure(map_name: str, n_envs: int, steps: int, seed: int) -> StepTiming:
-    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed)
+def measure(map_name: str, n_envs: int, steps: int, seed: int, kernels: str = "numba") -> StepTiming:
+    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed, kernels=kernels)
     timing = time_steps(sim, random_valid_chooser(seed), steps)
     timing.extra["n_units"] = int(sim.n_agents + sim.n_enemies)
+    timing.extra["kernels"] = kernels
     return timing
+
+
+def kernel_ratios(results: list[StepTiming]) -> list[dict]:
+    """Per (map, B) run with both backends: step + features time of the numba kernels over the numpy phases."""
+    by_key = {(r.map_name, r.n_envs, r.extra["kernels"]): r for r in results}
+    out = []
+    for (map_name, n_envs, kind), fast in by_key.items():
+        ref = by_key.get((map_name, n_envs, "numpy"))
+        if kind == "numba" and ref is not None:
+            out.append({"map": map_name, "n_envs": n_envs, "time_ratio": fast.step_us / ref.step_us,
+                        "numba_us": fast.step_us, "numpy_us": ref.step_us})
+    return out
 
 
 def array_bytes(record: Any) -> int:
@@ -121,13 +135,14 @@ def numpy_baseline() -> dict[str, float]:
 
 
 def print_table(results: list[StepTiming]) -> None:
-    head = f"{'map':<11} {'B':>5} {'env st/s':>10} {'agent st/s':>11} {'ms/step':>8} {'us/env':>7}"
+    head = f"{'map':<11} {'B':>5} {'kernels':>7} {'env st/s':>10} {'agent st/s':>11} {'ms/step':>8} {'us/env':>7}"
     head += "".join(f" {p[:8]:>8}" for p in TABLE_PHASES)
     print(head)
     print("-" * len(head))
     for r in results:
         pct = r.phase_pct()
-        line = f"{r.map_name:<11} {r.n_envs:>5} {r.env_steps_per_s:>10.0f} {r.agent_steps_per_s:>11.0f}"
+        line = f"{r.map_name:<11} {r.n_envs:>5} {r.extra['kernels']:>7}"
+        line += f" {r.env_steps_per_s:>10.0f} {r.agent_steps_per_s:>11.0f}"
         line += f" {r.step_us / 1000:>8.3f} {r.step_us / r.n_envs:>7.2f}"
         line += "".join(f" {pct.get(p, 0.0):>7.1f}%" for p in TABLE_PHASES)
         print(line)
@@ -166,27 +181,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--memory-map", default="27m_vs_30m")
     parser.add_argument("--memory-envs", type=int, default=1024)
     parser.add_argument("--no-memory", action="store_true")
+    parser.add_argument("--kernels", nargs="+", choices=("numba", "numpy"), default=["numba"],
+                        help="simulator backends to time (both: a ratio per configuration, same process)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
     results: list[StepTiming] = []
+    total = len(args.maps) * len(args.envs) * len(args.kernels)
     for map_name in args.maps:
         for n_envs in args.envs:
-            steps = steps_for(n_envs, args.steps)
-            t0 = time.perf_counter()
-            r = measure(map_name, n_envs, steps, args.seed)
-            results.append(r)
-            log(
-                f"[{len(results)}/{len(args.maps) * len(args.envs)}] {map_name} B={n_envs} steps={steps}: "
-                f"{r.env_steps_per_s:,.0f} env steps/s, {r.agent_steps_per_s:,.0f} agent steps/s "
-                f"({time.perf_counter() - t0:.1f}s)"
-            )
+            for kernels in args.kernels:
+                steps = steps_for(n_envs, args.steps)
+                t0 = time.perf_counter()
+                r = measure(map_name, n_envs, steps, args.seed, kernels)
+                results.append(r)
+                log(
+                    f"[{len(results)}/{total}] {map_name} B={n_envs} {kernels} steps={steps}: "
+                    f"{r.env_steps_per_s:,.0f} env steps/s, {r.agent_steps_per_s:,.0f} agent steps/s "
+                    f"({time.perf_counter() - t0:.1f}s)"
+                )
     memory = None
     if not args.no_memory:
         log(f"memory: {args.memory_map} B={args.memory_envs}")
         memory = memory_report(args.memory_map, args.memory_envs, args.seed)
-    scaling = scaling_report(results)
+    scaling = scaling_report([r for r in results if r.extra["kernels"] == args.kernels[0]])
+    ratios = kernel_ratios(results)
     baseline = numpy_baseline()
     meta = {
         "python": platform.python_version(),
@@ -200,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.json:
         print(
-            json.dumps({"meta": meta, "results": [r.as_dict() for r in results], "memory": memory, "scaling": scaling})
+            json.dumps({"meta": meta, "results": [r.as_dict() for r in results], "memory": memory, "scaling": scaling,
+                        "kernel_ratios": ratios})
         )
         return 0
     print_table(results)
@@ -211,6 +232,12 @@ def main(argv: list[str] | None = None) -> int:
             f"  {r.map_name:<11} B={r.n_envs:<5} policy {1e6 * r.policy_s / r.steps:9.1f} us/step   "
             f"reset {1e6 * r.reset_s / r.steps:9.1f} us/step   episodes finished {r.episodes}"
         )
+    if ratios:
+        print()
+        print("compiled kernels against the numpy phases (same process; step + obs/state/avail time):")
+        for q in ratios:
+            print(f"  {q['map']:<11} B={q['n_envs']:<5} {q['numba_us']:9.1f} us against {q['numpy_us']:9.1f} us"
+                  f" = {q['time_ratio']:.2f}x the time")
     if memory:
         print()
         print(
