@@ -12,6 +12,8 @@ weapon was ready (or from the loop it came into reach), keeping the long-run rat
 Battles where the order cannot matter (no target can die this step, every shot on a target
 lands alike, nothing splashes) skip the queue and apply their shots per target: the same bits,
 without the per-round work, which only the remaining battles pay (on a compacted sub-batch).
+By default (``kernels='numba'``) the event scan and the queue run as one compiled per-battle
+loop (``kernels.ordered_shots``) on maps without splash; this code is its bit-exact reference.
 
 Simultaneous (``time_resolution='step'``), the older rule, on the post-move positions:
 

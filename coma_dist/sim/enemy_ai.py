@@ -17,6 +17,9 @@ With ``time_resolution='loop'`` the enemy also reacts inside the step (``enemy_a
 after movement): an enemy whose target stops being valid at some game loop, or that has
 none, acquires at the first loop where an ally is a candidate, on the positions of that
 loop; if the new target is already within weapon reach it stops walking there.
+
+``kernels.py`` runs ``enemy_ai`` and ``enemy_ai_midstep`` (and ``enemy_retarget`` inside its shot
+queue) as compiled per-battle loops by default; these whole-array versions are their bit-exact reference.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ the start and end of the step (``consts.positions_at_loops``); the enemy AI and 
 read those positions to act at loop resolution without moving everyone eight times.
 
 Coordinates are kept as separate contiguous x / y arrays [B, U] in the scratch
-(numpy is many times slower on the strided [..., 2] views).
+(numpy is many times slower on the strided [..., 2] views). With loop resolution ``kernels.py``
+runs these phases as compiled per-battle loops by default; the functions here are their reference.
 """
 
 from __future__ import annotations
