@@ -27,3 +27,26 @@ def step(sim: BatchedSim, *actions: int) -> None:
     a[0, : len(actions)] = actions
     a[0, : len(actions)][~sim.state.unit_alive[0, : len(actions)]] = 0
     sim.step(a)
+
+
+def splash_map(tmp_path, enemy: str) -> str:
+    """A map file with an ally colossus (beam splash) and baneling (burst, suicide) against three ``enemy``."""
+    text = f"""name: splash
+roster: sc2
+allies:
+  - {{unit: colossus, count: 1, at: [9, 16]}}
+  - {{unit: baneling, count: 1, at: [9, 12]}}
+enemies:
+  - {{unit: {enemy}, count: 3, at: [23, 16]}}
+episode_limit: 10
+attack_point: null
+unit_type_bits: 0
+unit_type_order: [colossus]
+map_size: [32, 32]
+walkable: [[0, 32, 0, 32]]
+sight_range: 9
+shoot_range: 9
+"""
+    path = tmp_path / "splash.yaml"
+    path.write_text(text)
+    return str(path)

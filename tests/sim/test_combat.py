@@ -8,7 +8,7 @@ import pytest
 from coma_dist.sim.consts import refresh_pair_tables
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import load_map_file
-from tests.helpers.sim_worlds import world
+from tests.helpers.sim_worlds import splash_map, world
 
 pytest.importorskip("coma_dist.sim.features")
 
@@ -193,30 +193,8 @@ def test_medivac_heals_with_energy() -> None:
     assert st.unit_energy[0, 9] == pytest.approx(50 - 4.5 / 3 + 0.5625 * 0.5)
 
 
-def _splash_map(tmp_path, enemy: str, radius_note: str = "") -> str:
-    text = f"""name: splash
-roster: sc2
-allies:
-  - {{unit: colossus, count: 1, at: [9, 16]}}
-  - {{unit: baneling, count: 1, at: [9, 12]}}
-enemies:
-  - {{unit: {enemy}, count: 3, at: [23, 16]}}
-episode_limit: 10
-attack_point: null
-unit_type_bits: 0
-unit_type_order: [colossus]
-map_size: [32, 32]
-walkable: [[0, 32, 0, 32]]
-sight_range: 9
-shoot_range: 9
-"""
-    path = tmp_path / "splash.yaml"
-    path.write_text(text)
-    return str(path)
-
-
 def test_colossus_line_splash(tmp_path) -> None:
-    sc = load_map_file(_splash_map(tmp_path, "zergling"))
+    sc = load_map_file(splash_map(tmp_path, "zergling"))
     # colossus at x 10 shoots east at ling 2 (x 17); lings 3 and 4 sit on the beam (perpendicular) / off it
     sim = world(sc, {0: (10, 16), 2: (17, 16), 3: (17, 17.2), 4: (17.9, 16)})
     act(sim, 6, 0)
@@ -228,7 +206,7 @@ def test_colossus_line_splash(tmp_path) -> None:
 
 
 def test_baneling_burst_and_suicide(tmp_path) -> None:
-    sc = load_map_file(_splash_map(tmp_path, "marine"))
+    sc = load_map_file(splash_map(tmp_path, "marine"))
     sim = world(sc, {1: (10, 16), 2: (10.9, 16), 3: (12.0, 16), 4: (13.5, 16)})
     act(sim, 0, 6)
     st = sim.state

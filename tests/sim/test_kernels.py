@@ -12,7 +12,7 @@ from coma_dist.sim import engine, kernels
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import list_maps, load_map_file
 from coma_dist.sim.policies import make_policy
-from tests.sim.test_combat import _splash_map
+from tests.helpers.sim_worlds import splash_map
 
 FIELDS = ("unit_pos", "unit_health", "unit_shield", "unit_energy", "unit_cooldown", "unit_since_hit", "unit_alive",
           "unit_target", "unit_shot", "step_count", "done", "won")
@@ -95,7 +95,7 @@ def test_retargets_after_a_kill_are_reproduced() -> None:
 
 
 def test_splash_maps_keep_the_numpy_queue(tmp_path) -> None:
-    scenario = load_map_file(_splash_map(tmp_path, "marine"))
+    scenario = load_map_file(splash_map(tmp_path, "marine"))
     sim = BatchedSim(scenario, kernels="numba")
     assert sim._phases.shots is None and sim._phases.midstep is kernels.enemy_midstep
     with pytest.raises(ValueError, match="splash"):
