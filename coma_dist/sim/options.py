@@ -42,8 +42,9 @@ class SimOptions:
     # 'loop': attacks and enemy reactions in game-loop order inside a step (SC2: 8 loops of 1/16 s);
     # 'step': the older rule, one decision per step and every attack of a step at once (docs/simulator.md)
     time_resolution: str = "loop"
-    # 'numba': the loop resolution's shot queue and mid-step reaction as compiled per-battle loops (kernels.py);
-    # 'numpy': the whole-array reference they are pinned to bit for bit (same results, ~2x slower step at B=32)
+    # 'numba': with loop resolution, the step's phases (orders, enemy AI, movement, mid-step reaction, separation,
+    # shot queue) and reset's placement as compiled per-battle loops (kernels.py); 'numpy': the whole-array
+    # reference they are pinned to bit for bit (the same results; the step about 6x slower at 32 battles)
     kernels: str = "numba"
     # SMAC rules that can be turned off (docs/simulator.md, "SMAC parity")
     attack_avail: str = "smac"  # 'smac': any living enemy within shoot range; 'can_damage': also damage > 0

@@ -124,6 +124,14 @@ def test_a_step_compiles_nothing_after_the_warm_up() -> None:
     assert [len(f.signatures) for f in jitted] == before == [1] * len(jitted)
 
 
+def test_kernels_without_numba_name_the_way_out(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(kernels, "numba", None)
+    with pytest.raises(ValueError, match=r"needs the numba package.*kernels='numpy'"):
+        BatchedSim("3m")
+    assert BatchedSim("3m", kernels="numpy").n_envs == 1
+    assert BatchedSim("3m", time_resolution="step")._phases is engine.NUMPY_PHASES  # 'step' has no kernels
+
+
 def test_kernels_option_is_validated() -> None:
     with pytest.raises(ValueError, match=r"kernels must be one of 'numba', 'numpy', got 'jit'"):
         BatchedSim("3m", kernels="jit")
