@@ -89,11 +89,9 @@ def _hit(d, n_hits, max_hits, armor, shield, health):
         absorbed = shield if shield < on else on
         rest = on - absorbed
         shield = shield - absorbed
-        if rest > _ZERO:
+        if rest > _ZERO:  # numpy subtracts 0 otherwise, which leaves every float's bits as they are
             loss = rest - armor
             health = health - (loss if loss > _HALF else _HALF)
-        else:
-            health = health - _ZERO
     return shield, health
 
 
