@@ -224,6 +224,13 @@ def ordered_shots(k: Consts, st: SimState, sc: Scratch, fire_loop: np.ndarray) -
 
 
 @_jit
+def _packed(key_buf, key_bits, key, index, mask):
+    """enemy_ai.argmin_first's packing of one non-negative float32 key: its bits with the index in the low ones."""
+    key_buf[0] = key
+    return (key_bits[0] & ~mask) | np.int32(index)
+
+
+@_jit
 def _midstep(n, u, index_bits, live, target, near, ready, x0, y0, x, y, t_stop, anchored, from_loop, loop_t,
              reach_flat, reach2_flat, scan_reach_ae, can_hit_ae, scan_reach_em, all_hit, healer_key, ally_healers,
              enemy_armed, all_armed, healer, enemy_healers):
@@ -250,15 +257,14 @@ def _midstep(n, u, index_bits, live, target, near, ready, x0, y0, x, y, t_stop, 
             near_end = dx * dx + dy * dy <= r2
             if ((near_start and near_end) or attacked) and target_ok:
                 continue  # steady: its target stays valid all step
-            best, best_packed, has_cand = 0, np.int32(0), False  # enemy_ai._best_for on the end positions
+            best_packed, has_cand = np.int32(0), False  # enemy_ai._best_for on the end positions
             for a in range(n):
                 dx, dy = x[b, me] - x[b, a], y[b, me] - y[b, a]
                 dist = np.sqrt(dx * dx + dy * dy)
                 hittable = live[b, a] and (all_hit or can_hit_ae[a, e])
                 key, cand = _acquisition_key(dist, scan_reach_ae[a, e], hittable, target[b, a] == me,
                                              healer_key[a], ally_healers)
-                key_buf[0] = key
-                packed = (key_bits[0] & ~mask) | np.int32(a)
+                packed = _packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or packed < best_packed:
                     best_packed = packed
                 has_cand = has_cand or cand
@@ -392,13 +398,6 @@ def separate(k: Consts, st: SimState, sc: Scratch) -> None:
                   k.pathable_flat, k.width)
     st.unit_pos[..., 0] = sc.x
     st.unit_pos[..., 1] = sc.y
-
-
-@_jit
-def _packed(key_buf, key_bits, key, index, mask):
-    """enemy_ai.argmin_first's packing of one non-negative float32 key: its bits with the index in the low ones."""
-    key_buf[0] = key
-    return (key_bits[0] & ~mask) | np.int32(index)
 
 
 @_jit
