@@ -131,13 +131,20 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
     if (t.cooldown[armed] < DT).any():  # the loop resolution fires each weapon at most once per step
         fast = sorted({t.unit_names[i] for i in np.flatnonzero(armed & (t.cooldown < DT))})
         raise ValueError(f"weapon cooldown must be >= {DT} s (one agent step); too fast: {', '.join(fast)}")
+    # (enemy, ally) and (enemy, enemy) tables: the kernels read the [m, n] arrays, numpy phases broadcast views of them
+    loop_t = np.arange(LOOPS, dtype=f32) * f32(LOOP_DT)  # [L] seconds into the step
+    reach_em = (t.attack_range[n:, None] + t.radius[n:, None] + t.radius[None, :n]).astype(f32)
+    scan_em = (t.scan_range[n:, None] + t.radius[None, :n]).astype(f32)
+    scan_ee = (t.scan_range[n:, None] + t.radius[None, n:]).astype(f32)
+    can_hit_em = t.damage[n:, :n] > 0
+    healer_key = np.where(healer[:n], 0.0, 1e4).astype(f32)  # [n] healers first in the acquisition order
+    heal_mask_em = np.ascontiguousarray(t.heal_mask[n:, n:])
     k = SimpleNamespace(
         n=n, m=m, u=u, dt=f32(DT),
-        loop_t=(np.arange(LOOPS, dtype=f32) * f32(LOOP_DT))[:, None, None],  # [L, 1, 1] seconds
+        loop_t=loop_t[:, None, None], loop_t_flat=loop_t,  # [L, 1, 1] and [L] seconds
         loop_idx=np.arange(LOOPS, dtype=np.int32)[:, None, None],
         loop_col=np.arange(LOOPS, dtype=np.int32)[:, None],  # [L, 1] for flat [L, K] work
-        loop_t_col=(np.arange(LOOPS, dtype=f32) * f32(LOOP_DT))[:, None],
-        loop_t_flat=np.arange(LOOPS, dtype=f32) * f32(LOOP_DT),  # [L] (kernels.py)
+        loop_t_col=loop_t[:, None],
         slot_of=np.tile(np.arange(u, dtype=np.int64), n_envs),  # [B * U] slot of a flat unit index
         shot_sig=shot_sig, uniform_shots=len(set(shot_sig[armed].tolist())) <= 1,
         # no shields and single hits: a shot's HP loss is max(damage - armour, 0.5), no per-hit shield rule
@@ -150,22 +157,17 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         radius=t.radius, health_max=t.health_max, armor=t.armor, cooldown=t.cooldown, healer=healer,
         damage=t.damage, hits=t.hits, hits_f=t.hits.astype(f32), max_hits=int(t.hits.max()),
         reach_base=(t.attack_range + t.radius).astype(f32),
-        reach_ea=(t.attack_range[n:, None, None] + t.radius[n:, None, None] + t.radius[None, :n, None]).astype(f32),
-        scan_reach=(t.scan_range[n:, None, None] + t.radius[None, :n, None]).astype(f32),
-        scan_reach_ae=np.ascontiguousarray((t.scan_range[n:, None] + t.radius[None, :n]).astype(f32).T),  # [n, m]
-        can_hit_ae=np.ascontiguousarray((t.damage[n:, :n] > 0).T), ally_col=np.arange(n, dtype=np.int32)[:, None],
-        scan_reach_ee=(t.scan_range[n:, None, None] + t.radius[None, n:, None]).astype(f32),
-        scan_reach_ee2=np.square((t.scan_range[n:, None] + t.radius[None, n:]).astype(f32)),  # [m, m] (kernels.py)
-        reach_ea_em=(t.attack_range[n:, None] + t.radius[n:, None] + t.radius[None, :n]).astype(f32),  # [m, n]
-        can_hit_ea=(t.damage[n:, :n] > 0)[:, :, None], can_hit=t.damage > 0,
-        scan_reach_em=(t.scan_range[n:, None] + t.radius[None, :n]).astype(f32),  # [m, n] (kernels.py)
-        can_hit_em=np.ascontiguousarray(t.damage[n:, :n] > 0),
-        all_hit_ea=bool((t.damage[n:, :n] > 0).all()), ally_slots=np.arange(n, dtype=np.int32),
+        reach_ea=reach_em[:, :, None], reach_ea_em=reach_em,
+        scan_reach=scan_em[:, :, None], scan_reach_em=scan_em,
+        scan_reach_ae=np.ascontiguousarray(scan_em.T),  # [n, m]
+        can_hit_ae=np.ascontiguousarray(can_hit_em.T), ally_col=np.arange(n, dtype=np.int32)[:, None],
+        scan_reach_ee=scan_ee[:, :, None], scan_reach_ee2=np.square(scan_ee),
+        can_hit_ea=can_hit_em[:, :, None], can_hit_em=can_hit_em, can_hit=t.damage > 0,
+        all_hit_ea=bool(can_hit_em.all()), ally_slots=np.arange(n, dtype=np.int32),
         all_enemies_armed=bool((t.damage[n:].max(1) > 0).all()),
         damage_flat=t.damage.reshape(-1), slot_off=np.arange(u) * u,
-        healer_key=np.where(healer[:n], 0.0, 1e4).astype(f32)[None, :, None],
-        healer_key_flat=np.where(healer[:n], 0.0, 1e4).astype(f32),  # [n] (kernels.py)
-        heal_mask_ee=t.heal_mask[n:, n:, None], heal_mask_em=np.ascontiguousarray(t.heal_mask[n:, n:]),
+        healer_key=healer_key[None, :, None], healer_key_flat=healer_key,
+        heal_mask_ee=heal_mask_em[:, :, None], heal_mask_em=heal_mask_em,
         index_bits=max(1, math.ceil(math.log2(max(n, m, 2)))),
         ally_w=(np.arange(u) < n).astype(f32), enemy_w=(np.arange(u) >= n).astype(f32),
         ally_fighter_w=((np.arange(u) < n) & ~healer).astype(f32),
@@ -180,7 +182,7 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         step_len=step_len, ground=ground,
         width=grid.shape[1], x_max=f32(t.map_size[0] - 1e-3), y_max=f32(t.map_size[1] - 1e-3),
         pathable_flat=grid.reshape(-1), any_blocked=bool((~grid).any()) and bool(ground.any()),
-        pair_i=pi, pair_j=pj, n_pairs=len(pi), pair_rs=rs, pair_rs2=(rs * rs)[:, None], pair_rs2_flat=rs * rs,
+        pair_i=pi, pair_j=pj, n_pairs=len(pi), pair_rs=rs, pair_rs2=(rs * rs)[:, None],
         pair_wi=sep_w[pi, pj].astype(f32), pair_wj=sep_w[pj, pi].astype(f32),
         pair_full_i=mobile[pi].astype(f32), pair_full_j=mobile[pj].astype(f32), any_sep=len(pi) > 0,
         matrix_damage=matrix, any_splash=bool((t.splash_kind > 0).any()),

@@ -338,7 +338,7 @@ def _settle(x_old, y_old, nx, ny, x_max, y_max, ground, any_blocked, grid, width
 
 
 @_jit
-def _separate(u, live, anchored, x, y, pair_i, pair_j, pair_rs, pair_rs2, pair_wi, pair_wj, pair_full_i,
+def _separate(u, live, anchored, x, y, pair_i, pair_j, pair_rs, pair_wi, pair_wj, pair_full_i,
               pair_full_j, x_max, y_max, ground, any_blocked, grid, width):
     """movement.separate's push for every battle (in place on x / y), each unit's pushes summed in float64.
 
@@ -356,7 +356,7 @@ def _separate(u, live, anchored, x, y, pair_i, pair_j, pair_rs, pair_rs2, pair_w
             i, j = pair_i[p], pair_j[p]
             dx, dy = x[b, i] - x[b, j], y[b, i] - y[b, j]
             d2 = dx * dx + dy * dy
-            hit[p] = d2 < pair_rs2[p]
+            hit[p] = d2 < pair_rs[p] * pair_rs[p]  # consts.pair_rs2, the same float32 product
             if not hit[p]:
                 continue
             any_near = True
@@ -393,7 +393,7 @@ def _separate(u, live, anchored, x, y, pair_i, pair_j, pair_rs, pair_rs2, pair_w
 def separate(k: Consts, st: SimState, sc: Scratch) -> None:
     """The kernel behind ``movement.separate``: pushes sc.x / sc.y in place and writes unit_pos."""
     if k.any_sep:
-        _separate(k.u, sc.live, sc.anchored, sc.x, sc.y, k.pair_i, k.pair_j, k.pair_rs, k.pair_rs2_flat, k.pair_wi,
+        _separate(k.u, sc.live, sc.anchored, sc.x, sc.y, k.pair_i, k.pair_j, k.pair_rs, k.pair_wi,
                   k.pair_wj, k.pair_full_i, k.pair_full_j, k.x_max, k.y_max, k.ground, k.any_blocked,
                   k.pathable_flat, k.width)
     st.unit_pos[..., 0] = sc.x
@@ -482,7 +482,7 @@ def enemy_ai(k: Consts, st: SimState, sc: Scratch) -> None:
 
 
 @_jit
-def _orders(n, u, actions, attack_offset, x, y, gx, gy, stop, moving, target, reach_base, radius, dir_x, dir_y):
+def _orders(n, actions, attack_offset, x, y, gx, gy, stop, moving, target, reach_base, radius, dir_x, dir_y):
     """movement.ally_orders for every battle: attack orders chase a target, moves aim 2 away, stop / no-op stay."""
     for b in range(actions.shape[0]):
         for i in range(n):
@@ -523,7 +523,7 @@ def _move(live, moving, x, y, gx, gy, stop, step_len, inv_speed_s, x0, y0, t_sto
 
 def ally_orders(k: Consts, st: SimState, actions: np.ndarray, sc: Scratch) -> None:
     """The kernel behind ``movement.ally_orders`` (writes the same fields)."""
-    _orders(k.n, k.u, actions, k.attack_offset, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.moving, st.unit_target,
+    _orders(k.n, actions, k.attack_offset, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.moving, st.unit_target,
             k.reach_base, k.radius, DIR_X, DIR_Y)
 
 
