@@ -58,6 +58,30 @@ def masked_log_policy(logits: torch.Tensor, avail: torch.Tensor, epsilon: Epsilo
     return log_soft.masked_fill(~avail, float("-inf"))
 
 
+def masked_policy_and_log(
+    logits: torch.Tensor, avail: torch.Tensor, epsilon: Epsilon
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(``masked_policy``, ``masked_log_policy``) from one masked log-softmax (the learner needs both).
+
+    softmax(z) is taken as exp(log_softmax(z)), equal up to float rounding, and the log-softmax is
+    written out (max-shifted exp, sum, log): torch's fused softmax kernels are slow on a last
+    dimension as short as |U| (measured on [2880, 9]: 1.5x this forward and backward, and the
+    separate softmax was as much again). The max is detached: log-softmax does not depend on it.
+    """
+    avail = _check_avail(avail)
+    masked = logits.masked_fill(~avail, float("-inf"))
+    shifted = masked - masked.detach().amax(dim=-1, keepdim=True)
+    log_soft = shifted - shifted.exp().sum(dim=-1, keepdim=True).log()
+    soft = log_soft.exp()
+    if _is_zero(epsilon):
+        return soft, log_soft
+    eps = epsilon.to(log_soft.dtype) if isinstance(epsilon, torch.Tensor) else torch.tensor(
+        float(epsilon), dtype=log_soft.dtype, device=log_soft.device)
+    n_avail = avail.sum(dim=-1, keepdim=True).to(soft.dtype)
+    pi = (1 - eps) * soft + eps * avail.to(soft.dtype) / n_avail
+    return pi, _floored_log(log_soft, avail, eps).masked_fill(~avail, float("-inf"))
+
+
 def _floored_log(log_soft: torch.Tensor, avail: torch.Tensor, epsilon: torch.Tensor) -> torch.Tensor:
     """logaddexp(log(1 - eps) + log_soft, log(eps / |avail|)); eps = 0 or 1 give -inf terms, not NaN."""
     n_avail = avail.sum(dim=-1, keepdim=True).to(log_soft.dtype)

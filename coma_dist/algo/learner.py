@@ -24,6 +24,12 @@ One ``train(batch, t_env, episode)`` call:
    (the function the other advantages read, in its pre-update state; one extra no-grad forward
    over all T+1 rows, so a time-out's s_L is there); 'lambda_return' A = G^lambda - V.
 
+Cost (measured on 3m-shaped batches, bench/learner_speed.py): the batch is cut after its
+longest episode (``trim_padding``); the feed-forward critics, the target critic included, run
+only on the rows their outputs are read from; everything after the actor's unroll (policy,
+advantages, losses, statistics) works on the filled rows packed as [M, N, ...], so padding
+costs nothing there; the statistics come back in one ``tolist``.
+
 Non-finite handling: a batch whose TD targets are not finite (e.g. a NaN reward) is
 skipped whole; any optimiser step whose loss or gradient norm is not finite is
 skipped (no step, no parameter change). Each skip is counted; after
@@ -34,12 +40,13 @@ from __future__ import annotations
 
 import copy
 import math
+from dataclasses import fields, replace
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from coma_dist.algo.action_selection import entropy, masked_log_policy, masked_policy
+from coma_dist.algo.action_selection import entropy, masked_policy_and_log
 from coma_dist.algo.baseline import coma_advantages, counterfactual_baseline
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_actor_loss
@@ -75,17 +82,33 @@ def value_taken(out: CriticOutput, actions: torch.Tensor) -> torch.Tensor:
     return out.v
 
 
-def unpack(out: CriticOutput, valid: torch.Tensor) -> CriticOutput:
-    """Scatter per-row critic outputs [M, ...] back to [B, T, N, ...] (zeros on padding rows)."""
+def pack(out: CriticOutput, rows: torch.Tensor) -> CriticOutput:
+    """The outputs [B, T, N, ...] on the rows where ``rows`` [B, T] is true: [M, N, ...]."""
+    return CriticOutput(*(x[rows] if x is not None else None for x in (out.q, out.v)))
 
-    def spread(x: torch.Tensor | None) -> torch.Tensor | None:
-        if x is None:
-            return None
-        full = x.new_zeros(valid.shape + x.shape[1:])
-        full[valid] = x
-        return full
 
-    return CriticOutput(q=spread(out.q), v=spread(out.v))
+def spread(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """Packed values [M, ...] back to [B, T, ...] on the rows where ``rows`` [B, T] is true, zeros elsewhere."""
+    full = x.new_zeros(rows.shape + x.shape[1:])
+    full[rows] = x
+    return full
+
+
+def trim_padding(batch: EpisodeBatch) -> EpisodeBatch:
+    """``batch`` cut after its longest episode (rows ``:L+1`` / ``:L``), or itself when nothing is cut.
+
+    Rows after every episode's end are padding: no target, loss, gradient or statistic reads
+    them (the recurrences run forward in time and every mean is over filled rows), so a batch
+    padded beyond its longest episode only costs time.
+    """
+    used = batch.filled.any(0).nonzero()
+    if used.numel() == 0:
+        return batch
+    length = int(used[-1]) + 1
+    if length == batch.max_t:
+        return batch
+    cut = {f.name: getattr(batch, f.name) for f in fields(batch) if isinstance(getattr(batch, f.name), torch.Tensor)}
+    return replace(batch, **{k: v[:, : length + (v.shape[1] > batch.max_t)] for k, v in cut.items()})
 
 
 def advantages_for(kind: str, out: CriticOutput, pi, actions, returns) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,17 +170,24 @@ class ActorCriticLearner:
             )
 
     def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> float:
-        """Backward, clip, step; returns the pre-clip grad norm, or NaN when skipped as non-finite."""
+        """Backward, clip, step; returns the pre-clip grad norm, or NaN when skipped as non-finite.
+
+        Clipping is ``clip_grad_norm_`` split in two so that the gradients are only rescaled when
+        the scale min(1, clip / (norm + 1e-6)) is below 1 (a multiplication by 1 changes nothing).
+        """
         if not torch.isfinite(loss):
             self._nonfinite()
             return NAN
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        norm = float(nn.utils.clip_grad_norm_(params, self.lcfg.grad_norm_clip))
+        total = nn.utils.get_total_norm([p.grad for p in params if p.grad is not None])
+        norm = float(total)
         if not math.isfinite(norm):
             opt.zero_grad(set_to_none=True)
             self._nonfinite()
             return NAN
+        if self.lcfg.grad_norm_clip / (norm + 1e-6) < 1.0:
+            nn.utils.clip_grads_with_norm_(params, self.lcfg.grad_norm_clip, total)
         opt.step()
         self.counters["consecutive_nonfinite"] = 0
         return norm
@@ -183,16 +213,34 @@ class ActorCriticLearner:
             loss = loss + critic_td_loss(out.v, targets, mask)
         return loss, taken
 
-    def _train_critic(self, inputs, actions, targets, mask) -> tuple[CriticOutput, dict[str, float]]:
-        """inputs: tuple of [B, T+1, N, in]; actions, targets, mask [B, T, N]."""
+    def _critic_on_rows(self, critic: nn.Module, inputs: tuple[torch.Tensor, ...], rows: torch.Tensor) -> CriticOutput:
+        """``critic``'s output [B, T+1, N, ...] where only the rows ``rows`` [B, T+1] are read afterwards.
+
+        A feed-forward critic sees each row on its own, so it runs on those rows only (zeros
+        elsewhere); a recurrent one needs the whole sequence.
+        """
+        if critic.recurrent:
+            return critic(inputs)
+        n = inputs[0].shape[2]
+        out = critic(tuple(x[rows].view(-1, x.shape[-1]) for x in inputs))  # 2-D rows: no copies in the Linears
+        return CriticOutput(*(spread(x.view(-1, n, *x.shape[1:]), rows) if x is not None else None
+                              for x in (out.q, out.v)))
+
+    def _train_critic(self, inputs, actions, targets, mask, filled) -> tuple[CriticOutput, dict[str, float]]:
+        """inputs: tuple of [B, T+1, N, in]; actions, targets, mask [B, T, N]; filled [B, T] bool.
+
+        Returns the recorded critic output on the filled rows, packed [M, N, ...] (see ``train``).
+        """
         t_len = actions.shape[1]
         params = list(self.critic.parameters())
         losses, norms = [], []
         if self.lcfg.critic_train_mode == "batched":
             rows = tuple(x[:, :t_len] for x in inputs)
-            # a feed-forward critic sees each row on its own: train it on the filled rows only
-            valid = mask.bool() if not self.critic.recurrent else None
-            if valid is not None:
+            # a feed-forward critic sees each row on its own: train it on the filled rows only, packed as
+            # 2-D [M * N, in] (a Linear on 3-D input copies in its backward)
+            recurrent = self.critic.recurrent
+            if not recurrent:
+                valid = mask.bool()
                 rows, actions, targets, mask = (tuple(x[valid] for x in rows), actions[valid], targets[valid],
                                                 mask[valid])
             recorded = None
@@ -205,8 +253,12 @@ class ActorCriticLearner:
                 norms.append(norm)
                 if math.isfinite(norm):
                     self._after_critic_step()
-            if valid is not None:
-                recorded = unpack(recorded, valid)
+            if recurrent:
+                recorded = pack(recorded, filled)
+            else:  # [M * N, ...] -> [M, N, ...]: the same row order as packing [B, T, N] by ``filled``
+                n = self.n_agents
+                recorded = CriticOutput(*(x.view(-1, n, *x.shape[1:]) if x is not None else None
+                                          for x in (recorded.q, recorded.v)))
             return recorded, {"critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
         q_rows, v_rows = [None] * t_len, [None] * t_len
         for t in reversed(range(t_len)):
@@ -223,25 +275,30 @@ class ActorCriticLearner:
             if math.isfinite(norm):
                 self._after_critic_step()
         cat = (lambda xs: torch.cat(xs, dim=1) if xs[0] is not None else None)  # noqa: E731
-        return CriticOutput(q=cat(q_rows), v=cat(v_rows)), {
+        return pack(CriticOutput(q=cat(q_rows), v=cat(v_rows)), filled), {
             "critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
 
     # ---------------------------------------------------------------- actor
-    def _train_actor(self, batch: EpisodeBatch, u_onehot, out: CriticOutput, targets, mask):
-        """One actor step; ``out`` and ``targets`` are what the advantage is formed from (see ``train``)."""
+    def _train_actor(self, batch: EpisodeBatch, u_onehot, out: CriticOutput, returns) -> dict[str, float]:
+        """One actor step; ``out`` and ``returns`` are what the advantage is formed from (see ``train``).
+
+        The actor unrolls over the whole [B, T, N] batch; from its logits on, everything is on
+        the filled rows only, packed [M, N, ...] as ``out`` and ``returns`` are, so every mask
+        is all true (the losses' means are over the same entries as with a [B, T, N] mask).
+        """
         t_len = batch.max_t
-        eps = batch.epsilon[:, :t_len, None, None].to(self.device)  # the behaviour's floor per row [B, T, 1, 1]
-        actions = batch.actions[:, :t_len]
+        filled = batch.filled.bool()
+        eps = batch.epsilon[:, :t_len][filled][:, None, None].to(self.device)  # the behaviour's floor [M, 1, 1]
+        actions = batch.actions[:, :t_len][filled]
         last_u = shift_in_time(u_onehot)[:, :t_len]
         inputs = build_actor_inputs(batch.obs[:, :t_len], last_u, self.n_agents, self.cfg.actor)
-        logits = self.actor.unroll(inputs)  # [B, T, N, A]
-        # padding rows may have no available action; give them all actions (they are masked anyway)
-        avail = batch.avail_actions[:, :t_len].bool() | ~batch.filled[:, :, None, None].bool()
-        pi = masked_policy(logits, avail, eps)
-        log_pi = masked_log_policy(logits, avail, eps)
+        logits = self.actor.unroll(inputs)[filled]  # [M, N, A]
+        avail = batch.avail_actions[:, :t_len][filled].bool()
+        mask = torch.ones(actions.shape, dtype=logits.dtype, device=logits.device)
+        pi, log_pi = masked_policy_and_log(logits, avail, eps)
         log_pi_taken = log_pi.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-        adv, baseline = advantages_for(self.advantage_kind, out, pi.detach(), actions, targets)
-        behaviour = batch.behaviour_probs[:, :t_len].float()
+        adv, baseline = advantages_for(self.advantage_kind, out, pi.detach(), actions, returns)
+        behaviour = batch.behaviour_probs[:, :t_len][filled].float()
         rho = importance_ratios(log_pi_taken.detach().exp(), behaviour)
         if self.lcfg.off_policy_correction == "truncated_is":
             adv = adv * truncated_importance_weights(log_pi_taken.exp(), behaviour, self.lcfg.is_rho_bar)
@@ -254,17 +311,15 @@ class ActorCriticLearner:
         norm = self._step(self.actor_opt, loss, list(self.actor.parameters()))
         if math.isfinite(norm):
             self.counters["actor_steps"] += 1
-        m = mask.bool()
-        a_valid = adv[m]
-        return {
-            "actor_loss": float(loss.detach()), "actor_grad_norm": norm,
-            "baseline_mean": float(baseline[m].mean()), "advantage_mean": float(a_valid.mean()),
-            "advantage_std": float(a_valid.std()) if a_valid.numel() > 1 else 0.0,
-            "pi_max": float(pi.detach().max(-1).values[m].mean()), "entropy": float(ent.detach()[m].mean()),
-            "is_ratio_mean": float(rho[m].mean()),
-            "is_ratio_truncated": float((rho[m] > self.lcfg.is_rho_bar).float().mean()),
-            "is_ratio_far": float(((rho[m] - 1).abs() > 0.2).float().mean()),
-        }
+        with torch.no_grad():  # one host transfer for all of them
+            values = torch.stack([
+                loss.detach(), baseline.mean(), adv.mean(), adv.std() if adv.numel() > 1 else adv.new_zeros(()),
+                pi.detach().max(-1).values.mean(), ent.detach().mean(), rho.mean(),
+                (rho > self.lcfg.is_rho_bar).to(rho.dtype).mean(), ((rho - 1).abs() > 0.2).to(rho.dtype).mean(),
+            ]).tolist()
+        names = ("actor_loss", "baseline_mean", "advantage_mean", "advantage_std", "pi_max", "entropy",
+                 "is_ratio_mean", "is_ratio_truncated", "is_ratio_far")
+        return {**dict(zip(names, values, strict=True)), "actor_grad_norm": norm}
 
     # ---------------------------------------------------------------- public
     @torch.enable_grad()  # a caller's no_grad() must not silently turn training off
@@ -276,19 +331,23 @@ class ActorCriticLearner:
         ``batch.behaviour_probs`` gives the importance ratios pi/mu: always reported (``is_ratio_*``), and
         applied, truncated at ``is_rho_bar``, when ``learner.off_policy_correction='truncated_is'``.
         """
-        b = batch.to(self.device)
+        b = trim_padding(batch.to(self.device))
         self.counters["train_calls"] += 1
         self._anneal_learning_rates(t_env)
         t_len = b.max_t
+        filled = b.filled.bool()
         mask = b.filled.float().unsqueeze(-1).expand(-1, -1, self.n_agents)  # [B, T, N]
         rewards = b.reward.float()
         if self.lcfg.standardise_rewards and bool(torch.isfinite(rewards).all()):
-            self.reward_norm.update(rewards[b.filled.bool()])
+            self.reward_norm.update(rewards[filled])
             rewards = self.reward_norm.normalise(rewards) * b.filled.float()
         u_onehot = F.one_hot(b.actions.long(), self.n_actions).float()  # [B, T+1, N, A]
         inputs = self.critic.build_inputs(b.state, b.obs, u_onehot)
+        none = torch.zeros_like(filled[:, :1])
+        next_rows = torch.cat([none, filled], 1)  # [B, T+1]: rows 1..L, the Qhat_{t+1} the targets read
         with torch.no_grad():
-            target_taken = value_taken(self.target_critic(inputs), b.actions.long())  # [B, T+1, N]
+            target_out = self._critic_on_rows(self.target_critic, inputs, next_rows)
+            target_taken = value_taken(target_out, b.actions.long())  # [B, T+1, N]
             targets = td_lambda_targets(rewards, target_taken, b.terminated, b.truncated, b.filled,
                                         self.lcfg.gamma, self.lcfg.td_lambda, self.lcfg.timeout_bootstrap)
         stats = dict.fromkeys(STAT_NAMES, NAN)
@@ -296,21 +355,21 @@ class ActorCriticLearner:
             self._nonfinite()
             return self._with_counters(stats)
         actions = b.actions[:, :t_len].long()
-        if self.advantage_kind == "td_error":  # the critic before this batch's update, on every row incl. s_L
+        if self.advantage_kind == "td_error":  # the critic before this batch's update, on rows 0..L incl. s_L
             with torch.no_grad():
-                v_pre = self.critic(inputs).v  # [B, T+1, N]
+                v_pre = self._critic_on_rows(self.critic, inputs, torch.cat([filled, none], 1) | next_rows).v
             one_step = nstep_targets(rewards, v_pre, b.terminated, b.truncated, b.filled, self.lcfg.gamma, 1,
                                      self.lcfg.timeout_bootstrap)
-        out, critic_stats = self._train_critic(inputs, actions, targets, mask)
+        out, critic_stats = self._train_critic(inputs, actions, targets, mask, filled)  # out: filled rows [M, N, ...]
         stats.update(critic_stats)
-        taken = value_taken(out, actions)
-        m = mask.bool()
-        stats["td_error_abs"] = float((taken - targets).abs()[m].mean())
-        stats["q_taken_mean"] = float(taken[m].mean())
+        packed_targets = targets[filled]
+        taken = value_taken(out, actions[filled])
+        stats["td_error_abs"], stats["q_taken_mean"] = torch.stack(
+            [(taken - packed_targets).abs().mean(), taken.mean()]).tolist()
         if self.advantage_kind == "td_error":
-            stats.update(self._train_actor(b, u_onehot, CriticOutput(v=v_pre[:, :t_len]), one_step, mask))
+            stats.update(self._train_actor(b, u_onehot, CriticOutput(v=v_pre[:, :t_len][filled]), one_step[filled]))
         else:
-            stats.update(self._train_actor(b, u_onehot, out, targets, mask))
+            stats.update(self._train_actor(b, u_onehot, out, packed_targets))
         return self._with_counters(stats)
 
     def _with_counters(self, stats: dict[str, float]) -> dict[str, float]:

@@ -28,23 +28,31 @@ def td_lambda_targets(
     td_lambda: float,
     timeout_bootstrap: bool,
 ) -> torch.Tensor:  # [B, T, N], zero on padding rows
-    """G_t = r_t + gamma (1 - d_t) [(1 - lambda) Qhat_{t+1} + lambda G_{t+1}], G_L := Qhat_L."""
-    b, t_len = rewards.shape
+    """G_t = r_t + gamma (1 - d_t) [(1 - lambda) Qhat_{t+1} + lambda G_{t+1}], G_L := Qhat_L.
+
+    Written as the linear recurrence G_t = a_t + c_t G_{t+1}: with m_t = filled, nv_t = filled_{t+1}
+    (after the last valid step G_{t+1} := Qhat_{t+1}, so the mix collapses to Qhat_{t+1}),
+
+        a_t = m_t (r_t + gamma (1 - d_t) (1 - lambda nv_t) Qhat_{t+1}),   c_t = m_t gamma (1 - d_t) lambda nv_t,
+
+    so everything but one fused multiply-add per step is computed for all steps at once
+    (the same values as the step-by-step blend up to float rounding).
+    """
+    t_len = rewards.shape[1]
     cont = _continues(terminated, truncated, timeout_bootstrap, target_q.dtype)
     mask = filled.to(target_q.dtype)
     next_valid = torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)  # [B, T]
-    r = rewards.unsqueeze(-1)
-    g_next = torch.zeros_like(target_q[:, 0])
-    out = []
+    discount = mask * gamma * cont  # m_t gamma (1 - d_t) [B, T]
+    q_weight = (discount * (1 - td_lambda * next_valid)).unsqueeze(-1)  # [B, T, 1]
+    own = (mask * rewards.to(target_q.dtype)).unsqueeze(-1) + q_weight * target_q[:, 1:]  # a_t [B, T, N]
+    carry = (discount * td_lambda * next_valid).unsqueeze(-1)  # c_t [B, T, 1]
+    # time-major, so that each step reads and writes contiguous rows
+    own, carry = own.transpose(0, 1).contiguous(), carry.transpose(0, 1).contiguous()
+    out = torch.empty_like(own)
+    g_next = torch.zeros_like(own[0])
     for t in reversed(range(t_len)):
-        q_next = target_q[:, t + 1]
-        nv = next_valid[:, t : t + 1]
-        # after the last valid step G_{t+1} := Qhat_{t+1}, so the mix collapses to Qhat_{t+1}
-        blend = nv * ((1 - td_lambda) * q_next + td_lambda * g_next) + (1 - nv) * q_next
-        g = mask[:, t : t + 1] * (r[:, t] + gamma * cont[:, t : t + 1] * blend)
-        out.append(g)
-        g_next = g
-    return torch.stack(out[::-1], dim=1)
+        g_next = torch.addcmul(own[t], carry[t], g_next, out=out[t])
+    return out.transpose(0, 1)
 
 
 def nstep_targets(

@@ -3,8 +3,10 @@
 Agents are a batch dimension (pymarl's ``RNNAgent``; the agent id one-hot in the
 input tells them apart). The rollout calls ``forward`` once per env step; the
 learner calls ``unroll`` over a whole [B, T, N, in] batch, which applies the two
-linear layers to every timestep at once and runs the recurrence in torch's fused
-GRU kernel over all B*N agents (no per-agent or per-timestep Python loop).
+linear layers to every timestep at once and runs the recurrence over all B*N agents
+in ``gru_sequence`` (no per-agent loop): torch's fused GRU kernel on CUDA, and on the
+CPU a GRU with a hand-written backward pass (torch's CPU GRU records ~25 autograd
+nodes per timestep, whose overhead was most of the actor's share of an update).
 
 ``flat_parameters`` / ``load_flat_parameters`` convert the actor to and from one
 1-D vector (DE-COMA's individual, and the wire format). The order is the module's
@@ -43,24 +45,113 @@ class RNNActor(nn.Module):
 
     def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """inputs [M, in], h [M, H] -> (logits [M, A], h' [M, H])."""
-        x = torch.relu(self.fc1(inputs))
+        x = self.fc1(inputs).relu_()  # in place: fc1's backward does not need its output
         h_next = self.rnn(x, h)
         return self.fc2(h_next), h_next
 
     def unroll(self, inputs: torch.Tensor, h0: torch.Tensor | None = None) -> torch.Tensor:
         """inputs [B, T, N, in] -> logits [B, T, N, A], hidden reset to ``h0`` (zeros) at t=0.
 
-        The GRUCell's own weights run through torch's fused multi-step GRU kernel: the
-        same maths as T GRUCell calls (values and gradients checked in tests), without a Python
-        loop in the forward and backward passes.
+        The GRUCell's own weights run through ``gru_sequence``: the same maths as T GRUCell
+        calls (values and gradients checked in tests), without a Python loop in autograd.
         """
         b, t_len, n, _ = inputs.shape
-        x = torch.relu(self.fc1(inputs)).transpose(0, 1).reshape(t_len, b * n, self.hidden_dim)
-        h = (self.init_hidden(b * n) if h0 is None else h0).unsqueeze(0)
-        cell = self.rnn
-        weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
-        hidden, _ = torch.gru(x, h, weights, True, 1, 0.0, self.training, False, False)
-        return self.fc2(hidden.reshape(t_len, b, n, self.hidden_dim).transpose(0, 1))
+        # time-major from the (narrower) input on, so fc1 and fc2 work on contiguous rows
+        x = self.fc1(inputs.transpose(0, 1).reshape(t_len, b * n, -1)).relu_()
+        h = self.init_hidden(b * n).to(x.dtype) if h0 is None else h0
+        hidden = gru_sequence(x, h, self.rnn, training=self.training)
+        return self.fc2(hidden).view(t_len, b, n, -1).transpose(0, 1)
+
+
+def gru_sequence(x: torch.Tensor, h0: torch.Tensor, cell: nn.GRUCell, training: bool = True) -> torch.Tensor:
+    """x [T, M, in], h0 [M, H] -> hidden states [T, M, H] of ``cell`` applied at each step.
+
+    CUDA: torch's fused (cuDNN) GRU. CPU: ``_GRUSequence``, whose backward is a few ops per
+    timestep instead of torch's per-step autograd graph (same equations, float-rounding
+    differences only).
+    """
+    weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+    if x.device.type != "cpu":
+        hidden, _ = torch.gru(x, h0.unsqueeze(0), weights, True, 1, 0.0, training, False, False)
+        return hidden
+    return _GRUSequence.apply(x, h0, *weights)
+
+
+class _GRUSequence(torch.autograd.Function):
+    """A GRU over a whole sequence with an analytic backward (torch's gate order reset | update | new).
+
+    Forward, per step: r = sigmoid(gi_r + gh_r), z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r gh_n),
+    h_t = n + z (h_{t-1} - n), with gi = x W_ih^T + b_ih for all steps in one batched matmul and
+    gh_g = h_{t-1} W_hg^T + b_hg per gate; the gates are kept gate-major ([3, T, M, H]) so that every
+    per-step op reads and writes contiguous [M, H] blocks, and saved for the backward. With dh the
+    gradient reaching h_t (output plus recurrence), the pre-activation gradients are dh times
+    factors of the forward only,
+
+        d(gh_r) = d(gi_r) = dh (1 - z)(1 - n^2) gh_n r (1 - r)     d(gh_z) = d(gi_z) = dh (h - n) z (1 - z)
+        d(gi_n) = dh (1 - z)(1 - n^2)                             d(gh_n) = d(gi_n) r
+
+    so they are formed for all steps at once, the only sequential part is
+    dh_{t-1} = d(out)_{t-1} + dh_t z_t + d(gh)_t W_hh (three ops per step), and the weight gradients
+    are one matmul each over all steps. torch's CPU GRU instead records ~25 autograd nodes per step,
+    which cost more than the arithmetic at the learner's sizes (measured: about 1.5x the time of
+    this forward and backward for 48 rows, the same for 768).
+    """
+
+    @staticmethod
+    def forward(ctx, x, h0, w_ih, w_hh, b_ih, b_hh):  # noqa: ANN001, ANN205 (autograd's signature)
+        t_len, m, _ = x.shape
+        hid = w_hh.shape[1]
+        flat_x = x.reshape(t_len * m, -1)
+        # gi of each gate, [3, T, M, H]; overwritten in place by r, z and n
+        gates = torch.baddbmm(b_ih.view(3, 1, hid), flat_x.expand(3, -1, -1), w_ih.view(3, hid, -1).transpose(1, 2))
+        gates = gates.view(3, t_len, m, hid)
+        gh_n, out = x.new_empty(t_len, m, hid), x.new_empty(t_len, m, hid)
+        w_r, w_z, w_n = (w.t() for w in w_hh.view(3, hid, hid))
+        b_r, b_z, b_n = b_hh.view(3, hid)
+        # per-step views, made once (indexing inside the loop would cost as much as the maths)
+        steps = zip(gates[0].unbind(0), gates[1].unbind(0), gates[2].unbind(0), gh_n.unbind(0), out.unbind(0),
+                    strict=True)
+        h = h0
+        for r, z, n, ghn, h_next in steps:
+            r.add_(torch.addmm(b_r, h, w_r)).sigmoid_()
+            z.add_(torch.addmm(b_z, h, w_z)).sigmoid_()
+            n.addcmul_(r, torch.addmm(b_n, h, w_n, out=ghn)).tanh_()
+            h = torch.lerp(n, h, z, out=h_next)
+        ctx.save_for_backward(x, h0, w_ih, w_hh, gates, gh_n, out)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, d_out):  # noqa: ANN001, ANN205
+        x, h0, w_ih, w_hh, gates, gh_n, out = ctx.saved_tensors
+        t_len, m, hid = out.shape
+        h_prev = torch.cat([h0.unsqueeze(0), out[:-1]])  # [T, M, H]
+        r, z, n = gates[0], gates[1], gates[2]
+        d_new = torch.mul(n, n).neg_().add_(1)
+        d_new.addcmul_(z, d_new, value=-1)  # (1 - z)(1 - n^2): dh -> d(gi_n)
+        fac = x.new_empty(t_len, m, 3, hid)  # the factors, then d(gh) in place
+        f_r, f_z, f_n = fac[:, :, 0], fac[:, :, 1], fac[:, :, 2]
+        torch.mul(d_new, gh_n, out=f_r).mul_(r).addcmul_(f_r, r, value=-1)  # ... gh_n r (1 - r)
+        torch.sub(h_prev, n, out=f_z).mul_(z).addcmul_(f_z, z, value=-1)  # (h - n) z (1 - z)
+        torch.mul(d_new, r, out=f_n)
+        d_h = d_out.clone(memory_format=torch.contiguous_format)  # becomes the gradient reaching each h_t
+        flat = fac.view(t_len, m, 3 * hid)
+        d_h_t, flat_t, fac_t, z_t = d_h.unbind(0), flat.unbind(0), fac.unbind(0), z.unbind(0)
+        for t in range(t_len - 1, 0, -1):
+            fac_t[t].mul_(d_h_t[t].unsqueeze(1))  # factors -> d(gh)_t
+            d_h_t[t - 1].addcmul_(d_h_t[t], z_t[t]).addmm_(flat_t[t], w_hh)
+        fac_t[0].mul_(d_h_t[0].unsqueeze(1))
+        d_h0 = torch.addmm(d_h[0] * z_t[0], flat[0], w_hh) if ctx.needs_input_grad[1] else None
+        flat_x, flat_h = x.reshape(t_len * m, -1), h_prev.view(t_len * m, hid)
+        d_gin = d_new.mul_(d_h).view(t_len * m, hid)  # d(gi_n)
+        d_grz = flat[..., : 2 * hid].reshape(t_len * m, 2 * hid)  # d(gi_rz) = d(gh_rz): a strided view, no copy
+        d_gh = flat.view(t_len * m, 3 * hid)
+        d_x = None
+        if ctx.needs_input_grad[0]:
+            d_x = torch.addmm(d_gin @ w_ih[2 * hid :], d_grz, w_ih[: 2 * hid]).view_as(x)
+        d_w_ih = torch.cat([d_grz.t() @ flat_x, d_gin.t() @ flat_x])
+        d_b_ih = torch.cat([d_grz.sum(0), d_gin.sum(0)])
+        return d_x, d_h0, d_w_ih, d_gh.t() @ flat_h, d_b_ih, d_gh.sum(0)
 
 
 def parameter_layout(module: nn.Module) -> list[tuple[str, tuple[int, ...]]]:

@@ -10,6 +10,7 @@ from coma_dist.algo.action_selection import (
     greedy_actions,
     masked_log_policy,
     masked_policy,
+    masked_policy_and_log,
     sample_actions,
 )
 from coma_dist.algo.losses import coma_actor_loss, critic_td_loss
@@ -129,3 +130,27 @@ def test_loss_edges() -> None:
                                torch.tensor(2.25))
     torch.testing.assert_close(coma_actor_loss(log_pi, adv, one, ent), torch.tensor(3.0))
     torch.testing.assert_close(coma_actor_loss(log_pi, adv, one, ent, entropy_coef=1.0), torch.tensor(2.5))
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.05, 1.0, "rows"])
+def test_policy_and_log_together_equal_the_two_functions(eps) -> None:
+    """The learner's one-pass (pi, log pi): the same values and gradients as masked_policy / masked_log_policy."""
+    g = torch.Generator().manual_seed(0)
+    logits = (torch.randn(6, 3, 9, generator=g, dtype=torch.float64) * 4).requires_grad_(True)
+    avail = torch.rand(6, 3, 9, generator=g) > 0.4
+    avail[..., 2] = True
+    if eps == "rows":  # a per-row tensor, as the learner passes the behaviour's epsilon
+        eps = torch.rand(6, 1, 1, generator=g, dtype=torch.float64) * 0.5
+    pi, log_pi = masked_policy_and_log(logits, avail, eps)
+    want_pi, want_log = masked_policy(logits, avail, eps), masked_log_policy(logits, avail, eps)
+    torch.testing.assert_close(pi, want_pi, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(log_pi, want_log, rtol=1e-12, atol=1e-14)  # -inf in the same places
+    weights = torch.randn(6, 3, 9, generator=g, dtype=torch.float64)
+
+    def objective(p, lp):
+        return (p * weights).sum() + (entropy(p, lp) * weights[..., 0]).sum() + lp[avail].sum()
+
+    got = torch.autograd.grad(objective(pi, log_pi), logits)[0]
+    want = torch.autograd.grad(objective(want_pi, want_log), logits)[0]
+    assert torch.isfinite(got).all()
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-12)

@@ -224,3 +224,77 @@ def test_optimizer_hyperparameters(name: str) -> None:
         assert group["alpha"] == 0.9
     with pytest.raises(ValueError, match="optimizer must be 'rmsprop' or 'adam', got 'sgd'"):
         make_optimizer([p], 0.25, replace(lcfg, optimizer="sgd"))
+
+
+def padded(batch: EpisodeBatch, extra: int) -> EpisodeBatch:
+    """``batch`` with ``extra`` more padding rows (zeros, nothing available, not filled)."""
+    def grow(x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x, torch.zeros((x.shape[0], extra) + x.shape[2:], dtype=x.dtype)], 1)
+    return EpisodeBatch(**{f: grow(getattr(batch, f)) for f in ("obs", "state", "avail_actions", "actions",
+                                                               "behaviour_probs", "reward", "terminated",
+                                                               "truncated", "filled", "epsilon")})
+
+
+@pytest.mark.parametrize(("algo", "mode"), [("coma", "batched"), ("coma", "sequential"), ("iac_v", "batched"),
+                                            ("central_v", "batched")])
+def test_padding_after_the_longest_episode_changes_nothing(algo: str, mode: str) -> None:
+    """A batch padded beyond its longest episode trains exactly as the batch itself (the learner cuts it)."""
+    torch.manual_seed(0)
+    a = make_learner(config(algo, critic_train_mode=mode, critic_updates=2), ENV_INFO)
+    b = copy.deepcopy(a)
+    batch = random_batch(lengths=(4, 3, 2, 2))  # T = 5: one padding row after the longest episode's final row
+    sa, sb = a.train(batch, 0, 0), b.train(padded(batch, 7), 0, 0)
+    assert sa == sb
+    for ma, mb in ((a.actor, b.actor), (a.critic, b.critic)):
+        assert same(params(ma), params(mb))
+
+
+def test_trim_padding_cuts_after_the_longest_episode() -> None:
+    from coma_dist.algo.learner import trim_padding
+
+    batch = padded(random_batch(lengths=(4, 3, 2, 2)), 3)
+    cut = trim_padding(batch)
+    assert cut.max_t == 4 and cut.obs.shape[1] == cut.actions.shape[1] == cut.epsilon.shape[1] == 5
+    assert torch.equal(cut.filled, batch.filled[:, :4]) and torch.equal(cut.actions, batch.actions[:, :5])
+    full = random_batch()
+    assert trim_padding(full) is full  # episodes of length T: nothing to cut
+
+
+def test_stats_are_the_masked_means_of_the_pre_update_networks() -> None:
+    """The packed statistics equal [B, T, N]-masked means formed from the networks before the update."""
+    from coma_dist.algo.action_selection import entropy, masked_log_policy, masked_policy
+    from coma_dist.algo.learner import value_taken
+    from coma_dist.algo.returns import td_lambda_targets
+    from coma_dist.nn.inputs import build_actor_inputs, shift_in_time
+
+    torch.manual_seed(0)
+    learner = make_learner(config("coma", critic_updates=2), ENV_INFO)
+    batch = random_batch()
+    batch.behaviour_probs = torch.rand(B, T + 1, N, generator=torch.Generator().manual_seed(5)) * 0.9 + 0.05
+    lc = learner.lcfg
+    with torch.no_grad():
+        u = torch.nn.functional.one_hot(batch.actions, A).float()
+        inputs = learner.critic.build_inputs(batch.state, batch.obs, u)
+        taken_hat = value_taken(learner.target_critic(inputs), batch.actions)
+        targets = td_lambda_targets(batch.reward, taken_hat, batch.terminated, batch.truncated, batch.filled,
+                                    lc.gamma, lc.td_lambda, lc.timeout_bootstrap)
+        q = learner.critic(inputs).q[:, :T]
+        logits = learner.actor.unroll(build_actor_inputs(batch.obs[:, :T], shift_in_time(u)[:, :T], N,
+                                                         learner.cfg.actor))
+        avail = batch.avail_actions[:, :T] | ~batch.filled[:, :, None, None]
+        eps = batch.epsilon[:, :T, None, None]
+        pi, log_pi = masked_policy(logits, avail, eps), masked_log_policy(logits, avail, eps)
+    actions = batch.actions[:, :T]
+    q_taken = q.gather(-1, actions[..., None]).squeeze(-1)
+    baseline = (pi * q).sum(-1)
+    rho = pi.gather(-1, actions[..., None]).squeeze(-1) / batch.behaviour_probs[:, :T]
+    m = batch.filled[:, :, None].expand(B, T, N)
+    want = {"td_error_abs": (q_taken - targets).abs()[m].mean(), "q_taken_mean": q_taken[m].mean(),
+            "baseline_mean": baseline[m].mean(), "advantage_mean": (q_taken - baseline)[m].mean(),
+            "advantage_std": (q_taken - baseline)[m].std(), "pi_max": pi.max(-1).values[m].mean(),
+            "entropy": entropy(pi, log_pi)[m].mean(), "is_ratio_mean": rho[m].mean(),
+            "is_ratio_truncated": (rho[m] > lc.is_rho_bar).float().mean(),
+            "is_ratio_far": ((rho[m] - 1).abs() > 0.2).float().mean()}
+    stats = learner.train(batch, 0, 0)
+    for key, value in want.items():
+        assert stats[key] == pytest.approx(float(value), rel=1e-5, abs=1e-6), key

@@ -95,3 +95,30 @@ def test_nstep_matches_brute_force(n_step: int, bootstrap: bool) -> None:
     if n_step == 1:
         lam0 = td_lambda_targets(rewards, target_q, term, trunc, filled, 0.9, 0.0, bootstrap)
         torch.testing.assert_close(got, lam0)
+
+
+def stepwise_lambda_return(rewards, target_q, term, trunc, filled, gamma, lam, bootstrap):
+    """The backward blend one step at a time (the form td_lambda_targets had before its linear-recurrence rewrite)."""
+    cont = (~(term.bool() | (trunc.bool() & (not bootstrap)))).double()
+    mask, q, r = filled.double(), target_q.double(), rewards.double()
+    next_valid = torch.cat([mask[:, 1:], torch.zeros_like(mask[:, :1])], dim=1)
+    g_next, out = torch.zeros_like(q[:, 0]), []
+    for t in reversed(range(rewards.shape[1])):
+        nv = next_valid[:, t : t + 1]
+        blend = nv * ((1 - lam) * q[:, t + 1] + lam * g_next) + (1 - nv) * q[:, t + 1]
+        g_next = mask[:, t : t + 1] * (r[:, t : t + 1] + gamma * cont[:, t : t + 1] * blend)
+        out.append(g_next)
+    return torch.stack(out[::-1], dim=1)
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+@pytest.mark.parametrize("lam", [0.0, 0.8, 1.0])
+def test_td_lambda_equals_the_stepwise_blend_in_float64(bootstrap: bool, lam: float) -> None:
+    """Long, padded episodes: the same values as the step-by-step recurrence to float64 rounding."""
+    rewards, target_q, term, trunc, filled = make_episodes([60, 27, 1, 45], 64, ["trunc", "term", "term", "trunc"],
+                                                           n_agents=3, seed=7)
+    rewards, target_q = rewards.double(), target_q.double()
+    got = td_lambda_targets(rewards, target_q, term, trunc, filled, 0.99, lam, bootstrap)
+    want = stepwise_lambda_return(rewards, target_q, term, trunc, filled, 0.99, lam, bootstrap)
+    assert got.dtype == torch.float64
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)

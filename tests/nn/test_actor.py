@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters, parameter_layout
+from coma_dist.nn.actor import RNNActor, flat_parameters, gru_sequence, load_flat_parameters, parameter_layout
 
 
 def test_forward_shapes_and_zero_hidden() -> None:
@@ -33,6 +33,28 @@ def test_unroll_equals_step_loop() -> None:
     grads_slow = torch.autograd.grad(slow.square().sum(), list(actor.parameters()))
     for g_fast, g_slow in zip(grads_fast, grads_slow, strict=True):
         torch.testing.assert_close(g_fast, g_slow)
+
+
+def test_gru_sequence_equals_the_cell_loop_in_float64() -> None:
+    """The CPU GRU's hand-written backward: values and every gradient (h0 included) as T GRUCell calls."""
+    torch.manual_seed(0)
+    cell = torch.nn.GRUCell(5, 4).double()
+    x = torch.randn(7, 3, 5, dtype=torch.float64, requires_grad=True)
+    h0 = torch.randn(3, 4, dtype=torch.float64, requires_grad=True)
+    fast = gru_sequence(x, h0, cell)
+    h, slow = h0, []
+    for t in range(7):
+        h = cell(x[t], h)
+        slow.append(h)
+    slow = torch.stack(slow)
+    torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+    inputs = [x, h0, *cell.parameters()]
+    weights = torch.randn_like(slow)
+    grads_fast = torch.autograd.grad((fast.tanh() * weights).sum(), inputs)
+    grads_slow = torch.autograd.grad((slow.tanh() * weights).sum(), inputs)
+    for g_fast, g_slow in zip(grads_fast, grads_slow, strict=True):
+        torch.testing.assert_close(g_fast, g_slow, rtol=1e-10, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda *a: gru_sequence(a[0], a[1], cell), (x[:3], h0))
 
 
 def test_agents_do_not_share_memory() -> None:
