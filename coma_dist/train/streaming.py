@@ -34,7 +34,7 @@ from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
-from coma_dist.train.acting import act
+from coma_dist.train.acting import BatchActing
 from coma_dist.train.episodes import (
     ROW_FIELDS,
     STEP_FIELDS,
@@ -48,22 +48,52 @@ from coma_dist.train.episodes import (
 class StreamingCollector:
     def __init__(self, env: MultiAgentEnv, actor: RNNActor, actor_cfg: ActorConfig, env_info: EnvInfo,
                  device: torch.device, generator: torch.Generator, batch_episodes: int | None = None) -> None:
-        self.env, self.actor, self.actor_cfg, self.info = env, actor, actor_cfg, env_info
+        self.env, self.actor_cfg, self.info = env, actor_cfg, env_info
         self.batch_episodes = batch_episodes or env_info["n_envs"]
         self.device, self.generator = device, generator
         b, n, a = env_info["n_envs"], env_info["n_agents"], env_info["n_actions"]
         self.n_envs, self.n_agents, self.n_actions = b, n, a
-        self.buf = episode_buffers(env_info, b)
+        self.acting = BatchActing(actor, actor_cfg, b, n, a, env_info["obs_shape"], device)
+        self._set_buffers(episode_buffers(env_info, b))
         self.t = np.zeros(b, np.int64)  # each battle's current row
         self.ended = np.zeros(b, bool)  # the battle's episode ended at the previous step
         self.returns = np.zeros(b, np.float64)
         self.won = np.zeros(b, bool)
         self.hidden = actor.init_hidden(b * n).to(device)
-        self.last_onehot = torch.zeros(b, n, a, device=device)
-        self.eye = torch.eye(a, device=device)  # one-hot rows for the last actions
         self.finished: deque[dict] = deque()
         self.started = False
         self.policy_version = 0  # set by the owner when the actor's parameters change
+
+    def _set_buffers(self, buf: dict[str, np.ndarray]) -> None:
+        """Adopt ``buf`` (``episode_buffers``' layout) as flat [B * rows, ...] arrays, one row index for all.
+
+        The per-step fields get a spare last row per battle (never written), so that battle i's row t is
+        at i * rows + t in every field: each write takes one precomputed index, not two (or two kinds).
+        ``self.buf`` keeps the [B, rows(-1), ...] layout as views (checkpoints, episodes).
+        """
+        b, rows = self.n_envs, buf["obs"].shape[1]
+        self.buf, self._flat = {}, {}
+        for k, v in buf.items():
+            full = v
+            if v.shape[1] != rows:  # a per-step field: rows - 1
+                full = np.zeros((b, rows) + v.shape[2:], v.dtype)
+                full[:, : v.shape[1]] = v
+            self.buf[k] = full[:, : v.shape[1]]
+            self._flat[k] = full.reshape(b * rows, *v.shape[2:])
+        self._row0 = np.arange(b) * rows  # battle i's row 0 in the flat fields
+
+    @property
+    def actor(self) -> RNNActor:
+        return self.acting.actor
+
+    @actor.setter
+    def actor(self, actor: RNNActor) -> None:  # the acting step holds the actor
+        self.acting.actor = actor
+
+    @property
+    def last_onehot(self) -> torch.Tensor:
+        """Every agent's previous action, one-hot [B, N, A] (zeros after a reset); a view of the actor's input."""
+        return torch.from_numpy(self.acting.last_onehot)
 
     def collect(self, epsilon: float) -> tuple[EpisodeBatch, EpisodeStats]:
         """Step until K episodes have finished; return them as one batch (the inline trainer's call)."""
@@ -85,52 +115,71 @@ class StreamingCollector:
         self.ended[:] = False
         self.t[:], self.returns[:], self.won[:] = 0, 0.0, False
         self.hidden = torch.zeros_like(self.hidden)
-        self.last_onehot = torch.zeros_like(self.last_onehot)
+        self.acting.last_onehot[...] = 0.0
 
-    @torch.inference_mode()  # no autograd bookkeeping at all: 3% of a 3m step at B=32 against no_grad
     def step(self, epsilon: float) -> int:
-        """One batched step of every battle; returns the env steps taken (battles that were live)."""
+        """One batched step of every battle; returns the env steps taken (battles that were live).
+
+        Written as few whole-batch numpy operations as possible: at a worker's 8 battles the per-call
+        cost of each small operation, not the arithmetic, is what the step spends outside the env.
+        """
         if not self.started:
             self.env.reset()
             self.started = True
-        env, buf, b, n = self.env, self.buf, self.n_envs, self.n_agents
+        env, flat, done = self.env, self._flat, self.ended
         obs, avail = env.get_obs(), env.get_avail_actions()
-        actions_t, chosen_p, self.hidden = act(self.actor, self.actor_cfg, torch.from_numpy(obs).to(self.device),
-                                               torch.from_numpy(avail).to(self.device), self.last_onehot,
-                                               self.hidden, epsilon, self.generator)
-        actions = actions_t.cpu().numpy()
-        rows, envs = self.t, np.arange(b)
-        buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
-        buf["state"][envs, rows] = env.get_state()
-        buf["probs"][envs, rows] = chosen_p.cpu().numpy()
-        buf["version"][envs, rows], buf["epsilon"][envs, rows] = self.policy_version, epsilon
-        done = self.ended
-        for i in np.flatnonzero(done):
-            self.finished.append(self._episode(i))
+        actions, chosen_p, self.hidden = self.acting(obs, avail, self.hidden, epsilon, self.generator)
+        rows = self._row0 + self.t
+        flat["obs"][rows], flat["avail"][rows], flat["actions"][rows] = obs, avail, actions
+        flat["state"][rows] = env.get_state()
+        flat["probs"][rows], flat["version"][rows], flat["epsilon"][rows] = chosen_p, self.policy_version, epsilon
+        if done.any():
+            return self._step_some_ended(done, rows, actions)
         result = env.step(actions)
-        live = ~done
-        lr, lrows = envs[live], rows[live]
-        buf["reward"][lr, lrows] = result.reward[live]
-        buf["terminated"][lr, lrows] = result.terminated[live]
-        buf["truncated"][lr, lrows] = result.truncated[live]
+        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = \
+            result.reward, result.terminated, result.truncated
+        self.returns += result.reward
+        self.won |= result.battle_won
+        self.t += 1
+        self.ended = result.terminated | result.truncated
+        return self.n_envs
+
+    def _step_some_ended(self, done: np.ndarray, rows: np.ndarray, actions: np.ndarray) -> int:
+        """The rest of a step in which some battles are frozen on their final row: queue their episodes, step,
+        record the live battles, reset the frozen ones (GRU state and last action zeroed)."""
+        ended = np.flatnonzero(done)
+        for i in ended.tolist():
+            self.finished.append(self._episode(i))
+        result = self.env.step(actions)
+        flat, live = self._flat, ~done
+        rows = rows[live]
+        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = \
+            result.reward[live], result.terminated[live], result.truncated[live]
         self.returns[live] += result.reward[live]
         self.won[live] |= result.battle_won[live]
         self.t[live] += 1
         ended_now = live & (result.terminated | result.truncated)
-        self.last_onehot = self.eye[actions_t]
-        if done.any():
-            env.reset(env_mask=done)
-            fresh = torch.from_numpy(done).to(self.device)
-            self.hidden = self.hidden.reshape(b, n, -1).masked_fill(fresh[:, None, None], 0.0).reshape(b * n, -1)
-            self.last_onehot = self.last_onehot.masked_fill(fresh[:, None, None], 0.0)
-            self.t[done], self.returns[done], self.won[done] = 0, 0.0, False
+        self.env.reset(env_mask=done)
+        self._forget(done)
+        self.t[ended], self.returns[ended], self.won[ended] = 0, 0.0, False
         self.ended = ended_now
-        return int(live.sum())
+        return self.n_envs - ended.size
+
+    def _forget(self, battles: np.ndarray) -> None:
+        """Zero the GRU state and last action of restarting battles (bool [B])."""
+        self.acting.forget(battles)
+        if self.hidden.device.type == "cpu":  # the actor's fresh output, zeroed in place through a numpy view
+            self.hidden.numpy()[np.repeat(battles, self.n_agents)] = 0.0
+            return
+        fresh = torch.from_numpy(battles).to(self.hidden.device)
+        b, n = self.n_envs, self.n_agents
+        self.hidden = self.hidden.reshape(b, n, -1).masked_fill(fresh[:, None, None], 0.0).reshape(b * n, -1)
 
     def _episode(self, i: int) -> dict:
         length = int(self.t[i])
-        episode = {k: self.buf[k][i, : length + 1].copy() for k in ROW_FIELDS + TAG_FIELDS}
-        episode.update({k: self.buf[k][i, :length].copy() for k in STEP_FIELDS})
+        buf = self.buf
+        episode = {k: buf[k][i, : length + 1].copy() for k in ROW_FIELDS + TAG_FIELDS}
+        episode.update({k: buf[k][i, :length].copy() for k in STEP_FIELDS})
         episode.update({"length": length, "return": float(self.returns[i]), "won": bool(self.won[i])})
         return episode
 
@@ -140,18 +189,18 @@ class StreamingCollector:
             "buf": {k: torch.from_numpy(v.copy()) for k, v in self.buf.items()},
             "t": torch.from_numpy(self.t.copy()), "ended": torch.from_numpy(self.ended.copy()),
             "returns": torch.from_numpy(self.returns.copy()), "won": torch.from_numpy(self.won.copy()),
-            "hidden": self.hidden.cpu().clone(), "last_onehot": self.last_onehot.cpu().clone(),
+            "hidden": self.hidden.cpu().clone(), "last_onehot": torch.from_numpy(self.acting.last_onehot.copy()),
             "finished": [{k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in e.items()}
                          for e in self.finished],
             "started": self.started,
         }
 
     def load_state_dict(self, sd: dict) -> None:
-        self.buf = {k: v.numpy().copy() for k, v in sd["buf"].items()}
+        self._set_buffers({k: v.numpy().copy() for k, v in sd["buf"].items()})
         self.t, self.ended = sd["t"].numpy().copy(), sd["ended"].numpy().copy()
         self.returns, self.won = sd["returns"].numpy().copy(), sd["won"].numpy().copy()
         self.hidden = sd["hidden"].to(self.device)
-        self.last_onehot = sd["last_onehot"].to(self.device)
+        self.acting.last_onehot[...] = sd["last_onehot"].numpy()
         self.finished = deque({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()}
                               for e in sd["finished"])
         self.started = bool(sd["started"])
