@@ -35,6 +35,8 @@ class EnvConfig:
     n_envs: int = 32  # battles stepped together (the streaming collector keeps them all running)
     args: dict = field(default_factory=dict)  # extra keyword arguments for the env constructor
     check: str = "first"  # output checks (coma_dist/envs/checks.py): 'first' episodes of user envs, 'always', 'off'
+    latency_ms: float = 0.0  # > 0: every batched step also waits this long (a game process; coma_dist/envs/latency.py)
+    latency_jitter_ms: float = 0.0  # ... plus a uniform random wait in [0, this)
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,9 @@ class ExplorationConfig:
 @dataclass(frozen=True)
 class LearnerConfig:
     batch_episodes: int = 16  # episodes per update (may be fewer than env.n_envs: battles stream)
+    # > batch_episodes: a cluster learner trains on every fresh episode waiting, up to this many, so the batch
+    # grows with the data on offer and policy lag stays bounded as workers are added (0: always batch_episodes)
+    max_batch_episodes: int = 0
     gamma: float = 0.99
     td_lambda: float = 0.8
     critic_train_mode: str = "batched"  # 'batched' (one step per batch) or 'sequential' (pymarl sweep)
@@ -149,7 +154,9 @@ class ClusterConfig:
     learner_threads: int = 0  # learner torch threads; 0: from the cores and the local processes
     worker_threads: int = 1  # torch threads per worker
     max_policy_lag: int = 8  # episodes whose oldest row is older than this many versions are dropped
-    intake_episodes: int = 24  # bounded learner intake (episodes); beyond it the sockets hold back
+    intake_episodes: int = 24  # floor of the learner's episode budget (queued + granted); learner/credit.py
+    worker_window_episodes: int = 0  # episodes each worker adds to that budget; 0: two messages' worth
+    credit_timeout_s: float = 30.0  # credit a worker holds this long without sending is revoked
     episodes_per_message: int = 4  # a worker sends when this many episodes finished (or after send_interval_s)
     send_interval_s: float = 0.05  # ... or when the oldest finished episode waited this long
     send_hwm: int = 1  # worker PUSH high-water mark (messages): the backpressure
@@ -319,6 +326,9 @@ def validate(cfg: Config) -> Config:
         (lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}"),
         (lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}"),
         (lr.batch_episodes > 0, f"learner.batch_episodes must be > 0, got {lr.batch_episodes}"),
+        (lr.max_batch_episodes == 0 or lr.max_batch_episodes >= lr.batch_episodes,
+         f"learner.max_batch_episodes must be 0 (fixed batch) or >= learner.batch_episodes "
+         f"({lr.batch_episodes}), got {lr.max_batch_episodes}"),
         (lr.critic_updates > 0, f"learner.critic_updates must be > 0, got {lr.critic_updates}"),
         (0.0 <= lr.lr_final_fraction <= 1.0,
          f"learner.lr_final_fraction must be in [0, 1], got {lr.lr_final_fraction}"),
@@ -380,6 +390,8 @@ def check_cluster(c: ClusterConfig) -> list[str]:
         (c.learner_threads >= 0 and c.worker_threads > 0, "cluster thread counts must be >= 0 (learner), > 0 (worker)"),
         (c.max_policy_lag >= 0, f"cluster.max_policy_lag must be >= 0, got {c.max_policy_lag}"),
         (c.intake_episodes > 0, f"cluster.intake_episodes must be > 0, got {c.intake_episodes}"),
+        (c.worker_window_episodes >= 0, f"cluster.worker_window_episodes must be >= 0, got {c.worker_window_episodes}"),
+        (c.credit_timeout_s > 0, f"cluster.credit_timeout_s must be > 0, got {c.credit_timeout_s}"),
         (c.episodes_per_message > 0, f"cluster.episodes_per_message must be > 0, got {c.episodes_per_message}"),
         (c.send_interval_s >= 0 and c.send_hwm > 0, "cluster.send_interval_s must be >= 0, cluster.send_hwm > 0"),
         (c.heartbeat_interval_s > 0, f"cluster.heartbeat_interval_s must be > 0, got {c.heartbeat_interval_s}"),
@@ -417,6 +429,8 @@ def check_env(env: EnvConfig) -> list[str]:
 
     if env.check not in ENV_CHECKS:
         return [f"env.check must be one of {', '.join(ENV_CHECKS)}, got {env.check!r}"]
+    if env.latency_ms < 0 or env.latency_jitter_ms < 0:
+        return [f"env.latency_ms and env.latency_jitter_ms must be >= 0, got {env.latency_ms}, {env.latency_jitter_ms}"]
     if ":" in env.name:
         try:
             import_object(env.name)

@@ -92,6 +92,17 @@ class LearnerMetrics(_DaemonMetrics):
                                       "Env steps spent in evaluation tasks (not counted as training).", registry=r)
         self.refused_workers = Counter("coma_learner_workers_refused_total",
                                        "Worker hellos refused, by reason.", ("reason",), registry=r)
+        self.worker_seed = Gauge("coma_learner_worker_seed", "Seed of each connected worker's battles and sampling.",
+                                 ("worker", "index"), registry=r)
+        self.seed_collisions = Counter("coma_learner_worker_seed_collisions_total",
+                                       "Workers that joined with the same explicit --seed as a connected one.",
+                                       registry=r)
+        self.credit_revocations = Counter("coma_learner_credit_revocations_total",
+                                          "Times a worker's idle send credit was taken back.", registry=r)
+        self.batch_episodes = Gauge("coma_learner_batch_episodes", "Episodes in the latest training batch.",
+                                    registry=r)
+        self.credit_budget = Gauge("coma_learner_credit_budget_episodes",
+                                   "Queued + granted episodes allowed now (grows with the workers).", registry=r)
         self.de_generation = Gauge("coma_learner_de_generation", "DE-COMA generations completed.", registry=r)
         self.de_fitness = Gauge("coma_learner_de_fitness", "DE-COMA population fitness (average return), by stat.",
                                 ("stat",), registry=r)

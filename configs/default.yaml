@@ -13,6 +13,8 @@ env:
   n_envs: 32            # battles stepped together; the collector keeps them all running
   args: {}              # env options, e.g. simulator flags (coma_dist/sim/options.py); smac_sim leaves
                         # last actions out of the state by default because the critics add u_{t-1}
+  latency_ms: 0.0       # > 0: each batched step also waits this long, as a game process would (scale-out benches)
+  latency_jitter_ms: 0.0  # ... plus a uniform random wait in [0, this)
 
 actor:
   hidden_dim: 64        # GRU width (COMA paper: 128)
@@ -32,6 +34,7 @@ exploration:
 
 learner:
   batch_episodes: 16    # episodes per update; may be fewer than env.n_envs (battles stream episodes)
+  max_batch_episodes: 0 # cluster: > batch_episodes trains on all fresh episodes waiting, up to this many (0: fixed)
   gamma: 0.99
   td_lambda: 0.8
   critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)
@@ -79,7 +82,9 @@ cluster:                # the distributed service (coma-learner + coma-worker); 
   learner_threads: 0    # 0: from the cores and the number of local processes
   worker_threads: 1
   max_policy_lag: 8     # versions; older episodes are dropped and counted (docs/training.md)
-  intake_episodes: 24   # bounded learner intake; beyond it the sockets hold back (backpressure)
+  intake_episodes: 24   # floor of the learner's episode budget (queued + granted credit; learner/credit.py)
+  worker_window_episodes: 0  # episodes each worker adds to the budget (0: 2 x episodes_per_message)
+  credit_timeout_s: 30.0     # credit held this long without a send is revoked (the worker gets one message at a time)
   episodes_per_message: 4
   send_interval_s: 0.05
   send_hwm: 1           # worker PUSH high-water mark, in messages

@@ -70,7 +70,7 @@ def serve(cfg, args: argparse.Namespace) -> int:
     import zmq
 
     from coma_dist.service.process import StopFlag, cores, set_threads
-    from coma_dist.train.inline import default_run_dir
+    from coma_dist.train.lifecycle import default_run_dir
     from coma_dist.train.run_dir import claim_fresh
     from coma_dist.train.summary import summary_line
     from learner.service import LearnerService

@@ -25,12 +25,11 @@ from pathlib import Path
 
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.service.process import cores, thread_env
-from coma_dist.train.inline import default_run_dir
+from coma_dist.train.lifecycle import default_run_dir
 from coma_dist.train.run_dir import claim_fresh, finished_summary
 
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 30.0
-WORKER_SEED_STRIDE = 10_007
 
 
 def plan_threads(cfg: Config, n_cores: int) -> tuple[int, int, int]:
@@ -101,12 +100,12 @@ class LocalCluster:
             time.sleep(0.05)
         raise ClusterError(f"the learner did not start listening within {START_TIMEOUT_S:.0f}s")
 
-    def _worker_argv(self, i: int, ends: dict, restarts: int) -> list[str]:
+    def _worker_argv(self, i: int, ends: dict) -> list[str]:
+        """No --seed: the learner hands every worker (and every restart of one) a distinct seed at welcome."""
         c = self.cfg.cluster
-        seed = self.cfg.seed + WORKER_SEED_STRIDE * (i + 1) + 1_000_003 * restarts
         argv = [sys.executable, "-m", "workers.cli", "--learner", "127.0.0.1",
                 "--episode-port", str(ends["episode_port"]), "--param-port", str(ends["param_port"]),
-                "--control-port", str(ends["control_port"]), "--seed", str(seed), "--id", f"w{i}",
+                "--control-port", str(ends["control_port"]), "--id", f"w{i}",
                 "--threads", str(self.worker_threads), "--device", "cpu"]
         if c.worker_metrics_port:
             argv += ["--metrics-port", str(c.worker_metrics_port + i)]
@@ -126,7 +125,7 @@ class LocalCluster:
                       f"{_count(cores(), 'core')}; run dir {self.run_dir}", flush=True)
             self.ends = ends
             for i in range(self.n_workers):
-                child = Child(f"w{i}", self._worker_argv(i, ends, 0), self._env(self.worker_threads))
+                child = Child(f"w{i}", self._worker_argv(i, ends), self._env(self.worker_threads))
                 child.start()
                 self.workers.append(child)
             return self._supervise()
@@ -150,7 +149,7 @@ class LocalCluster:
             if rc is not None:
                 break
             now = time.monotonic()
-            for i, w in enumerate(self.workers):
+            for w in self.workers:
                 code = w.poll()
                 if code is None or code == 0 or w.failed or self.interrupted:
                     continue
@@ -164,7 +163,6 @@ class LocalCluster:
                 elif now >= w.restart_at:
                     w.restarts += 1
                     w.restart_at = 0.0
-                    w.argv = self._worker_argv(i, self.ends, w.restarts)
                     w.start()
             time.sleep(0.1)
         if self.interrupted:  # the workers wait for a resumed learner; this cluster is done with them

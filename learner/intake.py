@@ -1,8 +1,9 @@
 """The learner's bounded intake: accepted episodes waiting for a batch, and the policy-lag rule.
 
-Memory is bounded by construction: the service stops reading the episode socket
-while the intake holds ``capacity`` episodes, so ZeroMQ's high-water marks push the
-wait back to the workers (their PUSH blocks and they stop stepping).
+Memory is bounded by construction: workers send only against credit, which keeps queued
+plus granted episodes within a budget (``learner/credit.py``), and the service stops
+reading the episode socket while the intake holds ``capacity`` episodes (the budget plus
+slack), so ZeroMQ's high-water marks push any excess back to the workers.
 
 Policy lag of a row = the learner's version when the row is trained on minus the
 version that chose its action (``coma_dist/train/lag.py``). An episode whose *oldest*
@@ -47,12 +48,13 @@ class EpisodeIntake:
         self.dropped_stale += len(stale)
         return stale
 
-    def take(self, k: int, version: int) -> list[dict] | None:
-        """The oldest ``k`` fresh episodes for an update at ``version``, or None while fewer wait."""
+    def take(self, k: int, version: int, k_max: int = 0) -> list[dict] | None:
+        """The oldest fresh episodes for an update at ``version``: ``k`` of them, or every one waiting up to
+        ``k_max`` when that is larger (the batch grows with the data on offer); None while fewer than ``k`` wait."""
         self.drop_stale(version)
         if len(self.queue) < k:
             return None
-        batch = [self.queue.popleft() for _ in range(k)]
+        batch = [self.queue.popleft() for _ in range(min(len(self.queue), max(k, k_max)))]
         self.last_oldest_lags = self.lags.add(batch, version)
         return batch
 

@@ -1,14 +1,17 @@
 """Which workers are alive (Paranoid-Pirate liveness on a monotonic clock) and their send credit.
 
 Any message from a worker refreshes it; a worker silent for ``liveness`` heartbeat
-intervals is declared dead (its evaluation task goes back to the queue). A worker
-that comes back must say hello again, and gets the current parameters then.
+intervals (``JOIN_GRACE_S`` between its welcome and its first message) is declared
+dead (its evaluation task goes back to the queue). A worker that comes back must say
+hello again, and gets the current parameters then.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+
+JOIN_GRACE_S = 30.0
 
 
 @dataclass
@@ -21,7 +24,16 @@ class WorkerEntry:
     task: str | None = None  # the evaluation task it is running
     credit: int = 0  # episodes it may still send (granted, not yet received)
     tasks_done: int = 0
-    info: dict = field(default_factory=dict)
+    index: int = -1  # handed out at hello, unique within a learner session
+    seed: int = 0  # the seed its battles and sampling use (from --seed, or derived from the index)
+    explicit_seed: bool = False  # the worker chose it (--seed) rather than taking the learner's
+    last_sent: float = 0.0  # when its last episodes message arrived (or it joined)
+    last_grant: float = 0.0  # when it was last granted credit
+    grace: int = 0  # revoked credit it may still have spent in flight (accepted once)
+    probation: bool = False  # credit revoked: one message at a time until it sends again
+    revocations: int = 0
+    stats: dict = field(default_factory=dict)  # its latest heartbeat's counters (cpu_s, env_cpu_s, env_steps)
+    settled: bool = False  # heard from since its welcome (until then it may be building its env)
 
 
 class Roster:
@@ -37,7 +49,7 @@ class Roster:
 
     def join(self, identity: bytes, name: str, envs: int) -> WorkerEntry:
         now = self.clock()
-        entry = WorkerEntry(identity, name, envs, joined=now, last_seen=now)
+        entry = WorkerEntry(identity, name, envs, joined=now, last_seen=now, last_sent=now)
         self.workers[identity] = entry
         return entry
 
@@ -45,6 +57,7 @@ class Roster:
         entry = self.workers.get(identity)
         if entry is not None:
             entry.last_seen = self.clock()
+            entry.settled = True
         return entry
 
     def leave(self, identity: bytes) -> WorkerEntry | None:
@@ -53,11 +66,17 @@ class Roster:
     def expire(self) -> list[WorkerEntry]:
         """Remove and return the workers that have been silent too long."""
         now = self.clock()
-        dead = [w for w in self.workers.values()
-                if now - w.last_seen > (self.timeout_s if w.task is None else self.busy_timeout_s)]
+        dead = [w for w in self.workers.values() if now - w.last_seen > self._timeout(w)]
         for w in dead:
             del self.workers[w.identity]
         return dead
+
+    def _timeout(self, w: WorkerEntry) -> float:
+        if w.task is not None:
+            return self.busy_timeout_s
+        # a worker builds its battles after the welcome (compiled kernels load, a game starts): a first silence
+        # that long is not a death
+        return self.timeout_s if w.settled else max(self.timeout_s, JOIN_GRACE_S)
 
     def by_sender(self, sender: str) -> WorkerEntry | None:
         """The worker whose routing id is ``sender`` (episodes carry it in their header)."""

@@ -34,30 +34,28 @@ from coma_dist.metrics import LearnerMetrics, start_metrics_server
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
-from coma_dist.train.episodes import action_frequencies, action_names, episodes_to_batch
+from coma_dist.train.episodes import action_frequencies, episodes_to_batch
 from coma_dist.train.evaluate import evaluation_cost_note
-from coma_dist.train.inline import EVAL_SEED_OFFSET, default_run_dir, resolve_device
-from coma_dist.train.plots import plot_action_frequencies, plot_curves
+from coma_dist.train.lifecycle import EVAL_SEED_OFFSET, RunLifecycle, default_run_dir, next_multiple, resolve_device
 from coma_dist.train.progress import Progress
-from coma_dist.train.run_dir import RunDir, check_resumable, env_label, load_checkpoint
-from coma_dist.train.summary import summarise
+from coma_dist.train.run_dir import RunDir, check_resumable, load_checkpoint
 from coma_dist.wire import messages as m
 from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, encode, encode_single
-from coma_dist.wire.episodes import make_spec, spec_mismatch, unpack_episodes
+from coma_dist.wire.episodes import make_spec, unpack_episodes
 from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner
+from learner.control import ControlPlane, Snapshot
 from learner.intake import EpisodeIntake
-from learner.roster import Roster
-from learner.tasks import TaskBoard, summarise_job
+from learner.tasks import summarise_job
 
 EVAL_SEED_STRIDE = 100_003  # evaluation k plays battles seeded base + k * stride
 MAX_EPISODES_PER_MESSAGE = 256
-MAX_WORKERS = 4096  # a flood of hellos from made-up identities cannot grow the roster past this
 DRAIN_PER_PUMP = 64
 
 
-class LearnerService:
+class LearnerService(RunLifecycle):
     def __init__(self, cfg: Config, quiet: bool = False, endpoints_file: str | None = None,
                  stop: StopFlag | None = None) -> None:
+        super().__init__()
         self.cfg, self.c, self.quiet = cfg, cfg.cluster, quiet
         self.endpoints_file = endpoints_file
         self.stop = stop if stop is not None else StopFlag()
@@ -72,20 +70,18 @@ class LearnerService:
             torch.manual_seed(cfg.seed)
             self.learner = make_learner(cfg, self.info, self.device)
         self.session = secrets.token_hex(8)
-        self.version = self.t_env = self.episodes = self.updates = self.eval_index = 0
-        self.next_eval, self.wall_s, self.eval_env_steps = 0, 0.0, 0
-        self.last_test_win: float | None = None
-        # credit keeps queued + in-flight episodes within the intake; it must hold a batch plus one message
-        self.capacity = max(self.c.intake_episodes, cfg.learner.batch_episodes + self.c.episodes_per_message)
-        self.intake = EpisodeIntake(self.capacity, self.c.max_policy_lag)
-        self._stale_exported = 0
-        self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness, task_timeout_s=self.c.eval_task_timeout_s)
-        self.tasks = TaskBoard(self.c.eval_task_timeout_s)
+        self.version = self.eval_index = 0
         self.metrics = LearnerMetrics()
         self.metrics.set_build_info(PROTOCOL_VERSION)
         self.limits = Limits(max_message_bytes=self.c.max_message_bytes)
         self.recent: deque[tuple[float, bool, int]] = deque(maxlen=200)
         self.log = RateLimitedLog("coma-learner")
+        self.control = ControlPlane(cfg, self.session, self.spec, self._send_control, self.metrics, self._snapshot,
+                                    self._say, self.log)
+        self.control.on_job_done = self.on_job_done
+        self.roster, self.tasks = self.control.roster, self.control.tasks
+        self.intake = EpisodeIntake(self._intake_capacity(), self.c.max_policy_lag)
+        self._stale_exported = 0
         self.sockets: LearnerSockets | None = None
         self.ctx: zmq.Context | None = None
         self.auth = None
@@ -95,9 +91,8 @@ class LearnerService:
 
             self.de = DECoordinator(cfg, self.learner.actor, self._submit_fitness)
         self.de_env_steps = 0
-        self.final_job: str | None = None
         self.final_record: dict | None = None
-        self._last_heartbeat = 0.0
+        self.cpu_started = time.process_time()
 
     # ------------------------------------------------------------ sockets
     def bind(self) -> Endpoints:
@@ -143,6 +138,17 @@ class LearnerService:
             return False
         self.metrics.wire_sent_bytes.labels(socket="control").inc(sum(len(f) for f in frames))
         return True
+
+    def _snapshot(self) -> Snapshot:
+        return Snapshot(self._params(), self.version, self.epsilon(), config_to_dict(self.cfg), self.spec)
+
+    def _intake_capacity(self) -> int:
+        """The credit budget plus a message of slack per worker (late sends of revoked credit)."""
+        return self.control.budget() + self.c.episodes_per_message * (1 + len(self.roster))
+
+    @property
+    def eval_env_steps(self) -> int:
+        return self.control.eval_env_steps
 
     def _params(self) -> np.ndarray:
         return flat_parameters(self.learner.actor).cpu().numpy().astype(np.float32)
@@ -198,12 +204,11 @@ class LearnerService:
                 self.metrics.episodes_dropped.labels(reason="session").inc(len(msg.arrays["lengths"]))
                 return
             declared = len(msg.arrays["lengths"])
-            entry = self.roster.by_sender(msg.sender)
-            if entry is None or entry.credit < declared:  # unknown sender, or more than it was granted
+            if not self.control.accept_episodes(msg.sender, declared):  # unknown sender, or beyond its credit
                 self.metrics.episodes_dropped.labels(reason="no_credit").inc(declared)
                 self.log("no_credit", f"dropped {declared} episodes from {msg.sender[:40]!r} beyond its credit")
                 return
-            entry.credit -= declared  # spent by the worker whether or not the contents pass
+            # the credit is spent by the worker whether or not the contents pass
             episodes = unpack_episodes(msg, self.spec, self.version, MAX_EPISODES_PER_MESSAGE)
         except WireError as err:
             self._bad("episodes", err)
@@ -223,144 +228,17 @@ class LearnerService:
         except WireError as err:
             self._bad("control", err)
             if err.reason == "version":
-                self._refuse(identity, "protocol", f"protocol mismatch ({err}); upgrade the worker or the learner")
+                self.control.refuse(identity, "protocol",
+                                    f"protocol mismatch ({err}); upgrade the worker or the learner")
             return
-        entry = self.roster.seen(identity)
-        if msg.type == m.HELLO:
-            self.on_hello(identity, msg)
-        elif entry is None:
-            self._send_control(identity, m.make(m.BYE, sender="learner", reason="unknown worker: say hello"))
-        elif msg.type == m.HEARTBEAT:
-            pass
-        elif msg.type == m.EVAL_RESULT:
-            self.on_eval_result(identity, msg)
-        elif msg.type == m.BYE:
-            self._worker_gone(identity, timed_out=False)
-        else:
-            self._bad("control", WireError("type", f"{msg.type!r} is not sent to the learner"))
-
-    def _refuse(self, identity: bytes, reason: str, text: str) -> None:
-        self.metrics.refused_workers.labels(reason=reason).inc()
-        self.log(f"refuse:{reason}", f"refused a worker: {text}")
-        self._send_control(identity, m.make(m.REFUSE, sender="learner", reason=text))
-
-    def on_hello(self, identity: bytes, msg: Message) -> None:
-        body = msg.body
-        if body["spec"] is not None:
-            diff = spec_mismatch(self.spec, body["spec"])
-            if diff:
-                self._refuse(identity, "spec", f"worker {body['worker']!r} env spec differs: " + "; ".join(diff))
-                return
-        if not 0 <= body["envs"] <= 65536:  # 0: the learner's config decides
-            self._refuse(identity, "envs", f"worker {body['worker']!r} asks for {body['envs']} battles")
-            return
-        if identity not in self.roster.workers and len(self.roster) >= MAX_WORKERS:
-            self._refuse(identity, "full", f"the learner already has {MAX_WORKERS} workers")
-            return
-        old = self.roster.leave(identity)
-        if old is not None and old.task is not None:
-            self.tasks.requeue(old.task)
-        self.roster.join(identity, body["worker"], body["envs"])
-        self.metrics.workers_connected.set(len(self.roster))
-        welcome = m.make(m.WELCOME, sender="learner", arrays={"params": self._params()}, session=self.session,
-                         version=self.version, epsilon=self.epsilon(), config=config_to_dict(self.cfg),
-                         spec=self.spec, heartbeat_s=float(self.c.heartbeat_interval_s), liveness=self.c.liveness)
-        self._send_control(identity, welcome)
-        self._say(f"worker {body['worker']} joined ({body['envs']} battles; {len(self.roster)} connected)")
-
-    def on_eval_result(self, identity: bytes, msg: Message) -> None:
-        entry = self.roster.workers.get(identity)
-        task_id = msg.body["task"]
-        status, job = self.tasks.complete(task_id, identity, msg.arrays)
-        if status != "ok":
-            self.metrics.eval_tasks.labels(event="late").inc()
-            if status != "late":
-                self._bad("control", WireError(status, f"evaluation result {task_id[:40]!r}"))
-            return
-        if entry is not None and entry.task == task_id:
-            entry.task, entry.tasks_done = None, entry.tasks_done + 1
-        steps = int(np.asarray(msg.arrays["lengths"]).sum())
-        self.eval_env_steps += steps
-        self.metrics.eval_env_steps.inc(steps)
-        self.metrics.eval_tasks.labels(event="completed").inc()
-        if job is not None:
-            self.on_job_done(job)
-
-    def _worker_gone(self, identity: bytes, timed_out: bool) -> None:
-        entry = self.roster.leave(identity)
-        if entry is not None:
-            self._forget(entry, timed_out)
-
-    def _forget(self, entry, timed_out: bool) -> None:
-        """A worker off the roster: its task goes back to the queue, the counts follow."""
-        if entry.task is not None:
-            self.tasks.requeue(entry.task)
-            self.metrics.eval_tasks.labels(event="resent").inc()
-        if timed_out:
-            self.metrics.heartbeat_timeouts.inc()
-        self.metrics.workers_connected.set(len(self.roster))
-        self._say(f"worker {entry.name} {'timed out' if timed_out else 'left'} ({len(self.roster)} connected)")
+        self.control.on_message(identity, msg)
 
     # ------------------------------------------------------------ housekeeping
     def housekeeping(self) -> None:
-        for entry in self.roster.expire():
-            self._forget(entry, timed_out=True)
-        for task in self.tasks.expired():
-            for w in self.roster.workers.values():
-                if w.task == task.id:
-                    w.task = None
-            self.metrics.eval_tasks.labels(event="resent").inc()
-        self._assign_tasks()
-        self.grant_credit()
-        now = time.monotonic()
-        if now - self._last_heartbeat >= self.c.heartbeat_interval_s:
-            self._last_heartbeat = now
-            beat = m.make(m.HEARTBEAT, sender="learner", version=self.version, session=self.session)
-            for identity in list(self.roster.workers):
-                self._send_control(identity, beat)
-
-    def grant_credit(self) -> None:
-        """Hand out send credit in message-sized chunks, to the workers holding the least, within capacity.
-
-        Queued plus granted-but-unsent episodes never exceed the intake's capacity, so no
-        episode waits in a socket or kernel buffer for longer than the intake takes to drain:
-        this, not the high-water marks, is what bounds the policy lag that queueing adds.
-        """
-        chunk = self.c.episodes_per_message
-        free = self.capacity - len(self.intake) - self.roster.outstanding()
-        grants: dict[bytes, int] = {}
-        workers = list(self.roster.workers.values())
-        # an equal share each: a lone worker may fill the intake (a cap of two messages throttled it into
-        # lockstep with the learner, and half the intake made it wait on credit through evaluations: 49% of
-        # its episodes went stale). Credit already granted is not taken back: a worker that stalls holding
-        # it holds that share until it is declared dead (cluster.liveness x heartbeat_interval_s).
-        share = max(chunk, self.capacity // max(1, len(workers)))
-        while free >= chunk and workers:
-            entry = min(workers, key=lambda w: (w.credit, w.joined))
-            if entry.credit + chunk > share:
-                break
-            entry.credit += chunk
-            grants[entry.identity] = grants.get(entry.identity, 0) + chunk
-            free -= chunk
-        for identity, n in grants.items():
-            if not self._send_control(identity, m.make(m.CREDIT, sender="learner", episodes=n, session=self.session)):
-                self.roster.workers[identity].credit -= n
-
-    def _assign_tasks(self) -> None:
-        for entry in self.roster.idle():
-            task = self.tasks.next_pending()
-            if task is None:
-                return
-            job = self.tasks.jobs[task.job]
-            msg = m.make(m.EVAL_TASK, sender="learner", arrays={"params": job.params}, task=task.id,
-                         session=self.session, version=job.version, episodes=task.episodes, seed=task.seed,
-                         greedy=task.mode == "greedy")
-            if self._send_control(entry.identity, msg):
-                self.tasks.assigned(task, entry.identity)
-                entry.task = task.id
-                self.metrics.eval_tasks.labels(event="sent").inc()
-            else:
-                self.tasks.requeue(task.id)
+        """The control plane's turn: liveness, tasks, credit within the budget, heartbeats."""
+        self.control.housekeeping(len(self.intake), self.version)
+        self.intake.capacity = self._intake_capacity()
+        self.metrics.credit_budget.set(self.control.budget())
 
     def submit_evaluation(self, final: bool = False) -> str:
         e = self.cfg.eval
@@ -442,6 +320,7 @@ class LearnerService:
         met.busy_seconds.inc(took)
         met.env_steps_trained.inc(steps)
         met.episodes_trained.inc(len(episodes))
+        met.batch_episodes.set(len(episodes))
         for lag in lags.tolist():
             met.policy_lag.observe(lag)
         for e in episodes:
@@ -456,43 +335,36 @@ class LearnerService:
                 "train_length": float(np.mean([e["length"] for e in episodes])),
                 "policy_lag_mean": float(lags.mean()), "policy_lag_max": int(lags.max()),
                 "workers": len(self.roster), "intake": len(self.intake), "update_s": took,
+                "batch_episodes": len(episodes), "credit_budget": self.control.budget(),
                 "action_freq": action_frequencies(batch, self.info["n_actions"]), **stats}
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_payload(self) -> dict:
         return {
             "learner": self.learner.state_dict(),
-            "counters": {"t_env": self.t_env, "episodes": self.episodes, "updates": self.updates,
-                         "version": self.version, "next_eval": self.next_eval, "eval_index": self.eval_index,
-                         "wall_s": self.wall_s, "eval_env_steps": self.eval_env_steps},
+            "counters": {**self.counters(), "version": self.version, "eval_index": self.eval_index,
+                         "eval_env_steps": self.eval_env_steps},
             "rng": {"torch": torch.random.get_rng_state()},
             "intake": self.intake.state_dict(),
             **({"de": self.de.state_dict(), "de_env_steps": self.de_env_steps} if self.de is not None else {}),
             "config": config_to_dict(self.cfg), "env_info": dict(self.info),
         }
 
-    def save_checkpoint(self) -> None:
-        path = self.run.save_checkpoint(self.checkpoint_payload(), self.t_env, self.cfg.logging.keep_checkpoints)
-        if path is None:
-            self._say("refusing to write a checkpoint with non-finite values; the previous one is kept")
-
     def resume(self) -> None:
         ckpt = load_checkpoint(self.run.root)
         check_resumable(ckpt, config_to_dict(self.cfg), dict(self.info))  # workers' battle counts may change
         self.learner.load_state_dict(ckpt["learner"])
         c = ckpt["counters"]
-        self.t_env, self.episodes, self.updates = int(c["t_env"]), int(c["episodes"]), int(c["updates"])
-        self.version, self.next_eval, self.eval_index = int(c["version"]), int(c["next_eval"]), int(c["eval_index"])
-        self.wall_s, self.eval_env_steps = float(c["wall_s"]), int(c["eval_env_steps"])
+        self.load_counters(c)
+        self.version, self.eval_index = int(c["version"]), int(c["eval_index"])
+        self.control.eval_env_steps = int(c["eval_env_steps"])
         torch.random.set_rng_state(ckpt["rng"]["torch"])
         self.intake.load_state_dict(ckpt["intake"])
         self._stale_exported = self.intake.dropped_stale
         if self.de is not None and "de" in ckpt:
             self.de.load_state_dict(ckpt["de"])
             self.de_env_steps = int(ckpt["de_env_steps"])
-        self.run.truncate_metrics(self.t_env)
-        evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
-        self.last_test_win = evals[-1].get("greedy_win_rate", evals[-1].get("sampled_win_rate")) if evals else None
+        self.after_resume()
         self._say(f"resumed from t_env {self.t_env:,} (version {self.version:,})")
 
     # ------------------------------------------------------------ the loop
@@ -505,35 +377,36 @@ class LearnerService:
             save_config(cfg, self.run.config_path)
         self.metrics.policy_version.set(self.version)
         progress = Progress(cfg.t_max, cfg.logging.progress_interval_s, self.t_env)
-        next_ckpt = _next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+        next_ckpt = next_multiple(self.t_env, cfg.logging.checkpoint_interval)
         started = time.monotonic() - self.wall_s
-        k = cfg.learner.batch_episodes
         error = None
         self.publish()
         try:
             while self.t_env + self._budget_extra() < cfg.t_max and not self.stop:
+                k = self.control.batch_target()
                 self.pump(0 if len(self.intake) >= k else 20)
                 self.housekeeping()
                 if cfg.eval.interval and self.t_env >= self.next_eval:
                     self.submit_evaluation()
-                    self.next_eval = _next_multiple(self.t_env, cfg.eval.interval)
+                    self.next_eval = next_multiple(self.t_env, cfg.eval.interval)
                 if self.de is not None:
                     self._evolve()
-                batch = self.intake.take(k, self.version)
+                batch = self.intake.take(k, self.version, cfg.learner.max_batch_episodes)
                 self._count_stale()
                 if batch is None:
                     continue
-                self.grant_credit()
+                self.housekeeping()  # credit for the room just made, before the update keeps this loop busy
                 record = self.train_once(batch)
                 self.wall_s = time.monotonic() - started
                 record["steps_per_s"] = self.t_env / max(self.wall_s, 1e-9)
+                record["wall_s"] = self.wall_s
                 self.run.log(record)
                 if not self.quiet:
                     progress.update(self.t_env, self.episodes, record["train_win_rate"], record["train_return"],
                                     record["epsilon"], self.last_test_win, extra=self._progress_extra())
                 if cfg.logging.checkpoint_interval and self.t_env >= next_ckpt:
                     self.save_checkpoint()
-                    next_ckpt = _next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+                    next_ckpt = next_multiple(self.t_env, cfg.logging.checkpoint_interval)
         except NonFiniteError as exc:
             error = str(exc)
             self._say(f"stopping: {exc}")
@@ -561,7 +434,7 @@ class LearnerService:
 
     def run_final_evaluation(self) -> None:
         """The final test on workers; the learner keeps serving control traffic while it waits."""
-        self.final_job = self.submit_evaluation(final=True)
+        self.submit_evaluation(final=True)
         deadline = time.monotonic() + 2 * self.c.eval_task_timeout_s
         warned = False
         while self.final_record is None and time.monotonic() < deadline and not self.stop:
@@ -597,32 +470,30 @@ class LearnerService:
             self._bad(socket, WireError("internal", f"{type(exc).__name__}: {exc}"))
 
     def say_goodbye(self, reason: str = "shutdown") -> None:
-        bye = m.make(m.BYE, sender="learner", reason=reason)
-        for identity in list(self.roster.workers):
-            self._send_control(identity, bye)
+        self.control.say_goodbye(reason)
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
-        records = self.run.read_metrics()
-        title = f"{env_label(self.cfg.env)} {self.cfg.algo} (cluster)"
-        plot_curves(records, self.run.curves_path, title)
-        plot_action_frequencies(records, self.run.root / "actions.png", title,
-                                action_names(self.cfg.env.name, self.info["n_actions"]))
-        summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
         p = self.intake
-        summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
-                        "map": env_label(self.cfg.env), "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "cluster",
-                        "version": self.version, "eval_env_steps": self.eval_env_steps,
-                        "episodes_dropped_stale": p.dropped_stale, **p.lags.summary()})
-        if self.de is not None:
-            summary.update({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
-                            "de_env_steps": self.de_env_steps})
-        self.run.write_summary(summary)
-        return summary
+        de = ({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
+               "de_env_steps": self.de_env_steps} if self.de is not None else {})
+        return self.finish_run("cluster", interrupted, error, version=self.version,
+                               eval_env_steps=self.eval_env_steps, episodes_dropped_stale=p.dropped_stale,
+                               **p.lags.summary(), learner_cpu_s=time.process_time() - self.cpu_started,
+                               learner_busy_s=self._busy_s(), **self._worker_figures(), **de)
+
+    def _busy_s(self) -> float:
+        return float(self.metrics.busy_seconds._value.get())
+
+    def _worker_figures(self) -> dict:
+        """The workers' own CPU figures (their heartbeats), for the summary: what one env step costs them."""
+        t = self.control.worker_totals()
+        steps = max(t["env_steps"], 1.0)
+        return {"worker_cpu_s": t["cpu_s"], "worker_env_cpu_s": t["env_cpu_s"], "worker_env_steps": int(t["env_steps"]),
+                "worker_cpu_us_per_step": 1e6 * t["cpu_s"] / steps,
+                "worker_cpu_us_per_step_outside_env": 1e6 * (t["cpu_s"] - t["env_cpu_s"]) / steps,
+                "worker_credit_wait_s": t["credit_wait_s"], "worker_send_wait_s": t["send_wait_s"]}
 
     def _say(self, text: str) -> None:
         if not self.quiet:
             print(f"coma-learner: {text}", flush=True)
 
-
-def _next_multiple(t: int, interval: int) -> int:
-    return (t // interval + 1) * interval if interval else 1 << 62

@@ -94,3 +94,13 @@ def test_value_ablations_default_to_the_td_error_and_accept_the_lambda_return(al
     assert load_config(None, [f"algo={algo}"]).learner.value_advantage == "td_error"
     cfg = load_config(None, [f"algo={algo}", "learner.value_advantage=lambda_return"])
     assert cfg.learner.value_advantage == "lambda_return"
+
+
+def test_a_growing_batch_must_not_be_smaller_than_the_batch():
+    from coma_dist.config import ConfigError, load_config
+
+    assert load_config(None, ["learner.max_batch_episodes=64"]).learner.max_batch_episodes == 64
+    with pytest.raises(ConfigError, match="max_batch_episodes"):
+        load_config(None, ["learner.max_batch_episodes=8"])  # below batch_episodes (16)
+    with pytest.raises(ConfigError, match="credit_timeout_s"):
+        load_config(None, ["cluster.credit_timeout_s=0"])

@@ -21,7 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param-port", type=int, default=d.param_port)
     p.add_argument("--control-port", type=int, default=d.control_port)
     p.add_argument("--envs", type=int, default=0, metavar="B", help="battles stepped together (default: config)")
-    p.add_argument("--seed", type=int, default=0, help="seeds this worker's battles and sampling")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seeds this worker's battles and sampling (default: a distinct seed from the learner)")
     p.add_argument("--metrics-port", type=int, default=0, help="Prometheus /metrics port (0: off)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the actor")
     p.add_argument("--threads", type=int, default=1, help="torch threads")

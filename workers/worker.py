@@ -59,7 +59,7 @@ class WorkerOptions:
     param_port: int = 5556
     control_port: int = 5557
     envs: int = 0  # 0: the config's cluster.worker_envs, else env.n_envs
-    seed: int = 0
+    seed: int | None = None  # None: the learner derives a distinct one at welcome (learner/control.py)
     name: str = ""
     device: str = "cpu"
     metrics_port: int = 0
@@ -86,6 +86,8 @@ class RolloutWorker:
         self.version = -1
         self.epsilon = 0.0
         self.collector: StreamingCollector | None = None
+        self.seed: int | None = None  # the seed the collector's battles and sampling were built with
+        self.index = -1  # this connection's worker index, handed out by the learner
         self.pending: list | None = None  # encoded frames held back by the socket
         self.pending_list: list[dict] = []  # ... and the episodes in them
         self.first_finished_at: float | None = None
@@ -96,6 +98,8 @@ class RolloutWorker:
         self.heartbeat_s, self.liveness = 1.0, 5
         self.seq = 0
         self.env_steps = 0
+        self.cpu_started = time.process_time()
+        self.credit_wait_s = self.send_wait_s = 0.0  # seconds not stepping: no credit / the socket held back
         self.recent: deque[tuple[float, bool]] = deque(maxlen=200)
         if opts.keys_dir:
             from coma_dist.wire.auth import load_client_keys
@@ -186,6 +190,7 @@ class RolloutWorker:
         spec = make_spec(self.cfg.env.name, self.cfg.env.map, self._probe_info()) if self.opts.config else None
         self._send_control(m.make(m.HELLO, sender=self.name, worker=self.name, pid=os.getpid(),
                                   host=pysocket.gethostname(), spec=spec, envs=self._envs(), seed=self.opts.seed))
+        # (seed None: the learner hands one out, distinct from every other worker's)
         deadline = time.monotonic() + HELLO_TIMEOUT_S
         while time.monotonic() < deadline and not self.stop:
             msg = self._recv_control(100)
@@ -204,7 +209,7 @@ class RolloutWorker:
         self._on_welcome(welcome)
         self.metrics.learner_connected.set(1)
         self._say(f"connected to {self.opts.learner} (session {self.session}, version {self.version})")
-        last_heard = last_beat = time.monotonic()
+        last_heard, last_beat = time.monotonic(), -float("inf")  # a first heartbeat at once: built, and alive
         k = self.cfg.cluster.episodes_per_message
         while True:
             if self.stop:
@@ -220,26 +225,38 @@ class RolloutWorker:
                 return "lost"
             if now - last_beat >= self.heartbeat_s:
                 self._send_control(m.make(m.HEARTBEAT, sender=self.name, version=self.version,
-                                          session=self.session))
+                                          session=self.session, stats=self._stats()))
                 last_beat = now
             if self.pending is not None:
                 self._flush(now)
                 continue
             if self.credit == 0 and len(self.collector.finished) >= k:  # the learner wants no more yet
                 self.sockets.control.poll(10, zmq.POLLIN)
-                self.metrics.blocked_seconds.inc(time.monotonic() - now)
+                waited = time.monotonic() - now
+                self.metrics.blocked_seconds.inc(waited)
+                self.credit_wait_s += waited
                 continue
             steps = self.collector.step(self.epsilon)
             self.env_steps += steps
             self.metrics.env_steps.inc(steps)
             self._queue_finished(now, k)
 
+    def _stats(self) -> dict:
+        """Cumulative CPU counters for the learner's figures: the whole process, and inside the env."""
+        env = self.collector.env if self.collector is not None else None
+        return {"cpu_s": time.process_time() - self.cpu_started, "env_steps": self.env_steps,
+                "env_cpu_s": float(getattr(env, "env_cpu_s", 0.0)), "credit_wait_s": self.credit_wait_s,
+                "send_wait_s": self.send_wait_s}
+
     def _on_welcome(self, msg: Message) -> None:
         b = msg.body
         if self.cfg is None:
             self.cfg = config_from_wire(b["config"])
-        if self.collector is None:
-            self._build()
+        self.index = b["worker_index"]
+        if self.collector is None or b["seed"] != self.seed:
+            self._build(b["seed"])
+            self._say(f"worker index {self.index}: battles and sampling seeded with {self.seed}"
+                      + (" (--seed)" if self.opts.seed is not None else " (from the learner)"))
         diff = spec_mismatch(make_spec(self.cfg.env.name, self.cfg.env.map, self.collector.info), b["spec"])
         if diff:
             self._send_control(m.make(m.BYE, sender=self.name, reason="env spec differs: " + "; ".join(diff)))
@@ -319,7 +336,11 @@ class RolloutWorker:
         if msg.type == m.HEARTBEAT:
             return None
         if msg.type == m.CREDIT:
-            if msg.body["session"] == self.session and 0 < msg.body["episodes"] <= 1 << 16:
+            if msg.body["session"] != self.session:
+                return None
+            if msg.body["revoke"]:  # the learner took back credit this worker sat on
+                self.credit = 0
+            elif 0 < msg.body["episodes"] <= 1 << 16:
                 self.credit = min(self.credit + msg.body["episodes"], 1 << 20)
             return None
         if msg.type == m.EVAL_TASK:
@@ -361,7 +382,9 @@ class RolloutWorker:
             self.sockets.episodes.send_multipart(self.pending, flags=zmq.NOBLOCK, copy=False)
         except zmq.Again:  # the learner holds back: wait a little for room, without stepping
             self.sockets.episodes.poll(10, zmq.POLLOUT)
-            self.metrics.blocked_seconds.inc(time.monotonic() - now)
+            waited = time.monotonic() - now
+            self.metrics.blocked_seconds.inc(waited)
+            self.send_wait_s += waited
             return
         self.metrics.messages_sent.inc()
         self.metrics.episodes.inc(len(self.pending_list))
@@ -377,21 +400,30 @@ class RolloutWorker:
         return 0
 
     def _probe_info(self) -> dict:
-        return make_env(self.cfg.env, seed=self.opts.seed, n_envs=1).get_env_info()
+        return make_env(self.cfg.env, seed=0, n_envs=1).get_env_info()
 
-    def _build(self) -> None:
+    def _build(self, seed: int) -> None:
+        """Battles and sampling seeded with ``seed``; finished episodes of an earlier build are kept."""
         cfg = self.cfg
         self.limits = Limits(max_message_bytes=cfg.cluster.max_message_bytes)
         self.device = torch.device(self.opts.device)
-        env = make_env(cfg.env, seed=self.opts.seed, n_envs=self._envs())
+        env = make_env(cfg.env, seed=seed, n_envs=self._envs())
         info = env.get_env_info()
-        self.actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
-        self.actor.to(self.device).eval().requires_grad_(False)
-        self.eval_actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
-        self.eval_actor.to(self.device).eval().requires_grad_(False)
-        generator = torch.Generator().manual_seed(self.opts.seed)
+        if self.collector is None:
+            self.actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+            self.actor.to(self.device).eval().requires_grad_(False)
+            self.eval_actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+            self.eval_actor.to(self.device).eval().requires_grad_(False)
+        finished = self.collector.finished if self.collector is not None else None
+        generator = torch.Generator().manual_seed(seed)
         self.collector = StreamingCollector(env, self.actor, cfg.actor, info, self.device, generator,
                                             batch_episodes=1)
+        if finished:
+            self.collector.finished.extend(finished)
+        self.collector.policy_version = max(self.version, 0)
+        if self.seed is None:  # CPU counted from the first battles on: imports and start-up are not per step
+            self.cpu_started = time.process_time()
+        self.seed = seed
 
     def _evaluate(self, msg: Message) -> None:
         """Play the task's battles with its parameters (epsilon 0) and answer with per-battle results."""

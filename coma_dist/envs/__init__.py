@@ -46,5 +46,9 @@ def make_env(env_cfg: EnvConfig, seed: int, n_envs: int | None = None) -> MultiA
     if not hasattr(env, "n_envs"):
         raise ValueError(f"env {env_cfg.name!r} ({type(env).__name__}) has no n_envs attribute (the protocol's)")
     if env_cfg.check == "always" or (env_cfg.check == "first" and env_cfg.name not in VERIFIED):
-        return CheckedEnv(env, "always" if env_cfg.check == "always" else "first")
+        env = CheckedEnv(env, "always" if env_cfg.check == "always" else "first")
+    if env_cfg.latency_ms or env_cfg.latency_jitter_ms:
+        from coma_dist.envs.latency import LatencyEnv
+
+        env = LatencyEnv(env, env_cfg.latency_ms, env_cfg.latency_jitter_ms, seed=seed)
     return env

@@ -21,29 +21,20 @@ from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
 from coma_dist.nn.actor import load_flat_parameters
-from coma_dist.train.episodes import action_frequencies, action_names
+from coma_dist.train.episodes import action_frequencies
 from coma_dist.train.evaluate import evaluate, evaluation_cost_note
 from coma_dist.train.lag import LagTally
-from coma_dist.train.plots import plot_action_frequencies, plot_curves
+from coma_dist.train.lifecycle import (
+    EVAL_SEED_OFFSET,
+    RunLifecycle,
+    default_run_dir,
+    next_multiple,
+    resolve_device,
+)
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.run_dir import RESUME_FIXED, RunDir, check_resumable, claim_fresh, env_label, load_checkpoint
 from coma_dist.train.streaming import StreamingCollector
-from coma_dist.train.summary import summarise
-
-EVAL_SEED_OFFSET = 1_000_003  # eval battles never share seeds with training battles
-
-
-def default_run_dir(cfg: Config) -> str:
-    return cfg.run_dir or f"runs/{env_label(cfg.env)}_{cfg.algo}_s{cfg.seed}"
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise RuntimeError(f"device {name!r} requested but CUDA is not available")
-    return torch.device(name)
 
 
 def env_state_dict(env) -> dict:
@@ -78,10 +69,11 @@ def load_env_state(env, saved: dict) -> bool:
     return False
 
 
-class InlineTrainer:
+class InlineTrainer(RunLifecycle):
     """Owns one run: env, eval env, learner, collectors, counters and the run directory."""
 
     def __init__(self, cfg: Config, quiet: bool = False) -> None:
+        super().__init__()
         self.cfg, self.quiet = cfg, quiet
         torch.set_num_threads(cfg.torch_threads)
         self.device = resolve_device(cfg.device)
@@ -101,9 +93,6 @@ class InlineTrainer:
                                             self.generator, batch_episodes=cfg.learner.batch_episodes)
         self.eval_collector = RolloutCollector(self.eval_env, self.learner.actor, cfg.actor,
                                                self.eval_env.get_env_info(), self.device, self.eval_generator)
-        self.t_env, self.episodes, self.updates, self.next_eval = 0, 0, 0, 0
-        self.last_test_win: float | None = None
-        self.wall_s = 0.0
         self.lags = LagTally()  # same-process policy lag of the streaming collector (docs/training.md)
         self.de, self.farm = None, None
         if cfg.algo == "de_coma":  # the DE coordinator with battles played in this process
@@ -116,8 +105,7 @@ class InlineTrainer:
     def checkpoint_payload(self) -> dict:
         return {
             "learner": self.learner.state_dict(),
-            "counters": {"t_env": self.t_env, "episodes": self.episodes, "updates": self.updates,
-                         "next_eval": self.next_eval, "wall_s": self.wall_s},
+            "counters": self.counters(),
             "rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
             "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
             "collector": self.collector.state_dict(), "lags": self.lags.state_dict(),
@@ -125,18 +113,11 @@ class InlineTrainer:
             **({"de": self.de.state_dict(), "de_env_steps": self.farm.env_steps} if self.de is not None else {}),
         }
 
-    def save_checkpoint(self) -> None:
-        path = self.run.save_checkpoint(self.checkpoint_payload(), self.t_env, self.cfg.logging.keep_checkpoints)
-        if path is None:
-            self._say("refusing to write a checkpoint with non-finite values; the previous one is kept")
-
     def resume(self, path: str | Path | None = None) -> None:
         ckpt = load_checkpoint(path or self.run.root)
         check_resumable(ckpt, config_to_dict(self.cfg), dict(self.info), (*RESUME_FIXED, "env.n_envs"))
         self.learner.load_state_dict(ckpt["learner"])
-        c = ckpt["counters"]
-        self.t_env, self.episodes, self.updates = int(c["t_env"]), int(c["episodes"]), int(c["updates"])
-        self.next_eval, self.wall_s = int(c["next_eval"]), float(c["wall_s"])
+        self.load_counters(ckpt["counters"])
         self.generator.set_state(ckpt["rng"]["policy"])
         self.eval_generator.set_state(ckpt["rng"]["eval"])
         continued = load_env_state(self.env, ckpt["env"])
@@ -151,9 +132,7 @@ class InlineTrainer:
             self.de.load_state_dict(ckpt["de"])
             self.farm.env_steps = int(ckpt["de_env_steps"])
         load_env_state(self.eval_env, ckpt["eval_env"])
-        self.run.truncate_metrics(self.t_env)
-        evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
-        self.last_test_win = evals[-1].get("greedy_win_rate", evals[-1].get("sampled_win_rate")) if evals else None
+        self.after_resume()
         self._say(f"resumed from t_env {self.t_env:,} ({self.updates:,} updates)")
 
     # ------------------------------------------------------------ the loop
@@ -174,13 +153,13 @@ class InlineTrainer:
         if not self.run.config_path.exists() or self.t_env == 0:
             save_config(cfg, self.run.config_path)
         progress = Progress(cfg.t_max, cfg.logging.progress_interval_s, self.t_env)
-        next_ckpt = self._next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+        next_ckpt = next_multiple(self.t_env, cfg.logging.checkpoint_interval)
         started = time.monotonic() - self.wall_s
         try:
             while self.t_env + self._budget_extra() < cfg.t_max:
                 if cfg.eval.interval and self.t_env >= self.next_eval:
                     self.run_evaluation()
-                    self.next_eval = self._next_multiple(self.t_env, cfg.eval.interval)
+                    self.next_eval = next_multiple(self.t_env, cfg.eval.interval)
                 epsilon = epsilon_at(cfg.exploration, self.t_env, self.episodes)
                 self.collector.policy_version = self.updates
                 batch, stats = self.collector.collect(epsilon)
@@ -203,7 +182,7 @@ class InlineTrainer:
                                     epsilon, self.last_test_win)
                 if cfg.logging.checkpoint_interval and self.t_env >= next_ckpt:
                     self.save_checkpoint()
-                    next_ckpt = self._next_multiple(self.t_env, cfg.logging.checkpoint_interval)
+                    next_ckpt = next_multiple(self.t_env, cfg.logging.checkpoint_interval)
         except KeyboardInterrupt:
             self._say("interrupted: saving a checkpoint")
             self.save_checkpoint()
@@ -230,23 +209,9 @@ class InlineTrainer:
             load_flat_parameters(self.learner.actor, torch.from_numpy(vector))
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
-        records = self.run.read_metrics()
-        plot_curves(records, self.run.curves_path, f"{env_label(self.cfg.env)} {self.cfg.algo}")
-        plot_action_frequencies(records, self.run.root / "actions.png", f"{env_label(self.cfg.env)} {self.cfg.algo}",
-                                action_names(self.cfg.env.name, self.info["n_actions"]))
-        summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
-        summary.update({"interrupted": interrupted, "error": error, "run_dir": str(self.run.root),
-                        "map": env_label(self.cfg.env), "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": "inline",
-                        **self.lags.summary()})
-        if self.de is not None:
-            summary.update({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
-                            "de_env_steps": self.farm.env_steps})
-        self.run.write_summary(summary)
-        return summary
-
-    @staticmethod
-    def _next_multiple(t: int, interval: int) -> int:
-        return (t // interval + 1) * interval if interval else 1 << 62
+        de = ({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
+               "de_env_steps": self.farm.env_steps} if self.de is not None else {})
+        return self.finish_run("inline", interrupted, error, **self.lags.summary(), **de)
 
     def _say(self, text: str) -> None:
         if not self.quiet:

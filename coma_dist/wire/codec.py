@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
 # wire dtype code -> numpy dtype; anything else is refused (no object, void or complex arrays)
 DTYPES: dict[str, np.dtype] = {

@@ -5,11 +5,11 @@ Who sends what (docs/protocol.md has the sequence diagrams):
 =============  =====================  ========  ============================================
 type           direction              socket    carries
 =============  =====================  ========  ============================================
-hello          worker -> learner      control   worker id, env spec (or null), battles, seed
-welcome        learner -> worker      control   session, version, epsilon, config, spec, params
+hello          worker -> learner      control   worker id, env spec (or null), battles, seed (or null)
+welcome        learner -> worker      control   session, version, epsilon, config, spec, params, index, seed
 refuse         learner -> worker      control   why the hello was refused
-heartbeat      both ways              control   liveness (+ the sender's version)
-credit         learner -> worker      control   how many more episodes the worker may send
+heartbeat      both ways              control   liveness (+ the sender's version; a worker's CPU counters)
+credit         learner -> worker      control   how many more episodes the worker may send (or: revoked)
 params         learner -> workers     params    session, version, epsilon, params (one frame)
 episodes       worker -> learner      episodes  finished episodes, packed (``wire/episodes.py``)
 eval_task      learner -> worker      control   task id, params, battles, seed, greedy
@@ -39,12 +39,12 @@ _STR_LIMIT = 256
 # body field -> accepted python types ("map" fields are plain msgpack maps, checked by their user)
 BODIES: dict[str, dict[str, tuple[type, ...]]] = {
     HELLO: {"worker": (str,), "pid": (int,), "host": (str,), "spec": (dict, type(None)), "envs": (int,),
-            "seed": (int,)},
+            "seed": (int, type(None))},
     WELCOME: {"session": (str,), "version": (int,), "epsilon": (float,), "config": (dict,), "spec": (dict,),
-              "heartbeat_s": (float,), "liveness": (int,)},
+              "heartbeat_s": (float,), "liveness": (int,), "worker_index": (int,), "seed": (int,)},
     REFUSE: {"reason": (str,)},
-    HEARTBEAT: {"version": (int,), "session": (str,)},
-    CREDIT: {"episodes": (int,), "session": (str,)},
+    HEARTBEAT: {"version": (int,), "session": (str,), "stats": (dict,)},
+    CREDIT: {"episodes": (int,), "session": (str,), "revoke": (bool,)},
     PARAMS: {"session": (str,), "version": (int,), "epsilon": (float,)},
     EPISODES: {"session": (str,)},
     EVAL_TASK: {"task": (str,), "session": (str,), "version": (int,), "episodes": (int,), "seed": (int,),

@@ -201,13 +201,13 @@ class Daemons:
             learner.wait_listening()
         return learner
 
-    def worker(self, learner: Learner | tuple[int, int, int], *extra: str, name: str = "worker", seed: int = 0,
+    def worker(self, learner: Learner | tuple[int, int, int], *extra: str, name: str = "worker", seed: int | None = 0,
                envs: int = 4, metrics_port: int = 0, quiet: bool = False) -> Daemon:
         """``coma-worker`` against a learner (or explicit episode/param/control ports)."""
         ports = learner.ports if isinstance(learner, Learner) else learner
         argv = [sys.executable, "-m", "workers.cli", "--learner", "127.0.0.1", "--episode-port", str(ports[0]),
                 "--param-port", str(ports[1]), "--control-port", str(ports[2]), "--envs", str(envs),
-                "--seed", str(seed), "--threads", "1", "--id", name, *extra]
+                *([] if seed is None else ["--seed", str(seed)]), "--threads", "1", "--id", name, *extra]
         if metrics_port:
             argv += ["--metrics-port", str(metrics_port)]
         if quiet:

@@ -7,7 +7,7 @@ import pytest
 
 from coma_dist.train.lag import LagTally
 from learner.intake import EpisodeIntake
-from learner.roster import Roster
+from learner.roster import JOIN_GRACE_S, Roster
 from learner.tasks import TaskBoard, summarise_job
 from tests.helpers.clock import Clock
 
@@ -54,13 +54,18 @@ def test_roster_expires_silent_workers_only():
     roster = Roster(heartbeat_s=1.0, liveness=3, clock=clock)
     roster.join(b"a", "a", 4)
     roster.join(b"b", "b", 4)
+    roster.join(b"c", "c", 4)  # never heard from after its welcome: it may still be building its battles
+    roster.seen(b"a")
+    roster.seen(b"b")
     clock.t = 2.5
     roster.seen(b"a")
     clock.t = 3.5
     assert [w.name for w in roster.expire()] == ["b"]  # b silent 3.5 s > 3 s; a heard 1 s ago
     clock.t = 6.0
-    assert [w.name for w in roster.expire()] == ["a"] and len(roster) == 0
+    assert [w.name for w in roster.expire()] == ["a"] and len(roster) == 1
     assert roster.seen(b"a") is None
+    clock.t = JOIN_GRACE_S + 0.5
+    assert [w.name for w in roster.expire()] == ["c"]  # the grace is one long silence, not forever
 
 
 def test_task_board_splits_resends_and_ignores_late_results():

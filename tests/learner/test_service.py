@@ -349,7 +349,7 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             push.send_multipart([good[0], bytes(good[1])[:-8], *good[2:]])  # an array frame cut short
             push.send_multipart(with_protocol(good, PROTOCOL_VERSION + 1))
             push.send_multipart(encode(episodes_message(spec, "not-the-session", probe_id.decode())))
-            beat = encode(m.make(m.HEARTBEAT, sender="probe", version=0, session=session))
+            beat = encode(m.make(m.HEARTBEAT, sender="probe", version=0, session=session, stats={}))
             probe.send_multipart(beat)  # the probe must stay alive until its message is read
             push.send_multipart(encode(episodes_message(spec, session, probe_id.decode(), obs_extra=1)))
             big = ctx.socket(zmq.PUSH)
@@ -371,7 +371,8 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             junk = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"junk-0001")
             junk.send(b"\xc1 garbage")
             stranger = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"stranger-0001")
-            stranger.send_multipart(encode(m.make(m.HEARTBEAT, sender="stranger", version=0, session=session)))
+            stranger.send_multipart(encode(m.make(m.HEARTBEAT, sender="stranger", version=0, session=session,
+                                                  stats={})))
             bye = recv_message(stranger, 10)
             assert bye is not None and bye.type == m.BYE and "unknown" in bye.body["reason"]
             wrong = dict(spec, n_agents=spec["n_agents"] + 1, map="8m")

@@ -34,7 +34,7 @@ def test_env_label_names_the_env_not_the_default_map():
 
 
 def test_default_run_dir_uses_the_env_label():
-    from coma_dist.train.inline import default_run_dir
+    from coma_dist.train.lifecycle import default_run_dir
 
     cfg = load_config(None, ["env.name=matrix_game", "seed=3"])
     assert default_run_dir(cfg) == "runs/matrix_game_coma_s3"

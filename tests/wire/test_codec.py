@@ -29,10 +29,10 @@ SPEC = {"env": "smac_sim", "map": "3m", "n_agents": 3, "n_actions": 9, "obs_shap
 BODY = {
     m.HELLO: {"worker": "w1", "pid": 4242, "host": "node-7", "spec": SPEC, "envs": 8, "seed": 11},
     m.WELCOME: {"session": "5eed", "version": 3, "epsilon": 0.25, "config": {"t_max": 1000, "env": {"map": "3m"}},
-                "spec": SPEC, "heartbeat_s": 1.0, "liveness": 5},
+                "spec": SPEC, "heartbeat_s": 1.0, "liveness": 5, "worker_index": 2, "seed": 123456},
     m.REFUSE: {"reason": "env spec differs"},
-    m.HEARTBEAT: {"version": 7, "session": "5eed"},
-    "credit": {"episodes": 8, "session": "5eed"},
+    m.HEARTBEAT: {"version": 7, "session": "5eed", "stats": {"cpu_s": 1.5, "env_steps": 800}},
+    "credit": {"episodes": 8, "session": "5eed", "revoke": False},
     m.PARAMS: {"session": "5eed", "version": 8, "epsilon": 0.125},
     m.EPISODES: {"session": "5eed"},
     m.EVAL_TASK: {"task": "eval-0.greedy.0", "session": "5eed", "version": 8, "episodes": 32, "seed": 99,
@@ -149,8 +149,8 @@ def test_single_frame_layout_byte_by_byte():
     frame = encode_single(msg)
     (hlen,) = struct.unpack_from("<I", frame)
     head = msgpack.unpackb(frame[4 : 4 + hlen])
-    assert head == {"p": 1, "t": "params", "s": "", "q": 0, "b": {"session": "s", "version": 2, "epsilon": 0.5},
-                    "a": [["params", "f4", [3]]]}
+    assert head == {"p": PROTOCOL_VERSION, "t": "params", "s": "", "q": 0,
+                    "b": {"session": "s", "version": 2, "epsilon": 0.5}, "a": [["params", "f4", [3]]]}
     data = 4 + hlen + (-(4 + hlen) % 8)
     assert frame[4 + hlen : data] == b"\0" * (data - 4 - hlen)
     assert frame[data : data + 12] == struct.pack("<3f", 0.0, 1.0, 2.0)
@@ -310,7 +310,8 @@ def test_header_msgpack_that_we_do_not_accept(raw):
     assert reason([raw]) == "garbage"
 
 
-@pytest.mark.parametrize("p", [0, 2, "1", None, True, 1.0])
+@pytest.mark.parametrize("p", [0, PROTOCOL_VERSION - 1, PROTOCOL_VERSION + 1, str(PROTOCOL_VERSION), None, True,
+                               float(PROTOCOL_VERSION)])
 def test_wrong_protocol_version(p):
     assert reason(tamper(valid(m.HEARTBEAT), lambda h: h.update(p=p))) == "version"
     assert reason_single(single(tamper(valid(m.HEARTBEAT), lambda h: h.update(p=p))[0], [])) == "version"
@@ -355,6 +356,10 @@ def test_array_spec_must_be_name_dtype_shape(spec):
     (m.REFUSE, lambda b: b.update(reason="r" * 257)),  # oversized string
     (m.HELLO, lambda b: b.update(seed=2**63)),  # huge ints
     (m.HELLO, lambda b: b.update(seed=-(2**62))),
+    (m.HELLO, lambda b: b.update(index=3)),  # a worker cannot claim an index: the learner hands them out
+    (m.WELCOME, lambda b: b.update(seed=None)),  # the welcome always names the seed to use
+    (m.CREDIT, lambda b: b.update(revoke=0)),  # int for bool
+    (m.HEARTBEAT, lambda b: b.update(stats=[1.0])),  # list for map
     (m.EVAL_TASK, lambda b: b.update(episodes=2**64 - 1)),
 ])
 def test_bad_body_fields(type_, edit):
@@ -367,12 +372,13 @@ def test_body_boundaries_that_are_accepted():
     got = decode(tamper(valid(m.PARAMS), lambda h: h["b"].update(epsilon=1)))
     assert got.body["epsilon"] == 1.0 and isinstance(got.body["epsilon"], float)
     assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(spec=None))).body["spec"] is None
+    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(seed=None))).body["seed"] is None  # learner picks
 
 
 def _nested_header(depth: int) -> bytes:
     """A bye whose reason is ``depth`` nested one-element arrays (msgpack's packer would refuse to write it)."""
     marker = "@" * 8
-    head = msgpack.packb({"p": 1, "t": "bye", "s": "", "q": 0, "b": {"reason": marker}, "a": []})
+    head = msgpack.packb({"p": PROTOCOL_VERSION, "t": "bye", "s": "", "q": 0, "b": {"reason": marker}, "a": []})
     return head.replace(msgpack.packb(marker), b"\x91" * depth + b"\xc0")
 
 

@@ -15,7 +15,7 @@ from coma_dist.nn.inputs import actor_input_dim
 from coma_dist.train.episodes import episodes_to_batch
 from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import Message, WireError, decode, encode
+from coma_dist.wire.codec import PROTOCOL_VERSION, Message, WireError, decode, encode
 from coma_dist.wire.episodes import (
     ROW_ARRAYS,
     SPEC_KEYS,
@@ -282,7 +282,7 @@ def test_make_spec_has_every_key(collected):
     assert tuple(spec) == SPEC_KEYS
     assert (spec["env"], spec["map"], spec["n_agents"], spec["n_actions"], spec["obs_shape"]) == \
         ("smac_sim", "3m", 3, 9, 30)
-    assert (spec["episode_limit"], spec["protocol"]) == (60, 1)
+    assert (spec["episode_limit"], spec["protocol"]) == (60, PROTOCOL_VERSION)
 
 
 def test_spec_mismatch_lists_exactly_the_differing_keys(collected):
@@ -292,6 +292,6 @@ def test_spec_mismatch_lists_exactly_the_differing_keys(collected):
     diff = spec_mismatch(spec, {**spec, "map": "8m", "n_agents": 8})
     assert diff == ["map: ours '3m', theirs '8m'", "n_agents: ours 3, theirs 8"]
     missing = {k: v for k, v in spec.items() if k != "protocol"}
-    assert spec_mismatch(spec, missing) == ["protocol: ours 1, theirs None"]
+    assert spec_mismatch(spec, missing) == [f"protocol: ours {PROTOCOL_VERSION}, theirs None"]
     assert [d.split(":")[0] for d in spec_mismatch(spec, {})] == list(SPEC_KEYS)
     assert spec_mismatch(spec, ["3m"]) == ["env spec must be a map, got list"]
