@@ -18,9 +18,12 @@ SIGINT (the learner checkpoints and writes its summary). Per worker count:
 * cores busy: CPU seconds of every process of the cluster over the window (``/proc``), per
   wall second: near the machine's cores, the CPU is what saturates;
 * policy lag p50 / p95 (rows, versions; the learner's summary) and the stale-drop share;
-* the CPU each worker spends per env step outside the env (its heartbeats: process CPU minus
-  the CPU inside the env's calls, over its env steps), the figure that sets the CPU ceiling:
-  ``cores / (per-step CPU)`` env steps/s;
+* the CPU each worker spends per env step outside the env over the window (the workers'
+  heartbeats, summed by the learner's ``coma_learner_worker_seconds{kind}`` /
+  ``coma_learner_worker_env_steps``: process CPU minus the CPU inside the env's calls, over
+  their env steps), and the total with the env: with the learner's share, these set the CPU
+  ceiling, about ``cores / (CPU per env step)`` env steps/s;
+* the share of the window the workers did not step for want of credit or for a held-back send;
 * the mean batch size (``learner.max_batch_episodes`` lets it grow with the data on offer).
 """
 
@@ -34,6 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -65,6 +69,23 @@ def tree_cpu_s(root_pid: int) -> float:
         tree.update(kids)
         frontier.extend(kids)
     return sum(ticks.get(p, 0) for p in tree) / CLK_TCK
+
+
+def worker_figures(run_dir: Path) -> dict[str, float]:
+    """The learner's worker totals (``coma_learner_worker_seconds{kind}``, ``..._env_steps``) from its /metrics."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    port = json.loads((run_dir / "endpoints.json").read_text())["metrics_port"]
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as reply:
+        text = reply.read().decode()
+    out = {}
+    for family in text_string_to_metric_families(text):
+        for sample in family.samples:
+            if sample.name == "coma_learner_worker_seconds":
+                out[sample.labels["kind"]] = sample.value
+            elif sample.name == "coma_learner_worker_env_steps":
+                out["env_steps"] = sample.value
+    return out
 
 
 def read_train(path: Path) -> list[dict]:
@@ -103,9 +124,11 @@ def run_one(workers: int, args: argparse.Namespace, overrides: list[str], root: 
             raise RuntimeError(f"not all {workers} workers joined in time; see {log.name}")
         time.sleep(args.warmup)
         start_records, cpu0, t0 = len(read_train(metrics)), tree_cpu_s(proc.pid), time.monotonic()
+        w0 = worker_figures(run_dir)
         time.sleep(args.seconds)
         window = read_train(metrics)[start_records:]
         cpu1, t1 = tree_cpu_s(proc.pid), time.monotonic()
+        w1 = worker_figures(run_dir)
     finally:
         os.killpg(proc.pid, signal.SIGINT)
         try:
@@ -120,6 +143,8 @@ def run_one(workers: int, args: argparse.Namespace, overrides: list[str], root: 
     span = last["wall_s"] - first["wall_s"]
     summary = json.loads((run_dir / "summary.json").read_text())
     accepted = summary["episodes"] + summary["episodes_dropped_stale"]
+    d = {k: w1[k] - w0[k] for k in w1}  # the workers' own figures over the window (their heartbeats)
+    steps, wall = max(d["env_steps"], 1.0), t1 - t0
     return {
         "workers": workers, "env_steps_per_s": (last["t_env"] - first["t_env"]) / span,
         "ideal_env_steps_per_s": workers * args.envs * 1000.0 / args.latency_ms,
@@ -128,11 +153,11 @@ def run_one(workers: int, args: argparse.Namespace, overrides: list[str], root: 
         "batch_episodes_mean": sum(r["batch_episodes"] for r in window) / len(window),
         "policy_lag_p50": summary["policy_lag_p50"], "policy_lag_p95": summary["policy_lag_p95"],
         "stale_share": summary["episodes_dropped_stale"] / max(accepted, 1),
-        "worker_cpu_us_per_step": summary["worker_cpu_us_per_step"],
-        "worker_cpu_us_per_step_outside_env": summary["worker_cpu_us_per_step_outside_env"],
+        "worker_cpu_us_per_step": 1e6 * d["cpu"] / steps,
+        "worker_cpu_us_per_step_outside_env": 1e6 * (d["cpu"] - d["env_cpu"]) / steps,
         "train_win_rate_last": last["train_win_rate"],
-        "worker_credit_wait_share": summary["worker_credit_wait_s"] / (workers * summary["wall_s"]),
-        "worker_send_wait_share": summary["worker_send_wait_s"] / (workers * summary["wall_s"]),
+        "worker_credit_wait_share": d["credit_wait"] / (workers * wall),
+        "worker_send_wait_share": d["send_wait"] / (workers * wall),
     }
 
 

@@ -64,9 +64,11 @@ class ExplorationConfig:
 @dataclass(frozen=True)
 class LearnerConfig:
     batch_episodes: int = 16  # episodes per update (may be fewer than env.n_envs: battles stream)
-    # > batch_episodes: a cluster learner trains on every fresh episode waiting, up to this many, so the batch
-    # grows with the data on offer and policy lag stays bounded as workers are added (0: always batch_episodes)
-    max_batch_episodes: int = 0
+    # > batch_episodes: a cluster learner waits for batch_episodes / env.n_envs of the workers' battles in flight
+    # and trains on every fresh episode waiting, up to this many, so the batch grows with the workers and the
+    # policy lag stays the inline trainer's (learner/credit.py); <= batch_episodes: always batch_episodes. The
+    # default local cluster steps env.n_envs battles in all, so it trains on batch_episodes as before
+    max_batch_episodes: int = 256
     gamma: float = 0.99
     td_lambda: float = 0.8
     critic_train_mode: str = "batched"  # 'batched' (one step per batch) or 'sequential' (pymarl sweep)
@@ -326,9 +328,8 @@ def validate(cfg: Config) -> Config:
         (lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}"),
         (lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}"),
         (lr.batch_episodes > 0, f"learner.batch_episodes must be > 0, got {lr.batch_episodes}"),
-        (lr.max_batch_episodes == 0 or lr.max_batch_episodes >= lr.batch_episodes,
-         f"learner.max_batch_episodes must be 0 (fixed batch) or >= learner.batch_episodes "
-         f"({lr.batch_episodes}), got {lr.max_batch_episodes}"),
+        (lr.max_batch_episodes >= 0, f"learner.max_batch_episodes must be >= 0 (at or below "
+         f"learner.batch_episodes: a fixed batch), got {lr.max_batch_episodes}"),
         (lr.critic_updates > 0, f"learner.critic_updates must be > 0, got {lr.critic_updates}"),
         (0.0 <= lr.lr_final_fraction <= 1.0,
          f"learner.lr_final_fraction must be in [0, 1], got {lr.lr_final_fraction}"),

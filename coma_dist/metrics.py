@@ -19,6 +19,7 @@ UPDATE_SECONDS_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.
 LAG_VERSION_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32)
 DROP_REASONS = ("stale", "session", "no_credit", "intake_full", "shutdown")
 EVAL_EVENTS = ("sent", "completed", "resent", "late")
+WORKER_SECONDS = ("cpu", "env_cpu", "credit_wait", "send_wait")
 
 
 def _touch(metric: Counter | Gauge, label: str, values: tuple[str, ...]) -> None:
@@ -99,6 +100,13 @@ class LearnerMetrics(_DaemonMetrics):
                                        registry=r)
         self.credit_revocations = Counter("coma_learner_credit_revocations_total",
                                           "Times a worker's idle send credit was taken back.", registry=r)
+        self.worker_seconds = Gauge("coma_learner_worker_seconds",
+                                    "Workers' cumulative seconds by kind, from their heartbeats (those gone included): "
+                                    "process CPU, CPU inside the env, not stepping for want of credit, or held back "
+                                    "by the socket.", ("kind",), registry=r)
+        _touch(self.worker_seconds, "kind", WORKER_SECONDS)
+        self.worker_env_steps = Gauge("coma_learner_worker_env_steps",
+                                      "Workers' cumulative training env steps, from their heartbeats.", registry=r)
         self.batch_episodes = Gauge("coma_learner_batch_episodes", "Episodes in the latest training batch.",
                                     registry=r)
         self.credit_budget = Gauge("coma_learner_credit_budget_episodes",

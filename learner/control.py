@@ -213,6 +213,7 @@ class ControlPlane:
         now = self.clock()
         if now - self._last_heartbeat >= self.c.heartbeat_interval_s:
             self._last_heartbeat = now
+            self.export_worker_totals()
             beat = m.make(m.HEARTBEAT, sender="learner", version=version, session=self.session, stats={})
             for identity in list(self.roster.workers):
                 self.send(identity, beat)
@@ -229,7 +230,7 @@ class ControlPlane:
 
     def budget(self) -> int:
         """Queued + granted episodes allowed now (the intake's bound follows it)."""
-        return self.rule.budget(len(self.roster))
+        return self.rule.budget(len(self.roster), self.batch_target())
 
     def grant_credit(self, queued: int) -> None:
         """Revoke credit left idle too long, then grant free budget (``learner/credit.py`` has the rule)."""
@@ -241,7 +242,7 @@ class ControlPlane:
                      f"(nothing sent for {self.rule.timeout_s:.0f}s)")
             self.send(entry.identity, m.make(m.CREDIT, sender="learner", episodes=0, session=self.session,
                                              revoke=True))
-        for identity, n in plan_grants(self.rule, workers, queued, now).items():
+        for identity, n in plan_grants(self.rule, workers, queued, self.batch_target(), now).items():
             msg = m.make(m.CREDIT, sender="learner", episodes=n, session=self.session, revoke=False)
             if not self.send(identity, msg):
                 self.roster.workers[identity].credit -= n
@@ -268,6 +269,12 @@ class ControlPlane:
             self.send(identity, bye)
 
     # ------------------------------------------------------------ figures
+    def export_worker_totals(self) -> None:
+        totals = self.worker_totals()
+        for kind in ("cpu", "env_cpu", "credit_wait", "send_wait"):
+            self.metrics.worker_seconds.labels(kind=kind).set(totals[f"{kind}_s"])
+        self.metrics.worker_env_steps.set(totals["env_steps"])
+
     def worker_totals(self) -> dict[str, float]:
         """Cumulative worker stats: those still connected (last heartbeat) plus those that left."""
         totals = dict(self.departed)

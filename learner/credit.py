@@ -7,8 +7,8 @@ The rule (``docs/training.md``, "Flow control"):
   stepping while one message is on the wire.
 * **Budget.** Queued plus granted-but-unsent episodes stay within
   ``budget = clamp(take + workers * window, intake_episodes, take * lag_updates)``, where
-  ``take`` is the most one update consumes (``learner.batch_episodes``, or
-  ``learner.max_batch_episodes`` when the batch grows with the data on offer) and
+  ``take`` is what the next update waits for (``batch_target`` below: ``learner.batch_episodes``,
+  or more with ``learner.max_batch_episodes`` as the workers' battles grow) and
   ``lag_updates = max(1, max_policy_lag // 2)``. The lower clamp keeps the old floor; the
   upper clamp is the policy-lag bound: an episode queued behind a full budget is trained
   within ``lag_updates`` updates, half the staleness that drops it, so stale drops stay rare
@@ -43,7 +43,6 @@ from learner.roster import WorkerEntry
 class CreditRule:
     chunk: int  # episodes per message (cluster.episodes_per_message)
     window: int  # episodes each live worker adds to the budget
-    take: int  # most episodes one update consumes
     floor: int  # cluster.intake_episodes
     lag_updates: int  # updates an episode may wait behind a full budget
     timeout_s: float  # credit held this long without a send is revoked
@@ -52,19 +51,18 @@ class CreditRule:
     def from_config(cls, cfg) -> CreditRule:
         c, lr = cfg.cluster, cfg.learner
         chunk = c.episodes_per_message
-        take = max(lr.batch_episodes, lr.max_batch_episodes)
-        return cls(chunk=chunk, window=c.worker_window_episodes or 2 * chunk, take=take,
+        return cls(chunk=chunk, window=c.worker_window_episodes or 2 * chunk,
                    floor=max(c.intake_episodes, lr.batch_episodes + chunk),
                    lag_updates=max(1, c.max_policy_lag // 2), timeout_s=c.credit_timeout_s)
 
-    def budget(self, workers: int) -> int:
-        """Queued + outstanding episodes allowed with ``workers`` live workers."""
-        ceiling = max(self.floor, self.take * self.lag_updates)
-        return min(max(self.floor, self.take + workers * self.window), ceiling)
+    def budget(self, workers: int, take: int) -> int:
+        """Queued + outstanding episodes allowed with ``workers`` live workers and updates of ``take`` episodes."""
+        ceiling = max(self.floor, take * self.lag_updates)
+        return min(max(self.floor, take + workers * self.window), ceiling)
 
-    def share(self, workers: int) -> int:
+    def share(self, workers: int, take: int) -> int:
         """Most credit one worker holds: an equal part of the budget, whole messages, at least one."""
-        equal = self.budget(workers) // max(1, workers)
+        equal = self.budget(workers, take) // max(1, workers)
         return max(self.chunk, equal - equal % self.chunk)
 
 
@@ -95,12 +93,13 @@ def revoke_stalled(rule: CreditRule, workers: list[WorkerEntry], now: float) -> 
     return revoked
 
 
-def plan_grants(rule: CreditRule, workers: list[WorkerEntry], queued: int, now: float) -> dict[bytes, int]:
+def plan_grants(rule: CreditRule, workers: list[WorkerEntry], queued: int, take: int,
+                now: float) -> dict[bytes, int]:
     """Credit to hand out now (identity -> episodes), applied to the entries; the caller sends it."""
     if not workers:
         return {}
-    share = rule.share(len(workers))
-    free = rule.budget(len(workers)) - queued - sum(w.credit for w in workers)
+    share = rule.share(len(workers), take)
+    free = rule.budget(len(workers), take) - queued - sum(w.credit for w in workers)
     grants: dict[bytes, int] = {}
     while free >= rule.chunk:
         open_ = [w for w in workers if w.credit + rule.chunk <= (rule.chunk if w.probation else share)]

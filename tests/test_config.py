@@ -96,11 +96,12 @@ def test_value_ablations_default_to_the_td_error_and_accept_the_lambda_return(al
     assert cfg.learner.value_advantage == "lambda_return"
 
 
-def test_a_growing_batch_must_not_be_smaller_than_the_batch():
+def test_the_growing_batch_and_credit_options_are_checked():
     from coma_dist.config import ConfigError, load_config
 
     assert load_config(None, ["learner.max_batch_episodes=64"]).learner.max_batch_episodes == 64
+    assert load_config(None, ["learner.batch_episodes=512"]).learner.batch_episodes == 512  # then a fixed batch
     with pytest.raises(ConfigError, match="max_batch_episodes"):
-        load_config(None, ["learner.max_batch_episodes=8"])  # below batch_episodes (16)
+        load_config(None, ["learner.max_batch_episodes=-1"])
     with pytest.raises(ConfigError, match="credit_timeout_s"):
         load_config(None, ["cluster.credit_timeout_s=0"])

@@ -50,6 +50,8 @@ LEARNER_ATTRS = {
     "seed_collisions": "coma_learner_worker_seed_collisions_total",
     "credit_revocations": "coma_learner_credit_revocations_total",
     "batch_episodes": "coma_learner_batch_episodes",
+    "worker_seconds": "coma_learner_worker_seconds",
+    "worker_env_steps": "coma_learner_worker_env_steps",
     "credit_budget": "coma_learner_credit_budget_episodes",
     "de_generation": "coma_learner_de_generation",
     "de_fitness": "coma_learner_de_fitness",
@@ -84,6 +86,7 @@ LABELS = {
     "coma_learner_workers_refused_total": ("reason",),
     "coma_learner_de_fitness": ("stat",),
     "coma_learner_worker_seed": ("worker", "index"),
+    "coma_learner_worker_seconds": ("kind",),
     "coma_worker_bad_messages_total": ("reason",),
     "coma_build_info": ("version", "protocol"),
 }

@@ -286,6 +286,10 @@ class RolloutWorker:
     def _recv_control(self, timeout_ms: int) -> Message | None:
         if not self.sockets.control.poll(timeout_ms, zmq.POLLIN):
             return None
+        return self._read_control()
+
+    def _read_control(self) -> Message | None:
+        """One waiting control message, decoded (None when it is bad: counted and logged)."""
         frames = self.sockets.control.recv_multipart(copy=False)
         self.metrics.wire_received_bytes.inc(sum(len(f) for f in frames))
         try:
@@ -299,17 +303,21 @@ class RolloutWorker:
         self.log(err.reason, f"dropped a bad message ({err})")
 
     def _drain(self) -> tuple[bool, str | None]:
-        """Read everything waiting; (heard from the learner, outcome or None)."""
-        heard = False
-        while True:
-            try:
-                frame = self.sockets.params.recv(flags=zmq.NOBLOCK, copy=False)
-            except zmq.Again:
-                break
+        """Read everything waiting; (heard from the learner, outcome or None).
+
+        Readiness is read from ``ZMQ_EVENTS`` (a socket option, no poll call or exception per step),
+        and of several parameter broadcasts waiting only the newest is loaded.
+        """
+        heard, newest = False, None
+        params, control = self.sockets.params, self.sockets.control
+        while params.get(zmq.EVENTS) & zmq.POLLIN:
+            frame = params.recv(copy=False)
             heard = True
-            self._on_params(frame)
-        while self.sockets.control.poll(0, zmq.POLLIN):
-            msg = self._recv_control(0)
+            newest = self._newest(newest, frame)
+        if newest is not None:
+            self._adopt_params(newest)
+        while control.get(zmq.EVENTS) & zmq.POLLIN:
+            msg = self._read_control()
             if msg is None:
                 continue
             heard = True
@@ -318,17 +326,23 @@ class RolloutWorker:
                 return heard, outcome
         return heard, None
 
-    def _on_params(self, frame) -> None:
+    def _newest(self, newest: Message | None, frame) -> Message | None:
+        """The later of ``newest`` and the broadcast in ``frame`` (checked; a bad or foreign one is not kept)."""
         self.metrics.wire_received_bytes.inc(len(frame))
         try:
             msg = decode_single(frame, self.limits)
             if msg.type != m.PARAMS:
                 raise WireError("type", f"{msg.type!r} on the parameter socket")
-            if msg.body["session"] != self.session:
-                return  # another learner session's broadcast (we follow the one that welcomed us)
-            self._adopt(msg.body["version"], msg.body["epsilon"], msg.arrays["params"])
         except WireError as err:
             self._bad(err)
+            return newest
+        if msg.body["session"] != self.session:
+            return newest  # another learner session's broadcast (we follow the one that welcomed us)
+        return msg if newest is None or msg.body["version"] > newest.body["version"] else newest
+
+    def _adopt_params(self, msg: Message) -> None:
+        try:
+            self._adopt(msg.body["version"], msg.body["epsilon"], msg.arrays["params"])
         except ValueError as err:  # a vector of the wrong length
             self._bad(WireError("shape", str(err)))
 
