@@ -64,8 +64,8 @@ class ExplorationConfig:
 @dataclass(frozen=True)
 class LearnerConfig:
     batch_episodes: int = 16  # episodes per update (may be fewer than env.n_envs: battles stream)
-    # > batch_episodes: a cluster learner waits for batch_episodes / env.n_envs of the workers' battles in flight
-    # and trains on every fresh episode waiting, up to this many, so the batch grows with the workers and the
+    # > batch_episodes: a cluster learner trains on batches of batch_episodes / env.n_envs of the workers'
+    # battles in flight, up to this many episodes, so the batch grows with the workers and the
     # policy lag stays the inline trainer's (learner/credit.py); <= batch_episodes: always batch_episodes. The
     # default local cluster steps env.n_envs battles in all, so it trains on batch_episodes as before
     max_batch_episodes: int = 256

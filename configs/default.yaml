@@ -34,8 +34,8 @@ exploration:
 
 learner:
   batch_episodes: 16    # episodes per update; may be fewer than env.n_envs (battles stream episodes)
-  max_batch_episodes: 256  # cluster: the batch grows with the workers' battles (batch_episodes per env.n_envs),
-                           # up to this many (0: always batch_episodes); learner/credit.py
+  max_batch_episodes: 256  # cluster: batches of batch_episodes per env.n_envs of the workers' battles,
+                           # up to this many episodes (0: always batch_episodes); learner/credit.py
   gamma: 0.99
   td_lambda: 0.8
   critic_train_mode: batched      # batched | sequential (pymarl's per-timestep sweep)

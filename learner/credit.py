@@ -20,8 +20,10 @@ The rule (``docs/training.md``, "Flow control"):
   lockstep with the learner).
 * **Grants.** Free budget goes out one message (``chunk``) at a time to the worker holding
   the least credit, first joined first, up to its share.
-* **Batch.** With ``learner.max_batch_episodes`` set, the learner waits for
-  ``batch_target`` episodes (below) and then takes every fresh one waiting, up to that maximum.
+* **Batch.** The learner trains on exactly ``batch_target`` episodes (below): more workers, more
+  battles, a larger batch, up to ``learner.max_batch_episodes``. Not "whatever is waiting": on
+  3m over 1M steps that took 36 episodes an update with 4 workers on 2 cores (the learner busy, the
+  queue filling meanwhile), a third of inline's updates, and the curve mean fell from 0.91 to 0.67.
 * **Revocation.** A worker that has held credit for ``timeout_s`` without sending anything
   (a hung process, a blackholed link that still heartbeats, a very slow env) loses it: the
   credit returns to the budget and the worker is put on *probation*, one message of credit

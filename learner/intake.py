@@ -48,13 +48,12 @@ class EpisodeIntake:
         self.dropped_stale += len(stale)
         return stale
 
-    def take(self, k: int, version: int, k_max: int = 0) -> list[dict] | None:
-        """The oldest fresh episodes for an update at ``version``: ``k`` of them, or every one waiting up to
-        ``k_max`` when that is larger (the batch grows with the data on offer); None while fewer than ``k`` wait."""
+    def take(self, k: int, version: int) -> list[dict] | None:
+        """The oldest ``k`` fresh episodes for an update at ``version``, or None while fewer wait."""
         self.drop_stale(version)
         if len(self.queue) < k:
             return None
-        batch = [self.queue.popleft() for _ in range(min(len(self.queue), max(k, k_max)))]
+        batch = [self.queue.popleft() for _ in range(k)]
         self.last_oldest_lags = self.lags.add(batch, version)
         return batch
 

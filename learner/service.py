@@ -391,7 +391,7 @@ class LearnerService(RunLifecycle):
                     self.next_eval = next_multiple(self.t_env, cfg.eval.interval)
                 if self.de is not None:
                     self._evolve()
-                batch = self.intake.take(k, self.version, cfg.learner.max_batch_episodes)
+                batch = self.intake.take(k, self.version)
                 self._count_stale()
                 if batch is None:
                     continue

@@ -17,8 +17,7 @@ def workers(n: int) -> list[WorkerEntry]:
 
 def simulate(rule: CreditRule, n: int, ticks: int, take: int, produce: int = 1) -> dict:
     """Each tick: grants for updates of ``take``, every worker finishes ``produce`` episodes and sends whole
-    messages against its credit, the learner trains on every queued episode once ``take`` wait (up to
-    ``4 * take``, like ``max_batch_episodes``). Returns what was seen."""
+    messages against its credit, the learner trains on ``take`` once that many wait. Returns what was seen."""
     ws = workers(n)
     finished = {w.identity: 0 for w in ws}
     budget = rule.budget(n, take)
@@ -37,7 +36,7 @@ def simulate(rule: CreditRule, n: int, ticks: int, take: int, produce: int = 1) 
             idle += stopped and queued + sum(x.credit for x in ws) < budget
         worst_queue = max(worst_queue, queued)
         if queued >= take:
-            queued -= min(queued, 4 * take)
+            queued -= take
     return {"worst_queue": worst_queue, "over_budget": worst_budget, "idle_with_room": idle,
             "min_holders": min(holders[5:]), "max_holders": max(holders)}
 
