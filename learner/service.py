@@ -93,6 +93,7 @@ class LearnerService(RunLifecycle):
         self.de_env_steps = 0
         self.final_record: dict | None = None
         self.cpu_started = time.process_time()
+        self.busy_s = 0.0  # seconds in training updates in this process
 
     # ------------------------------------------------------------ sockets
     def bind(self) -> Endpoints:
@@ -318,6 +319,7 @@ class LearnerService(RunLifecycle):
         met.updates.inc()
         met.update_duration.observe(took)
         met.busy_seconds.inc(took)
+        self.busy_s += took
         met.env_steps_trained.inc(steps)
         met.episodes_trained.inc(len(episodes))
         met.batch_episodes.set(len(episodes))
@@ -430,7 +432,7 @@ class LearnerService(RunLifecycle):
     def _progress_extra(self) -> str:
         lag = self.intake.lags.summary()
         return (f"workers {len(self.roster)} | lag p50 {lag['policy_lag_p50']:.0f} max {lag['policy_lag_max']:.0f} "
-                f"| intake {len(self.intake)}")
+                f"| intake {len(self.intake)} | batch {self.control.batch_target()}")
 
     def run_final_evaluation(self) -> None:
         """The final test on workers; the learner keeps serving control traffic while it waits."""
@@ -479,10 +481,7 @@ class LearnerService(RunLifecycle):
         return self.finish_run("cluster", interrupted, error, version=self.version,
                                eval_env_steps=self.eval_env_steps, episodes_dropped_stale=p.dropped_stale,
                                **p.lags.summary(), learner_cpu_s=time.process_time() - self.cpu_started,
-                               learner_busy_s=self._busy_s(), **self._worker_figures(), **de)
-
-    def _busy_s(self) -> float:
-        return float(self.metrics.busy_seconds._value.get())
+                               learner_busy_s=self.busy_s, **self._worker_figures(), **de)
 
     def _worker_figures(self) -> dict:
         """The workers' own CPU figures (their heartbeats), for the summary: what one env step costs them."""
