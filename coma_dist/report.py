@@ -34,7 +34,7 @@ DISPLAY = {"de_coma": "DE-COMA", "coma": "COMA", "central_v": "central-V", "cent
            "iac_v": "IAC-V", "iac_q": "IAC-Q", HEURISTIC: "heuristic"}
 ALGO_ORDER = ("de_coma", "coma", "central_qv", "central_v", "iac_q", "iac_v", HEURISTIC)
 
-# The DE-COMA paper (Qu et al. 2024), from ../shared/spec/coma-reference.md §7(e):
+# The DE-COMA paper (Qu et al., Applied Sciences 14(18) 8383, 2024):
 # Table 3 (test win rate over the training curve: mean/std/max/min) and Table 8 (average return, means only).
 DE_COMA_PAPER: dict[str, dict[str, dict[str, dict[str, float]]]] = {
     "win": {
@@ -55,8 +55,8 @@ DE_COMA_PAPER: dict[str, dict[str, dict[str, dict[str, float]]]] = {
     },
 }
 
-# The COMA paper's Table 1 (final policies' mean win %, standard error or None), from
-# ../shared/spec/coma-reference.md §7(c); local field of view, decentralised actors.
+# The COMA paper's Table 1 (Foerster et al., AAAI 2018; final policies' mean win %, standard error or None);
+# local field of view, decentralised actors.
 COMA_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
     "bw_3m": {HEURISTIC: (35, None), "iac_v": (47, 3), "iac_q": (56, 6), "central_v": (83, 3),
               "central_qv": (83, 5), "coma": (87, 3)},
@@ -605,8 +605,9 @@ HOW_TO_READ = (
     "averaged over the maps each algorithm ran on; ranks from maps with different sets of algorithms are not "
     "directly comparable. Curves: seed mean of each run's curve linearly interpolated onto a grid over the "
     "env-step span all seeds cover; the shaded band is min..max over seeds. Paper figures in brackets come "
-    "from ../shared/spec/coma-reference.md; they were measured on SMAC / StarCraft, not on this simulator, "
-    "and the DE-COMA paper's baseline probably evaluated sampled actions (§7(e)), so compare with "
+    "from the papers (COMA: Foerster et al. 2018, Table 1; DE-COMA: Qu et al. 2024, Tables 3 and 8); they were "
+    "measured on SMAC / StarCraft, not on this simulator, and the DE-COMA paper's baseline probably evaluated "
+    "sampled actions, so compare with "
     "`--mode sampled` too."
 )
 
