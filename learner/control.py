@@ -61,7 +61,7 @@ class Snapshot:
 class ControlPlane:
     def __init__(self, cfg, session: str, spec: dict, send: Callable[[bytes, Message], bool], metrics,
                  snapshot: Callable[[], Snapshot], say: Callable[[str], None], log,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 on_job_done: Callable = lambda job: None, clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg, self.c, self.session, self.spec = cfg, cfg.cluster, session, spec
         self.send, self.metrics, self.snapshot, self.clock = send, metrics, snapshot, clock
         self.say, self.log = say, log
@@ -72,7 +72,7 @@ class ControlPlane:
         self.next_index = 0
         self.eval_env_steps = 0  # env steps played in evaluation and fitness tasks (checkpointed by the owner)
         self.departed = dict.fromkeys(WORKER_STATS, 0.0)  # the last reported stats of workers that left
-        self.on_job_done: Callable = lambda job: None
+        self.on_job_done = on_job_done  # a finished evaluation or fitness job goes to its owner
         self._last_heartbeat = -math.inf
 
     # ------------------------------------------------------------ messages in

@@ -1,4 +1,4 @@
-"""Which workers are alive (Paranoid-Pirate liveness on a monotonic clock) and their send credit.
+"""Which workers are alive (Paranoid-Pirate liveness on a monotonic clock); each record also holds its credit.
 
 Any message from a worker refreshes it; a worker silent for ``liveness`` heartbeat
 intervals (``JOIN_GRACE_S`` between its welcome and its first message) is declared
@@ -81,9 +81,6 @@ class Roster:
     def by_sender(self, sender: str) -> WorkerEntry | None:
         """The worker whose routing id is ``sender`` (episodes carry it in their header)."""
         return self.workers.get(sender.encode())
-
-    def outstanding(self) -> int:
-        return sum(w.credit for w in self.workers.values())
 
     def idle(self) -> list[WorkerEntry]:
         """Workers without a task, those that have done the fewest first (spreads the tasks)."""

@@ -77,8 +77,7 @@ class LearnerService(RunLifecycle):
         self.recent: deque[tuple[float, bool, int]] = deque(maxlen=200)
         self.log = RateLimitedLog("coma-learner")
         self.control = ControlPlane(cfg, self.session, self.spec, self._send_control, self.metrics, self._snapshot,
-                                    self._say, self.log)
-        self.control.on_job_done = self.on_job_done
+                                    self._say, self.log, on_job_done=self.on_job_done)
         self.roster, self.tasks = self.control.roster, self.control.tasks
         self.intake = EpisodeIntake(self._intake_capacity(), self.c.max_policy_lag)
         self._stale_exported = 0
