@@ -147,6 +147,9 @@ def test_killed_worker_is_declared_dead_and_a_new_one_rejoins(tmp_path):
         w0 = d.worker(learner, name="w0", seed=0)
         w1 = d.worker(learner, name="w1", seed=1)
         wait_until(connected_is(learner, 2), 30, "two workers connected", d, watch=[learner, w0, w1])
+        # both have built their battles (until then a worker has the 30 s join grace, learner/roster.py)
+        wait_until(lambda: all("connected to" in w.stdout() for w in (w0, w1)), 30, "both workers stepping", d,
+                   watch=[w0, w1])
         wait_until(metric_reaches(learner, UPDATES, 2), 30, "training under way", d, watch=[learner])
         assert learner.metric(TIMEOUTS) == 0
 
