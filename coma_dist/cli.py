@@ -54,7 +54,18 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _health(args: argparse.Namespace) -> int:
+    from coma_dist.service.http import probe
+
+    ok, line = probe(args.host, args.port, ready=args.ready, timeout_s=args.timeout)
+    if not args.quiet:
+        print(line, file=sys.stdout if ok else sys.stderr)
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from coma_dist.config import RESUME_MODES
+
     parser = argparse.ArgumentParser(prog="coma", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -64,7 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--inline", action="store_true",
                        help="simulator, actor and learner in one process (default: a local cluster, "
                             "coma-learner + `workers=N` coma-worker processes)")
-    train.add_argument("--resume", action="store_true", help="continue from the run directory's latest checkpoint")
+    train.add_argument("--resume", nargs="?", const="always", choices=RESUME_MODES, metavar="auto",
+                       help="continue from the run directory's latest checkpoint; `--resume auto`: when there is "
+                            "one, else start fresh")
     train.add_argument("--force", action="store_true",
                        help="start fresh even if the run directory holds a run (the old one is archived beside it)")
     train.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -78,6 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--render", default=None, metavar="FILE.gif", help="also write a replay of one battle")
     ev.add_argument("--seed", type=int, default=12345)
     ev.add_argument("--json", action="store_true")
+
+    health = sub.add_parser("health", help="probe a daemon's /healthz (or /readyz): exit 0 when healthy")
+    health.add_argument("--host", default="127.0.0.1")
+    health.add_argument("--port", type=int, default=9100, help="the daemon's --metrics-port")
+    health.add_argument("--ready", action="store_true", help="probe /readyz (ready to work) instead of /healthz")
+    health.add_argument("--timeout", type=float, default=3.0, metavar="S")
+    health.add_argument("--quiet", action="store_true")
 
     from coma_dist.keys_cli import add_keys_command
     from coma_dist.report_cli import add_report_command
@@ -94,8 +114,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from coma_dist.config import resume_argv
+
     parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
+    args, extra = parser.parse_known_args(resume_argv(sys.argv[1:] if argv is None else list(argv)))
     # key=value overrides may come after options (`train cfg.yaml --inline algo=central_v`)
     if args.command == "train":
         from coma_dist.config import split_overrides
@@ -113,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
             return _train(args)
         if args.command == "eval":
             return _eval(args)
+        if args.command == "health":
+            return _health(args)
         if args.command == "keys":
             from coma_dist.keys_cli import run_keys
 

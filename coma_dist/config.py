@@ -149,7 +149,8 @@ class ClusterConfig:
     episode_port: int = 5555  # PULL (learner) <- PUSH (workers): episodes
     param_port: int = 5556  # PUB (learner) -> SUB (workers): (version, parameters)
     control_port: int = 5557  # ROUTER (learner) <-> DEALER (workers): hello, heartbeats, tasks
-    metrics_port: int = 9100  # learner /metrics (0: off)
+    metrics_port: int = 9100  # learner /metrics, /healthz, /readyz (0: off)
+    metrics_host: str = "127.0.0.1"  # ... and their listen address (unauthenticated: loopback or a private network)
     worker_metrics_port: int = 9101  # first worker /metrics port of a local cluster (0: off)
     workers: int = 0  # local cluster size; 0: sized to the cores
     worker_envs: int = 0  # battles per worker; 0: env.n_envs (a local cluster splits env.n_envs over its workers)
@@ -168,6 +169,11 @@ class ClusterConfig:
     max_message_bytes: int = 64 * 1024 * 1024  # ZMQ_MAXMSGSIZE on every receiving socket
     curve: bool = False  # CURVE encryption + client-key allow-list on every socket
     keys_dir: str = ""  # folder made by `coma keys` (server.key, server.key_secret, allowed/)
+    server_key_file: str = ""  # the server secret certificate, if not keys_dir/server.key_secret (a secret's file)
+    allowed_keys: str = ""  # allow-list: a folder of *.key, or one file of public-key lines; default keys_dir/allowed
+    insecure: bool = False  # let the learner bind a non-loopback host without CURVE (anyone reaching it can join)
+    health_timeout_s: float = 120.0  # /healthz fails once a daemon's main loop has not turned for this long
+    expected_workers: int = 0  # workers the operator runs (a gauge for the fewer-workers alert); 0: no expectation
     restart_workers: int = 3  # local cluster: restarts allowed per worker before giving up
 
 
@@ -255,6 +261,15 @@ def split_overrides(args: list[str]) -> tuple[list[str], list[str]]:
     """Split leftover command-line words into ``key=value`` overrides and everything else."""
     overrides = [a for a in args if "=" in a and not a.startswith("-")]
     return overrides, [a for a in args if a not in overrides]
+
+
+RESUME_MODES = ("always", "auto")  # --resume: continue (a checkpoint must be there); --resume auto: if one is
+
+
+def resume_argv(argv: list[str]) -> list[str]:
+    """``--resume`` takes ``auto`` only when it follows at once; a config path after a bare ``--resume`` stays one."""
+    return ["--resume=always" if arg == "--resume" and (i + 1 >= len(argv) or argv[i + 1] not in RESUME_MODES)
+            else arg for i, arg in enumerate(argv)]
 
 
 def overrides_to_dict(overrides: list[str]) -> dict:
@@ -399,7 +414,11 @@ def check_cluster(c: ClusterConfig) -> list[str]:
         (c.liveness >= 2, f"cluster.liveness must be >= 2, got {c.liveness}"),
         (c.eval_task_timeout_s > 0, "cluster.eval_task_timeout_s must be > 0"),
         (c.max_message_bytes >= 1024, "cluster.max_message_bytes must be >= 1024"),
-        (not c.curve or bool(c.keys_dir), "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`)"),
+        (not c.curve or bool(c.keys_dir) or bool(c.server_key_file and c.allowed_keys),
+         "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`), or both "
+         "cluster.server_key_file and cluster.allowed_keys"),
+        (c.health_timeout_s > 0 and c.expected_workers >= 0,
+         "cluster.health_timeout_s must be > 0 and cluster.expected_workers >= 0"),
         (c.restart_workers >= 0, "cluster.restart_workers must be >= 0"),
     ]
     return [msg for ok, msg in checks if not ok]

@@ -3,29 +3,48 @@
 Each daemon object owns its own ``CollectorRegistry`` (never the global default), so
 several daemons can live in one process, as they do in the tests. Names follow the
 Prometheus conventions: a ``coma_`` prefix, base units (seconds, bytes, ratios 0..1),
-``_total`` on counters, labels only from small fixed sets. ``docs/metrics.md`` says how
-to read each one.
+``_total`` on counters, labels only from small fixed sets, every known label value
+exported at 0 from the start (so ``rate()`` and ``increase()`` see the first event).
+``docs/metrics.md`` says how to read each one; ``docker/alerts.yml`` alerts on them.
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, start_http_server
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector
 
 from coma_dist import __version__
+from coma_dist.service.http import DaemonHTTPServer, Health
 
 UPDATE_SECONDS_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0)
+CHECKPOINT_SECONDS_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
 LAG_VERSION_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32)
-DROP_REASONS = ("stale", "session", "no_credit", "intake_full", "shutdown")
+DROP_REASONS = ("stale", "session", "no_credit")
 EVAL_EVENTS = ("sent", "completed", "resent", "late")
 WORKER_SECONDS = ("cpu", "env_cpu", "credit_wait", "send_wait")
+# WireError reasons (coma_dist/wire/codec.py, messages.py, episodes.py) each daemon can meet: the learner decodes
+# multipart messages on both sockets (never single frames: no "truncated") and counts a handler's own bug as
+# "internal"; a worker also decodes the single-frame parameter broadcasts.
+WIRE_REASONS = ("oversized", "garbage", "version", "fields", "frames", "type", "dtype", "shape", "size", "values")
+LEARNER_SOCKETS = ("episodes", "control")
+LEARNER_BAD_REASONS = (*WIRE_REASONS, "internal")
+WORKER_BAD_REASONS = (*WIRE_REASONS, "truncated")
+REFUSE_REASONS = ("protocol", "spec", "envs", "full")  # learner/service.py and learner/control.py refuse(...)
+AUTH_REASONS = ("unknown_key", "plaintext", "wrong_server_key", "other")  # coma_dist/wire/handshakes.py
+CHECKPOINT_FAILURES = ("io", "nonfinite")  # an OSError while writing; refused for non-finite values
 
 
-def _touch(metric: Counter | Gauge, label: str, values: tuple[str, ...]) -> None:
-    """Create the known label values up front, so their series exist (at 0) before the first event."""
-    for value in values:
-        metric.labels(**{label: value})
+def _touch(metric: Counter | Gauge, label: str | tuple[str, ...], *values: tuple[str, ...]) -> None:
+    """Create the known label values up front, so their series exist (at 0) before the first event.
+
+    ``_touch(m, "reason", REASONS)`` for one label; ``_touch(m, ("socket", "reason"), SOCKETS, REASONS)``
+    for every combination of several.
+    """
+    labels = (label,) if isinstance(label, str) else label
+    for combo in itertools.product(*values):
+        metric.labels(**dict(zip(labels, combo, strict=True)))
 
 
 class _DaemonMetrics:
@@ -43,11 +62,18 @@ class _DaemonMetrics:
 
 
 class LearnerMetrics(_DaemonMetrics):
-    """The learner's metrics: intake, training progress, policy lag, workers and the wire."""
+    """The learner's metrics: intake, training progress and health, policy lag, workers, checkpoints and the wire.
 
-    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+    The ``coma_learner_de_*`` families exist only with ``de=True`` (a DE-COMA run): a COMA run does not
+    export DE series that can never move.
+    """
+
+    def __init__(self, registry: CollectorRegistry | None = None, de: bool = False) -> None:
         super().__init__(registry)
         r = self.registry
+        self.run_info = Gauge("coma_learner_run_info",
+                              "Always 1; the labels name the run directory, algorithm, env, map and package version.",
+                              ("run", "algo", "env", "map", "version"), registry=r)
         self.env_steps_received = Counter("coma_learner_env_steps_received_total",
                                           "Env steps in episodes accepted into the intake.", registry=r)
         self.env_steps_trained = Counter("coma_learner_env_steps_trained_total",
@@ -64,12 +90,31 @@ class LearnerMetrics(_DaemonMetrics):
                                          buckets=UPDATE_SECONDS_BUCKETS, registry=r)
         self.busy_seconds = Counter("coma_learner_busy_seconds_total",
                                     "Seconds spent in training updates; its rate is the busy fraction.", registry=r)
+        self.critic_loss = Gauge("coma_learner_critic_loss", "Critic (TD) loss of the latest finite update.",
+                                 registry=r)
+        self.actor_loss = Gauge("coma_learner_actor_loss", "Actor (policy-gradient) loss of the latest finite update.",
+                                registry=r)
+        self.critic_grad_norm = Gauge("coma_learner_critic_grad_norm",
+                                      "Critic gradient L2 norm (before clipping) of the latest finite update.",
+                                      registry=r)
+        self.actor_grad_norm = Gauge("coma_learner_actor_grad_norm",
+                                     "Actor gradient L2 norm (before clipping) of the latest finite update.",
+                                     registry=r)
+        self.policy_entropy = Gauge("coma_learner_policy_entropy",
+                                    "Mean entropy (nats) of the policy on the latest finite update's batch.",
+                                    registry=r)
+        self.nonfinite_skips = Counter("coma_learner_nonfinite_skips_total",
+                                       "Critic or actor steps skipped for non-finite targets, losses or gradients.",
+                                       registry=r)
         self.policy_version = Gauge("coma_learner_policy_version", "Version of the current policy.", registry=r)
         self.policy_lag = Histogram("coma_learner_policy_lag_versions",
                                     "Versions between the current policy and the one that acted, per trained episode.",
                                     buckets=LAG_VERSION_BUCKETS, registry=r)
         self.intake_depth = Gauge("coma_learner_intake_episodes", "Episodes waiting in the intake.", registry=r)
         self.workers_connected = Gauge("coma_learner_workers_connected", "Workers with a live session.", registry=r)
+        self.workers_expected = Gauge("coma_learner_workers_expected",
+                                      "Workers the operator expects (cluster.expected_workers; 0: no expectation).",
+                                      registry=r)
         self.heartbeat_timeouts = Counter("coma_learner_worker_heartbeat_timeouts_total",
                                           "Workers declared dead after missed heartbeats.", registry=r)
         self.rolling_return = Gauge("coma_learner_rolling_return",
@@ -81,9 +126,14 @@ class LearnerMetrics(_DaemonMetrics):
                                         "Parameter messages published to the workers.", registry=r)
         self.bad_messages = Counter("coma_learner_bad_messages_total", "Messages rejected as malformed or unexpected.",
                                     ("socket", "reason"), registry=r)
+        _touch(self.bad_messages, ("socket", "reason"), LEARNER_SOCKETS, LEARNER_BAD_REASONS)
+        self.auth_failures = Counter("coma_learner_auth_failures_total",
+                                     "CURVE handshakes the learner refused or that failed, by reason.", ("reason",),
+                                     registry=r)
+        _touch(self.auth_failures, "reason", AUTH_REASONS)
         self.wire_received_bytes = Counter("coma_learner_wire_received_bytes_total", "Bytes received, by socket.",
                                            ("socket",), registry=r)
-        _touch(self.wire_received_bytes, "socket", ("episodes", "control"))
+        _touch(self.wire_received_bytes, "socket", LEARNER_SOCKETS)
         self.wire_sent_bytes = Counter("coma_learner_wire_sent_bytes_total", "Bytes sent, by socket.",
                                        ("socket",), registry=r)
         _touch(self.wire_sent_bytes, "socket", ("params", "control"))
@@ -93,6 +143,7 @@ class LearnerMetrics(_DaemonMetrics):
                                       "Env steps spent in evaluation tasks (not counted as training).", registry=r)
         self.refused_workers = Counter("coma_learner_workers_refused_total",
                                        "Worker hellos refused, by reason.", ("reason",), registry=r)
+        _touch(self.refused_workers, "reason", REFUSE_REASONS)
         self.worker_seed = Gauge("coma_learner_worker_seed", "Seed of each connected worker's battles and sampling.",
                                  ("worker", "index"), registry=r)
         self.seed_collisions = Counter("coma_learner_worker_seed_collisions_total",
@@ -111,14 +162,28 @@ class LearnerMetrics(_DaemonMetrics):
                                     registry=r)
         self.credit_budget = Gauge("coma_learner_credit_budget_episodes",
                                    "Queued + granted episodes allowed now (grows with the workers).", registry=r)
-        self.de_generation = Gauge("coma_learner_de_generation", "DE-COMA generations completed.", registry=r)
-        self.de_fitness = Gauge("coma_learner_de_fitness", "DE-COMA population fitness (average return), by stat.",
-                                ("stat",), registry=r)
-        _touch(self.de_fitness, "stat", ("best", "mean", "worst"))
-        self.de_diversity = Gauge("coma_learner_de_diversity",
-                                  "Mean pairwise Euclidean distance between population members.", registry=r)
-        self.de_replacements = Counter("coma_learner_de_replacements_total",
-                                       "Times the best DE member replaced the actor.", registry=r)
+        self.checkpoint_duration = Histogram("coma_learner_checkpoint_duration_seconds",
+                                             "Wall time of one good checkpoint (serialise, write, fsync, rename).",
+                                             buckets=CHECKPOINT_SECONDS_BUCKETS, registry=r)
+        self.checkpoint_last_success = Gauge("coma_learner_checkpoint_last_success_timestamp_seconds",
+                                             "Unix time of the newest good checkpoint (0: none yet).", registry=r)
+        self.checkpoint_failures = Counter("coma_learner_checkpoint_failures_total",
+                                           "Checkpoints not written, by reason; the previous one is kept.",
+                                           ("reason",), registry=r)
+        _touch(self.checkpoint_failures, "reason", CHECKPOINT_FAILURES)
+        if de:
+            self.de_generation = Gauge("coma_learner_de_generation", "DE-COMA generations completed.", registry=r)
+            self.de_fitness = Gauge("coma_learner_de_fitness",
+                                    "DE-COMA population fitness (average return), by stat.", ("stat",), registry=r)
+            _touch(self.de_fitness, "stat", ("best", "mean", "worst"))
+            self.de_diversity = Gauge("coma_learner_de_diversity",
+                                      "Mean pairwise Euclidean distance between population members.", registry=r)
+            self.de_replacements = Counter("coma_learner_de_replacements_total",
+                                           "Times the best DE member replaced the actor.", registry=r)
+
+    def set_run_info(self, run: str, algo: str, env: str, map: str, version: str = __version__) -> None:  # noqa: A002
+        """Publish what this learner trains once at start-up (``coma_learner_run_info{...} 1``)."""
+        self.run_info.labels(run=run, algo=algo, env=env, map=map, version=version).set(1)
 
 
 class WorkerMetrics(_DaemonMetrics):
@@ -142,6 +207,7 @@ class WorkerMetrics(_DaemonMetrics):
                                        registry=r)
         self.bad_messages = Counter("coma_worker_bad_messages_total", "Messages rejected, by reason.", ("reason",),
                                     registry=r)
+        _touch(self.bad_messages, "reason", WORKER_BAD_REASONS)
         self.eval_tasks = Counter("coma_worker_eval_tasks_total", "Evaluation tasks completed.", registry=r)
         self.eval_env_steps = Counter("coma_worker_eval_env_steps_total", "Env steps spent in evaluation tasks.",
                                       registry=r)
@@ -155,23 +221,14 @@ def family_names(registry: CollectorRegistry) -> list[str]:
             if f.name.startswith("coma_")]
 
 
-METRIC_NAMES: dict[str, list[str]] = {
-    "learner": family_names(LearnerMetrics().registry),
+METRIC_NAMES: dict[str, list[str]] = {  # every family a daemon can export (the learner's DE ones included)
+    "learner": family_names(LearnerMetrics(de=True).registry),
     "worker": family_names(WorkerMetrics().registry),
 }
 
 
-class MetricsServer:
-    """A /metrics endpoint in a daemon thread; ``stop()`` frees its port."""
-
-    def __init__(self, port: int, registry: CollectorRegistry, addr: str = "0.0.0.0") -> None:
-        self._httpd, self._thread = start_http_server(port, addr=addr, registry=registry)
-        self.port: int = self._httpd.server_port
-
-    def stop(self) -> None:
-        self._httpd.shutdown()
-        self._httpd.server_close()
-        self._thread.join(timeout=5)
+class MetricsServer(DaemonHTTPServer):
+    """A daemon's /metrics (and /healthz, /readyz) endpoint; ``stop()`` frees its port."""
 
     def __enter__(self) -> MetricsServer:
         return self
@@ -184,9 +241,10 @@ _servers: dict[int, MetricsServer] = {}
 _servers_lock = threading.Lock()
 
 
-def start_metrics_server(port: int, registry: CollectorRegistry, addr: str = "0.0.0.0") -> int:
-    """Serve ``registry`` on ``addr:port`` (0: a free port) and return the port bound."""
-    server = MetricsServer(port, registry, addr)
+def start_metrics_server(port: int, registry: CollectorRegistry, addr: str = "127.0.0.1",
+                         health: Health | None = None) -> int:
+    """Serve ``registry`` (and ``health``'s probes) on ``addr:port`` (0: a free port); returns the port bound."""
+    server = MetricsServer(port, registry, addr, health)
     with _servers_lock:
         _servers[server.port] = server
     return server.port

@@ -1,65 +1,151 @@
-# A coma-dist cluster with monitoring, on one Docker host. From the repository root:
+# A coma-dist cluster with monitoring on ONE Docker host. From the repository root:
+#
+#   export GRAFANA_ADMIN_PASSWORD='a long random string'
 #   docker-compose -f docker/docker-compose.yml up --build --scale worker=4
-# Prometheus: http://127.0.0.1:9090   Grafana: http://127.0.0.1:3000 (dashboard "coma-dist")
-# Host ports are published on 127.0.0.1 only. To let workers on other machines join, publish
-# 5555-5557 on all interfaces and turn on CURVE (cluster.curve=true --keys-dir, see `coma keys`).
-version: "3.8"
+#
+# GPU learner: add -f docker/docker-compose.gpu.yml. Several hosts: docker/docker-stack.yml (Swarm) or
+# docker/k8s/ (Kubernetes); docs/deploy.md has all of them.
+#
+# Security: CURVE is on. The one-shot `keys` service runs `coma keys` as uid 10001 into the `keys` volume
+# the first time (and never again), so the files belong to the containers' user: nothing to chmod. The
+# learner's ZMQ ports are not published on the host at all (workers reach it on the compose network);
+# only Prometheus (9090) and Grafana (3000) are, on 127.0.0.1. The daemons' /metrics, /healthz and /readyz
+# are unauthenticated and listen on 0.0.0.0 inside the compose network only.
+#
+# Grafana: the admin password must be set (GRAFANA_ADMIN_PASSWORD); anonymous access is off.
+# Prometheus finds every worker replica through the `tasks.worker` alias (docker/prometheus.yml), the same
+# name Swarm gives the replicas, so one Prometheus config serves both files.
 
 x-coma-image: &coma-image
-  image: coma-dist:latest
+  image: coma-dist:0.1.0
   build:
     context: ..
     dockerfile: docker/Dockerfile
 
 services:
+  # Makes the CURVE key set once: server pair, one client pair ("worker", shared by the replicas), allowed/.
+  keys:
+    <<: *coma-image
+    user: "10001:10001"
+    entrypoint: ["/bin/sh", "-c"]
+    command: ["test -f /keys/server.key_secret || coma keys /keys --clients worker"]
+    volumes:
+      - keys:/keys
+    restart: "no"
+    healthcheck:
+      disable: true
+
   learner:
     <<: *coma-image
-    command: coma-learner configs/3m.yaml cluster.host=0.0.0.0 --metrics-port 9100 --run-dir /runs/3m
+    # Threads match the CPU limit. A finished run exits 0 and stays down; a crashed one restarts and
+    # `--resume auto` continues its last checkpoint (a fresh run when there is none).
+    command: >-
+      coma-learner configs/3m.yaml --bind 0.0.0.0 --keys-dir /keys --resume auto --threads 2
+      --metrics-port 9100 --metrics-bind 0.0.0.0 --run-dir /runs/3m
+    restart: on-failure
+    cpus: 2
+    mem_limit: 4g
+    environment:
+      COMA_HEALTH_PORT: "9100"
     volumes:
       - runs:/runs
+      - keys:/keys:ro
     expose:
       - "5555-5557"
       - "9100"
-    ports:
-      - "127.0.0.1:5555-5557:5555-5557"
-      - "127.0.0.1:9100:9100"
+    depends_on:
+      keys:
+        condition: service_completed_successfully
+    healthcheck:
+      # ready = bound and serving; the workers wait for it
+      test: ["CMD", "coma", "health", "--port", "9100", "--ready", "--timeout", "5"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 120s
+    stop_grace_period: 60s  # SIGTERM: the learner checkpoints, says goodbye, exits 0
 
   # Scale with --scale worker=N: no container_name and no host ports, so replicas never clash.
-  # Prometheus finds every replica through the service's DNS name (docker/prometheus.yml).
+  # on-failure: a worker exits 0 only when the learner's run has finished; through a learner stop, restart or
+  # crash it stays up and reconnects by itself.
   worker:
     <<: *coma-image
-    command: coma-worker --learner learner --metrics-port 9101
-    depends_on:
-      - learner
+    command: >-
+      coma-worker --learner learner --keys-dir /keys --client-name worker --threads 1
+      --metrics-port 9101 --metrics-bind 0.0.0.0
     restart: on-failure
+    cpus: 1
+    mem_limit: 2g
+    environment:
+      COMA_HEALTH_PORT: "9101"
+    volumes:
+      - keys:/keys:ro
     expose:
       - "9101"
+    networks:
+      default:
+        aliases:
+          - tasks.worker
+    depends_on:
+      keys:
+        condition: service_completed_successfully
+      learner:
+        condition: service_healthy
+    healthcheck:
+      # alive = the main loop ticks (/healthz); a worker between sessions is alive but not ready
+      test: ["CMD", "coma", "health", "--port", "9101", "--timeout", "5"]
+      interval: 30s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
+    stop_grace_period: 20s
 
   prometheus:
     image: prom/prometheus:v2.53.0
+    restart: unless-stopped
+    cpus: 1
+    mem_limit: 1g
     volumes:
       - ./prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - ./alerts.yml:/etc/prometheus/alerts.yml:ro
       - prometheus-data:/prometheus
     ports:
       - "127.0.0.1:9090:9090"
     depends_on:
       - learner
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:9090/-/ready"]
+      interval: 30s
+      timeout: 10s
+      retries: 3
 
   grafana:
     image: grafana/grafana:11.1.0
+    restart: unless-stopped
+    cpus: 1
+    mem_limit: 512m
     environment:
-      # Local viewing without a login; published on loopback only.
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_SECURITY_ADMIN_USER: admin
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD}
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_USERS_ALLOW_SIGN_UP: "false"
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /etc/grafana/dashboards/coma.json
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboards:/etc/grafana/dashboards:ro
+      - grafana-data:/var/lib/grafana
     ports:
       - "127.0.0.1:3000:3000"
     depends_on:
       - prometheus
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:3000/api/health"]
+      interval: 30s
+      timeout: 10s
+      retries: 3
 
 volumes:
   runs:
+  keys:
   prometheus-data:
+  grafana-data:

@@ -26,7 +26,7 @@ from pathlib import Path
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.service.process import cores, thread_env
 from coma_dist.train.lifecycle import default_run_dir
-from coma_dist.train.run_dir import claim_fresh, finished_summary
+from coma_dist.train.run_dir import claim_run_dir, finished_summary
 
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 30.0
@@ -164,6 +164,8 @@ class LocalCluster:
                     w.restarts += 1
                     w.restart_at = 0.0
                     w.start()
+            if self.workers and all(w.failed for w in self.workers) and not self.interrupted:  # (0: run done)
+                return self._all_workers_gone()
             time.sleep(0.1)
         if self.interrupted:  # the workers wait for a resumed learner; this cluster is done with them
             return 130
@@ -171,6 +173,17 @@ class LocalCluster:
         if rc != 0:
             return rc
         return 1 if any(w.failed for w in self.workers) else 0
+
+    def _all_workers_gone(self) -> int:
+        """No worker left to feed the learner: stop it (it checkpoints) rather than sit idle until killed."""
+        print("coma: error: every worker is gone for good (see their errors above); stopping the learner "
+              "(it saves a checkpoint): fix the cause, then run again with --resume", file=sys.stderr)
+        self.learner.proc.send_signal(signal.SIGTERM)
+        try:
+            self.learner.proc.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.learner.proc.kill()
+        return 1
 
     def _wait_workers(self) -> None:
         """After the learner's goodbye the workers stop by themselves; stragglers get SIGTERM."""
@@ -195,14 +208,14 @@ class ClusterError(RuntimeError):
     """A part of the local cluster could not start."""
 
 
-def train_cluster(cfg: Config, resume: bool = False, quiet: bool = False,
+def train_cluster(cfg: Config, resume: str | bool | None = False, quiet: bool = False,
                   force: bool = False) -> tuple[int, dict | None]:
     """Run the local cluster to the end; (exit status, the learner's summary if it wrote one).
 
-    A fresh run refuses a run directory that already holds one unless ``force`` archives it.
+    A fresh run refuses a run directory that already holds one unless ``force`` archives it;
+    ``resume`` as for ``train_inline`` (``"auto"``: continue when there is a checkpoint).
     """
-    if not resume:
-        claim_fresh(default_run_dir(cfg), force)
+    resume = claim_run_dir(default_run_dir(cfg), resume, force, say=None if quiet else print)
     cluster = LocalCluster(cfg, resume=resume, quiet=quiet)
     summary_path = cluster.run_dir / "summary.json"
     before = summary_path.stat().st_mtime if summary_path.exists() else None

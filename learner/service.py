@@ -16,8 +16,11 @@ update runs, libzmq keeps receiving in its own I/O thread, up to the high-water 
 from __future__ import annotations
 
 import json
+import math
 import os
+import queue
 import secrets
+import sys
 import time
 from collections import deque
 from pathlib import Path
@@ -30,18 +33,20 @@ from coma_dist.algo.learner import NonFiniteError, make_learner
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs import make_env
-from coma_dist.metrics import LearnerMetrics, start_metrics_server
+from coma_dist.metrics import LearnerMetrics, start_metrics_server, stop_metrics_server
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters
+from coma_dist.service.http import Health
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.episodes import action_frequencies, episodes_to_batch
 from coma_dist.train.evaluate import evaluation_cost_note
 from coma_dist.train.lifecycle import EVAL_SEED_OFFSET, RunLifecycle, default_run_dir, next_multiple, resolve_device
 from coma_dist.train.progress import Progress
-from coma_dist.train.run_dir import RunDir, check_resumable, load_checkpoint
+from coma_dist.train.run_dir import RunDir, check_resumable, env_label, load_checkpoint
 from coma_dist.wire import messages as m
 from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, encode, encode_single
 from coma_dist.wire.episodes import make_spec, unpack_episodes
+from coma_dist.wire.handshakes import HandshakeWatch
 from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner
 from learner.control import ControlPlane, Snapshot
 from learner.intake import EpisodeIntake
@@ -50,13 +55,38 @@ from learner.tasks import summarise_job
 EVAL_SEED_STRIDE = 100_003  # evaluation k plays battles seeded base + k * stride
 MAX_EPISODES_PER_MESSAGE = 256
 DRAIN_PER_PUMP = 64
+AUTH_HINTS = {
+    "plaintext": "a peer without CURVE keys (a worker started without --keys-dir / --client-key?)",
+    "wrong_server_key": "the client encrypted for another server key (a stale server.key on that worker?)",
+    "other": "a malformed or unexpected handshake",
+}
+LOOPBACK_HOSTS = ("localhost", "::1")
+
+
+def is_loopback(host: str) -> bool:
+    """Only this machine can reach ``host`` (127.0.0.0/8, ::1, localhost)."""
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def check_exposure(c) -> None:
+    """Refuse to listen beyond this machine in plaintext unless the operator said ``--insecure``."""
+    if not is_loopback(c.host) and not c.curve and not c.insecure:
+        raise ValueError(f"refusing to bind {c.host} without CURVE: anyone who can reach ports "
+                         f"{c.episode_port}-{c.control_port} could join, send episodes and read the policy. "
+                         "Give keys (--keys-dir DIR from `coma keys DIR`), bind 127.0.0.1, or say --insecure "
+                         "(cluster.insecure=true) on a network you trust")
 
 
 class LearnerService(RunLifecycle):
     def __init__(self, cfg: Config, quiet: bool = False, endpoints_file: str | None = None,
                  stop: StopFlag | None = None) -> None:
         super().__init__()
+        check_exposure(cfg.cluster)
         self.cfg, self.c, self.quiet = cfg, cfg.cluster, quiet
+        self.health = Health(cfg.cluster.health_timeout_s)
+        self.denied_keys: queue.SimpleQueue[bytes] = queue.SimpleQueue()  # filled by the ZAP thread
+        self.handshakes: HandshakeWatch | None = None
+        self.metrics_port = 0
         self.endpoints_file = endpoints_file
         self.stop = stop if stop is not None else StopFlag()
         self.device = resolve_device(cfg.device)
@@ -71,8 +101,11 @@ class LearnerService(RunLifecycle):
             self.learner = make_learner(cfg, self.info, self.device)
         self.session = secrets.token_hex(8)
         self.version = self.eval_index = 0
-        self.metrics = LearnerMetrics()
+        self.metrics = LearnerMetrics(de=cfg.algo == "de_coma")  # the coma_learner_de_* families only for DE-COMA
         self.metrics.set_build_info(PROTOCOL_VERSION)
+        self.metrics.set_run_info(run=self.run.root.name, algo=cfg.algo, env=cfg.env.name, map=env_label(cfg.env))
+        self.metrics.workers_expected.set(self.c.expected_workers)
+        self._skips_exported = 0  # the learner's nonfinite_skips already in coma_learner_nonfinite_skips_total
         self.limits = Limits(max_message_bytes=self.c.max_message_bytes)
         self.recent: deque[tuple[float, bool, int]] = deque(maxlen=200)
         self.log = RateLimitedLog("coma-learner")
@@ -102,14 +135,16 @@ class LearnerService(RunLifecycle):
         if c.curve:
             from coma_dist.wire.auth import load_server_keys, start_authenticator
 
-            keys = load_server_keys(c.keys_dir)
-            self.auth = start_authenticator(self.ctx, keys)
+            keys = load_server_keys(c.keys_dir, c.server_key_file, c.allowed_keys)
+            self.auth = start_authenticator(self.ctx, keys, on_denied=self.denied_keys.put)
         self.sockets = bind_learner(self.ctx, Endpoints(c.host, c.episode_port, c.param_port, c.control_port),
                                     c.max_message_bytes, keys)
+        if keys is not None:
+            self.handshakes = HandshakeWatch({"control": self.sockets.control})  # every worker dials it first
         ends = self.sockets.endpoints
         if c.metrics_port or self.endpoints_file:
-            self.metrics_port = start_metrics_server(c.metrics_port, self.metrics.registry,
-                                                     addr=c.host if c.host != "*" else "0.0.0.0")
+            self.metrics_port = start_metrics_server(c.metrics_port, self.metrics.registry, c.metrics_host,
+                                                     self.health)
         else:
             self.metrics_port = 0
         if self.endpoints_file:
@@ -119,7 +154,26 @@ class LearnerService(RunLifecycle):
                  "session": self.session}))
         return ends
 
+    def _count_auth_failures(self) -> None:
+        """Refused handshakes: keys the allow-list denied (named, rate-limited) and failures the monitors saw."""
+        while not self.denied_keys.empty():
+            key = self.denied_keys.get_nowait().decode(errors="replace")
+            self.metrics.auth_failures.labels(reason="unknown_key").inc()
+            self.log(f"auth:{key}", f"refused a worker: its public key {key} is not in the allow-list "
+                                    f"({self.c.allowed_keys or self.c.keys_dir})")
+        for socket, outcome in self.handshakes.poll() if self.handshakes is not None else []:
+            if outcome in ("ok", "unknown_key"):  # unknown_key: counted above, with the key
+                continue
+            self.metrics.auth_failures.labels(reason=outcome).inc()
+            self.log(f"auth:{outcome}", f"a CURVE handshake failed on the {socket} socket: {AUTH_HINTS[outcome]}")
+
     def close(self) -> None:
+        if self.metrics_port:
+            stop_metrics_server(self.metrics_port)
+            self.metrics_port = 0
+        if self.handshakes is not None:
+            self.handshakes.close()
+            self.handshakes = None
         if self.sockets is not None:
             self.sockets.close()
             self.sockets = None
@@ -176,6 +230,8 @@ class LearnerService(RunLifecycle):
     def pump(self, timeout_ms: int) -> None:
         """Wait up to ``timeout_ms`` for traffic, then drain what is there (episodes only while not full)."""
         socks = self.sockets
+        self.health.tick()
+        self._count_auth_failures()
         poller = zmq.Poller()
         poller.register(socks.control, zmq.POLLIN)
         if not self.intake.full:
@@ -309,7 +365,11 @@ class LearnerService(RunLifecycle):
         self.t_env += steps
         self.episodes += len(episodes)
         epsilon = self.epsilon()
-        stats = self.learner.train(batch.to(self.device), self.t_env, self.episodes)
+        try:
+            stats = self.learner.train(batch.to(self.device), self.t_env, self.episodes)
+        finally:  # NonFiniteError too: the skip that ended training is counted
+            self._export_skips()
+        self._export_health(stats)
         self.version += 1
         self.updates += 1
         self.publish()
@@ -339,7 +399,33 @@ class LearnerService(RunLifecycle):
                 "batch_episodes": len(episodes), "credit_budget": self.control.budget(),
                 "action_freq": action_frequencies(batch, self.info["n_actions"]), **stats}
 
+    def _export_skips(self) -> None:
+        new = self.learner.counters["nonfinite_skips"] - self._skips_exported
+        if new > 0:
+            self.metrics.nonfinite_skips.inc(new)
+        self._skips_exported = self.learner.counters["nonfinite_skips"]
+
+    def _export_health(self, stats: dict) -> None:
+        """The update's losses, gradient norms and entropy; a skipped (NaN) one leaves the last finite values."""
+        met = self.metrics
+        for gauge, key in ((met.critic_loss, "critic_loss"), (met.actor_loss, "actor_loss"),
+                           (met.critic_grad_norm, "critic_grad_norm"), (met.actor_grad_norm, "actor_grad_norm"),
+                           (met.policy_entropy, "entropy")):
+            value = stats.get(key)
+            if value is not None and math.isfinite(value):
+                gauge.set(value)
+
     # ------------------------------------------------------------ checkpoints
+    def on_checkpoint(self, outcome: str, seconds: float) -> None:
+        if outcome == "ok":
+            self.metrics.checkpoint_duration.observe(seconds)
+            self.metrics.checkpoint_last_success.set(time.time())
+        else:
+            self.metrics.checkpoint_failures.labels(reason=outcome).inc()
+
+    def _warn(self, text: str) -> None:
+        print(f"coma-learner: {text}", file=sys.stderr, flush=True)
+
     def checkpoint_payload(self) -> dict:
         return {
             "learner": self.learner.state_dict(),
@@ -355,6 +441,9 @@ class LearnerService(RunLifecycle):
         ckpt = load_checkpoint(self.run.root)
         check_resumable(ckpt, config_to_dict(self.cfg), dict(self.info))  # workers' battle counts may change
         self.learner.load_state_dict(ckpt["learner"])
+        self._skips_exported = self.learner.counters["nonfinite_skips"]  # the metric counts this process's skips
+        if (latest := self.run.latest_checkpoint()) is not None:  # the last good write, for the checkpoint-age alert
+            self.metrics.checkpoint_last_success.set(latest.stat().st_mtime)
         c = ckpt["counters"]
         self.load_counters(c)
         self.version, self.eval_index = int(c["version"]), int(c["eval_index"])
@@ -382,6 +471,7 @@ class LearnerService(RunLifecycle):
         started = time.monotonic() - self.wall_s
         error = None
         self.publish()
+        self.health.set_ready(True)
         try:
             while self.t_env + self._budget_extra() < cfg.t_max and not self.stop:
                 k = self.control.batch_target()
@@ -412,12 +502,18 @@ class LearnerService(RunLifecycle):
             error = str(exc)
             self._say(f"stopping: {exc}")
         self.wall_s = time.monotonic() - started
-        self.save_checkpoint()
+        saved = self.save_checkpoint() is not None
         if self.stop or error:
-            self._say("stopping: checkpoint saved" if self.stop else "stopping after an error")
+            self.health.set_ready(False, "stopping")
+            kept = "checkpoint saved" if saved else "the last checkpoint could not be written (see above)"
+            self._say(f"stopping: {kept}" if self.stop else f"stopping after an error; {kept}")
             self.say_goodbye("learner stopping")  # not 'shutdown': the workers wait for a resumed learner
             return self.finish(interrupted=True, error=error)
-        self.run_final_evaluation()
+        if not self.final_evaluation_done():  # a finished run resumed keeps its final test
+            self.run_final_evaluation()
+        if self.stop:  # stopped during the final evaluation: the workers wait for a resumed learner to finish it
+            self.say_goodbye("learner stopping")
+            return self.finish(interrupted=True)
         self.say_goodbye("shutdown")  # before the plots: a worker must not give up on a silent learner first
         return self.finish()
 
@@ -446,10 +542,15 @@ class LearnerService(RunLifecycle):
                 warned = True
         if self.final_record is not None:
             self.run.log(self.final_record)
+        elif self.stop:
+            self._say("stopped during the final evaluation; resume to run it")
         else:
-            self._say("final evaluation did not complete (no worker answered); the summary has none")
+            self._say("final evaluation did not complete (no worker answered); the run is marked interrupted: "
+                      "resume it with workers to finish")
 
     def pump_control_only(self, timeout_ms: int) -> None:
+        self.health.tick()
+        self._count_auth_failures()
         if self.sockets.control.poll(timeout_ms, zmq.POLLIN):
             self._drain_control()
 

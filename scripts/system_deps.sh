@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Debian packages the tests need: a real Prometheus server (+ promtool) and docker-compose
-# (to validate the compose file; no engine is needed). Installed only when missing.
+# Debian packages the tests need: a real Prometheus server (+ promtool), docker-compose (to validate the
+# compose files; no engine is needed) and systemd-analyze (to verify the units). Installed only when missing.
+# The Python checkers for the Kubernetes manifests come from scripts/tools.sh.
 set -euo pipefail
 need=()
 command -v prometheus >/dev/null 2>&1 || need+=(prometheus)
 command -v promtool >/dev/null 2>&1 || need+=(prometheus)
 command -v docker-compose >/dev/null 2>&1 || need+=(docker-compose)
+command -v systemd-analyze >/dev/null 2>&1 || need+=(systemd)
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" -ne 0 ] || ! command -v apt-get >/dev/null 2>&1; then
   echo "scripts/system_deps.sh: missing ${need[*]} and cannot apt-get install them (not root or no apt);" \

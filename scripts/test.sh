@@ -4,5 +4,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
 bash scripts/system_deps.sh
+bash scripts/tools.sh
 .venv/bin/ruff check .
 .venv/bin/python -m pytest "$@"

@@ -36,9 +36,10 @@ import zmq
 
 from coma_dist.config import ClusterConfig, Config, ConfigError, build_dataclass, validate
 from coma_dist.envs import make_env
-from coma_dist.metrics import WorkerMetrics, start_metrics_server
+from coma_dist.metrics import WorkerMetrics, start_metrics_server, stop_metrics_server
 from coma_dist.nn.actor import RNNActor, load_flat_parameters
 from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.service.http import Health
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.rollout import RolloutCollector
@@ -46,6 +47,7 @@ from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
 from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, decode_single, encode
 from coma_dist.wire.episodes import make_spec, pack_episodes, spec_mismatch
+from coma_dist.wire.handshakes import HandshakeWatch, refusal_hint
 from coma_dist.wire.sockets import Endpoints, WorkerSockets, connect_worker
 
 HELLO_TIMEOUT_S = 5.0
@@ -63,7 +65,11 @@ class WorkerOptions:
     name: str = ""
     device: str = "cpu"
     metrics_port: int = 0
+    metrics_host: str = "127.0.0.1"
     keys_dir: str = ""
+    client_name: str = ""  # which pair in keys_dir/clients (needed when there are several)
+    client_key: str = ""  # the client secret certificate itself (a secret's file)
+    server_key: str = ""  # the server public certificate itself
     config: Config | None = None  # --config: the worker's own config (its env spec is checked at hello)
     give_up_s: float = 0.0  # stop (exit 3) after this long without a learner; 0: keep trying
     quiet: bool = False
@@ -101,12 +107,16 @@ class RolloutWorker:
         self.cpu_started = time.process_time()
         self.credit_wait_s = self.send_wait_s = 0.0  # seconds not stepping: no credit / the socket held back
         self.recent: deque[tuple[float, bool]] = deque(maxlen=200)
-        if opts.keys_dir:
+        self.handshakes: HandshakeWatch | None = None
+        self.handshake_failure = ""  # what the last connection's CURVE handshakes failed with, if they did
+        if opts.keys_dir or opts.client_key or opts.server_key:
             from coma_dist.wire.auth import load_client_keys
 
-            self.keys = load_client_keys(opts.keys_dir)
-        if opts.metrics_port:
-            start_metrics_server(opts.metrics_port, self.metrics.registry)
+            self.keys = load_client_keys(opts.keys_dir, opts.client_name or None, opts.client_key, opts.server_key)
+        self.health = Health((opts.config.cluster if opts.config else ClusterConfig()).health_timeout_s)
+        self.health.set_ready(False, "no session with the learner yet")
+        self.metrics_port = (start_metrics_server(opts.metrics_port, self.metrics.registry, opts.metrics_host,
+                                                  self.health) if opts.metrics_port else 0)
 
     # ------------------------------------------------------------ the outer loop
     def run(self) -> int:
@@ -138,6 +148,8 @@ class RolloutWorker:
                 backoff = min(2 * backoff, MAX_BACKOFF_S)
             return 0
         finally:
+            if self.metrics_port:
+                stop_metrics_server(self.metrics_port)
             self.ctx.term()
 
     def _resolve(self) -> str | None:
@@ -150,6 +162,8 @@ class RolloutWorker:
 
     def _why(self, outcome: str) -> str:
         url = f"{self.opts.learner}:{self.opts.control_port}"
+        if outcome == "silent" and self.handshake_failure:
+            return f"{refusal_hint(self.handshake_failure, self.keys.client_public if self.keys else None)} ({url})"
         if outcome == "silent":
             return f"no answer from the learner at {url} within {HELLO_TIMEOUT_S:.0f}s"
         return f"lost the learner at {url}"
@@ -164,18 +178,30 @@ class RolloutWorker:
         cluster = self.cfg.cluster if self.cfg else ClusterConfig()
         max_bytes, hwm = cluster.max_message_bytes, cluster.send_hwm
         self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
-                                      identity, hwm, max_bytes, self.keys)
+                                      identity, hwm, max_bytes, self.keys, watch=self._watch)
+        self.handshake_failure = ""
+
+    def _watch(self, control: zmq.Socket) -> None:
+        """Monitor the control socket's handshakes (before it connects), so a refusal can be named."""
+        self.handshakes = HandshakeWatch({"control": control})
 
     def _disconnect(self) -> None:
+        if self.handshakes is not None:
+            failures = [outcome for _, outcome in self.handshakes.poll() if outcome != "ok"]
+            self.handshake_failure = failures[-1] if failures else ""
+            self.handshakes.close()
+            self.handshakes = None
         if self.sockets is not None:
             self.sockets.close()
             self.sockets = None
         self.metrics.learner_connected.set(0)
+        self.health.set_ready(False, "no session with the learner")
 
     def _sleep(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while not self.stop and time.monotonic() < end:
-            time.sleep(min(0.1, end - time.monotonic()))
+            self.health.tick()
+            time.sleep(max(0.0, min(0.1, end - time.monotonic())))
 
     # ------------------------------------------------------------ one connection
     def _send_control(self, msg: Message) -> None:
@@ -193,6 +219,7 @@ class RolloutWorker:
         # (seed None: the learner hands one out, distinct from every other worker's)
         deadline = time.monotonic() + HELLO_TIMEOUT_S
         while time.monotonic() < deadline and not self.stop:
+            self.health.tick()
             msg = self._recv_control(100)
             if msg is None:
                 continue
@@ -208,6 +235,7 @@ class RolloutWorker:
             return "stop" if self.stop else "silent"
         self._on_welcome(welcome)
         self.metrics.learner_connected.set(1)
+        self.health.set_ready(True)
         self._say(f"connected to {self.opts.learner} (session {self.session}, version {self.version})")
         last_heard, last_beat = time.monotonic(), -float("inf")  # a first heartbeat at once: built, and alive
         k = self.cfg.cluster.episodes_per_message
@@ -216,6 +244,7 @@ class RolloutWorker:
                 self._send_control(m.make(m.BYE, sender=self.name, reason="worker stopping"))
                 return "stop"
             heard, outcome = self._drain()
+            self.health.tick()
             now = time.monotonic()
             if heard:
                 last_heard = now

@@ -33,7 +33,7 @@ from coma_dist.train.lifecycle import (
 )
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
-from coma_dist.train.run_dir import RESUME_FIXED, RunDir, check_resumable, claim_fresh, env_label, load_checkpoint
+from coma_dist.train.run_dir import RESUME_FIXED, RunDir, check_resumable, claim_run_dir, env_label, load_checkpoint
 from coma_dist.train.streaming import StreamingCollector
 
 
@@ -191,7 +191,12 @@ class InlineTrainer(RunLifecycle):
             self._say(f"stopping: {exc}")
             return self.finish(interrupted=True, error=str(exc))
         self.save_checkpoint()  # before the final evaluation, so a resumed run replays the same evals
-        self.run_evaluation(final=True)
+        if not self.final_evaluation_done():  # a finished run resumed keeps its final test
+            try:
+                self.run_evaluation(final=True)
+            except KeyboardInterrupt:
+                self._say("interrupted during the final evaluation; resume to run it")
+                return self.finish(interrupted=True)
         return self.finish()
 
     def _budget_extra(self) -> int:
@@ -218,10 +223,12 @@ class InlineTrainer(RunLifecycle):
             print(text, flush=True)
 
 
-def train_inline(cfg: Config, resume: bool = False, quiet: bool = False, force: bool = False) -> dict:
-    """Train in one process; a fresh run refuses a run directory that holds one unless ``force`` archives it."""
-    if not resume:
-        claim_fresh(default_run_dir(cfg), force)
+def train_inline(cfg: Config, resume: str | bool | None = False, quiet: bool = False, force: bool = False) -> dict:
+    """Train in one process; a fresh run refuses a run directory that holds one unless ``force`` archives it.
+
+    ``resume``: True / ``"always"`` continues the latest checkpoint, ``"auto"`` does when there is one.
+    """
+    resume = claim_run_dir(default_run_dir(cfg), resume, force, say=None if quiet else print)
     trainer = InlineTrainer(cfg, quiet=quiet)
     if resume:
         trainer.resume()

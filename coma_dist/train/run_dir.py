@@ -8,6 +8,7 @@ evaluation), ``checkpoints/`` (atomic writes, newest kept), ``curves.png`` and
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -76,6 +77,23 @@ def claim_fresh(root: str | Path, force: bool = False) -> Path | None:
     return archive
 
 
+def claim_run_dir(root: str | Path, resume: str | bool | None, force: bool = False, say=None) -> bool:
+    """Whether to resume ``root``: ``always`` (or True) does, ``auto`` when it holds a checkpoint; else claim it fresh.
+
+    ``auto`` without a checkpoint archives what an earlier start left (a run killed before its first
+    checkpoint, a failed start), so a restart policy never stops at "already holds a run".
+    """
+    if resume is True or resume == "always":
+        return True
+    checkpoints = Path(root, "checkpoints")
+    if resume == "auto" and checkpoints.is_dir() and any(checkpoints.glob(f"{CHECKPOINT_PREFIX}*.pt")):
+        return True
+    archived = claim_fresh(root, force or resume == "auto")
+    if archived is not None and say is not None:
+        say(f"no checkpoint in {root}; what an earlier start left there is kept in {archived}")
+    return False
+
+
 def through_defaults(saved: dict) -> dict | None:
     """A saved config as today's ``config_to_dict`` (keys added since at their defaults); None if invalid now."""
     from coma_dist.config import Config, ConfigError, build_dataclass, config_to_dict
@@ -113,17 +131,27 @@ def finished_summary(root: str | Path, config: dict) -> dict | None:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, fsync, then rename over ``path``."""
+    """Write to a temporary file in the same folder, fsync, then rename over ``path``.
+
+    Any failure (a full disk, a read-only or vanished folder, a file-size limit) raises, leaves ``path``
+    as it was (the old file, or none) and removes the temporary file.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as handle:
+        try:
+            handle = os.fdopen(fd, "wb")
+        except BaseException:
+            os.close(fd)
+            raise
+        with handle:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # the original error is the one to report
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
@@ -161,11 +189,15 @@ class RunDir:
             handle.write(json.dumps(record) + "\n")
 
     def truncate_metrics(self, t_env: int) -> None:
-        """On resume, drop metric lines written after the checkpoint (and the final evaluation)."""
+        """On resume, drop metric lines written after the checkpoint.
+
+        A final evaluation at or before it stays: resuming a finished run must not replace its
+        larger final test by the last periodic one.
+        """
         if not self.metrics_path.exists():
             return
         records = [json.loads(line) for line in self.metrics_path.read_text().splitlines() if line.strip()]
-        kept = [json.dumps(r) for r in records if r.get("t_env", 0) <= t_env and not r.get("final")]
+        kept = [json.dumps(r) for r in records if r.get("t_env", 0) <= t_env]
         atomic_write_text(self.metrics_path, "".join(line + "\n" for line in kept))
 
     def read_metrics(self) -> list[dict]:
@@ -176,16 +208,24 @@ class RunDir:
     def write_summary(self, summary: dict) -> None:
         atomic_write_text(self.summary_path, json.dumps(summary, indent=2) + "\n")
 
+    def checkpoint_path(self, t_env: int) -> Path:
+        return self.checkpoints / f"{CHECKPOINT_PREFIX}{t_env:012d}.pt"
+
     def save_checkpoint(self, payload: dict, t_env: int, keep: int) -> Path | None:
-        """Atomically write a checkpoint; refuse (return None) if it holds non-finite values."""
+        """Atomically write a checkpoint; refuse (return None) if it holds non-finite values.
+
+        A failed write raises ``OSError`` and changes nothing: no temporary file is left and the older
+        checkpoints are only pruned (to the newest ``keep``) after a write that succeeded.
+        """
         if not _all_finite(payload):
             return None
         buffer = io.BytesIO()
         torch.save(payload, buffer)
-        path = self.checkpoints / f"{CHECKPOINT_PREFIX}{t_env:012d}.pt"
+        path = self.checkpoint_path(t_env)
         atomic_write_bytes(path, buffer.getvalue())
         for old in self.list_checkpoints()[:-keep] if keep > 0 else []:
-            old.unlink(missing_ok=True)
+            with contextlib.suppress(OSError):  # the new checkpoint is written; an old one left over is harmless
+                old.unlink(missing_ok=True)
         return path
 
     def list_checkpoints(self) -> list[Path]:

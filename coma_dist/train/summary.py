@@ -24,7 +24,7 @@ def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall
     mode = "greedy" if evals and "greedy_win_rate" in evals[-1] else "sampled"
     points = [r for r in evals if not r.get("final")] or evals
     curve = np.array([r[f"{mode}_win_rate"] for r in points if f"{mode}_win_rate" in r], dtype=np.float64)
-    last = evals[-1] if evals else {}
+    last = _final_record(evals)
     train = [r for r in records if r.get("kind") == "train"]
     return {
         "env_steps": t_env, "episodes": episodes, "updates": updates, "wall_s": wall_s,
@@ -39,3 +39,18 @@ def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall
         "mean_return": float(np.mean([r[f"{mode}_return"] for r in points])) if points else None,
         "nonfinite_skips": int(train[-1].get("nonfinite_skips", 0)) if train else 0,
     }
+
+
+def _final_record(evals: list[dict]) -> dict:
+    """The final evaluation when one is as recent as the last periodic one, else the last evaluation.
+
+    A final test (``eval.final_episodes`` battles) is the steadier figure; a smaller periodic one
+    logged at the same t_env, or earlier, never stands in for it.
+    """
+    if not evals:
+        return {}
+    finals = [r for r in evals if r.get("final")]
+    latest = max(r.get("t_env", 0) for r in evals)
+    if finals and finals[-1].get("t_env", 0) >= latest:
+        return finals[-1]
+    return evals[-1]

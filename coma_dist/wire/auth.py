@@ -14,9 +14,15 @@ Files (made by ``coma keys DIR``, in pyzmq's certificate format)::
     DIR/clients/NAME.key_secret   client key pair (the worker called NAME only)
     DIR/allowed/NAME.key          copy of the client public key: the learner's allow-list
 
+Containers get single files (Docker and Kubernetes secrets), so each key can also be named on its
+own: the server secret certificate, the allow-list as one file of ``public-key = "..."`` lines
+(``cat DIR/allowed/*.key``), a worker's client secret certificate and the server public one.
+
 The allow-list is read once, when the authenticator starts; restart the learner after editing it.
-Call :func:`start_authenticator` before binding, and :func:`secure_server` / :func:`secure_client`
-before ``bind`` / ``connect``: with no ZAP handler running, libzmq lets any CURVE client in.
+Every key it denies is handed to ``on_denied`` (from the authenticator's thread), so the learner can
+count and log refusals. Call :func:`start_authenticator` before binding, and :func:`secure_server` /
+:func:`secure_client` before ``bind`` / ``connect``: with no ZAP handler running, libzmq lets any
+CURVE client in.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import os
 import re
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +47,7 @@ SECRET_SUFFIX = ".key_secret"
 SECRET_MODE = 0o600
 _Z85_KEY_LEN = 40  # a 32-byte Curve25519 key in Z85 text
 _CLIENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+_PUBLIC_LINE = re.compile(r'^\s*public-key\s*=\s*"([^"]*)"', re.MULTILINE)
 
 
 class AuthError(ValueError):
@@ -54,7 +62,8 @@ class CurveKeys:
     server_secret: bytes | None = field(repr=False)  # kept out of logs and tracebacks
     client_public: bytes | None
     client_secret: bytes | None = field(repr=False)
-    allowed_dir: Path | None
+    allowed: frozenset[bytes] | None  # the learner's allow-list of client public keys (Z85)
+    allowed_from: str = ""  # where it was read, for messages
 
 
 # -- making keys ------------------------------------------------------------------------------------
@@ -124,32 +133,62 @@ def _write_pair(folder: Path, name: str) -> None:
 # -- loading keys -----------------------------------------------------------------------------------
 
 
-def load_server_keys(keys_dir: str | Path) -> CurveKeys:
-    """The learner's keys: the server pair and the allow-list folder."""
-    root = Path(keys_dir)
-    public, secret = _read_pair(root / f"{SERVER_NAME}{SECRET_SUFFIX}", "server secret key")
-    allowed = root / ALLOWED_DIR
-    if not allowed.is_dir():
-        raise AuthError(f"client allow-list folder not found: {allowed} (make one with `coma keys {root}`)")
-    return CurveKeys(public, secret, None, None, allowed)
+def load_server_keys(keys_dir: str | Path = "", server_key_file: str | Path = "",
+                     allowed: str | Path = "") -> CurveKeys:
+    """The learner's keys: the server pair and the allow-list (each from ``keys_dir`` unless named)."""
+    root = Path(keys_dir) if keys_dir else None
+    if root is None and not (server_key_file and allowed):
+        raise AuthError("CURVE needs a keys folder (--keys-dir) or both the server secret key file (--server-key) "
+                        "and the allow-list (--allowed)")
+    secret_path = Path(server_key_file) if server_key_file else root / f"{SERVER_NAME}{SECRET_SUFFIX}"
+    public, secret = _read_pair(secret_path, "server secret key")
+    allowed_path = Path(allowed) if allowed else root / ALLOWED_DIR
+    return CurveKeys(public, secret, None, None, load_allowed_keys(allowed_path), str(allowed_path))
 
 
-def load_client_keys(keys_dir: str | Path, client: str | None = None) -> CurveKeys:
-    """A worker's keys: the server public key plus the client pair called ``client``.
+def load_allowed_keys(path: str | Path) -> frozenset[bytes]:
+    """Client public keys from a folder of ``*.key`` certificates or from one file of ``public-key`` lines."""
+    path = Path(path)
+    if path.is_dir():
+        keys = [_read_certificate(p)[0] for p in sorted(path.glob(f"*{PUBLIC_SUFFIX}"))]
+    elif path.is_file():
+        text = _read_text(path, "client allow-list")
+        keys = [k.encode() for k in _PUBLIC_LINE.findall(text)]
+        bad = [k for k in keys if len(k) != _Z85_KEY_LEN]
+        if bad:
+            raise AuthError(f"malformed key in {path}: expected {_Z85_KEY_LEN} Z85 characters, got {len(bad[0])}")
+    else:
+        raise AuthError(f"client allow-list not found: {path} (a folder of *{PUBLIC_SUFFIX} files, or one file "
+                        f"of their public-key lines; make one with `coma keys DIR`)")
+    if not keys:
+        raise AuthError(f"{path} holds no client public keys (*{PUBLIC_SUFFIX} / public-key lines): "
+                        "no worker could connect")
+    return frozenset(keys)
 
-    With ``client`` None the only pair in ``clients/`` is used, so a machine that was given one
-    client file needs no name in its config.
+
+def load_client_keys(keys_dir: str | Path = "", client: str | None = None, client_key_file: str | Path = "",
+                     server_key_file: str | Path = "") -> CurveKeys:
+    """A worker's keys: the server public key plus one client pair.
+
+    The pair is ``client_key_file``, else ``keys_dir/clients/<client>.key_secret``, else the only
+    pair in ``keys_dir/clients/`` (a machine that was given one client file needs no name).
     """
-    root = Path(keys_dir)
-    server_path = root / f"{SERVER_NAME}{PUBLIC_SUFFIX}"
+    root = Path(keys_dir) if keys_dir else None
+    if root is None and not (client_key_file and server_key_file):
+        raise AuthError("CURVE needs a keys folder (--keys-dir) or both the client secret key file (--client-key) "
+                        "and the server public key file (--server-key)")
+    server_path = Path(server_key_file) if server_key_file else root / f"{SERVER_NAME}{PUBLIC_SUFFIX}"
     if not server_path.is_file():
         raise AuthError(f"server public key not found: {server_path} (copy it from the learner's keys folder)")
     server_public, _ = _read_certificate(server_path)
-    name = client if client is not None else _only_client(root / CLIENTS_DIR)
-    client_path = root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}"
-    if not client_path.is_file():
-        known = ", ".join(_client_names(root / CLIENTS_DIR)) or "none"
-        raise AuthError(f"client secret key not found: {client_path} (clients there: {known})")
+    if client_key_file:
+        client_path = Path(client_key_file)
+    else:
+        name = client if client else _only_client(root / CLIENTS_DIR)
+        client_path = root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}"
+        if not client_path.is_file():
+            known = ", ".join(_client_names(root / CLIENTS_DIR)) or "none"
+            raise AuthError(f"client secret key not found: {client_path} (clients there: {known})")
     public, secret = _read_pair(client_path, "client secret key")
     return CurveKeys(server_public, None, public, secret, None)
 
@@ -166,7 +205,8 @@ def _only_client(folder: Path) -> str:
         return names[0]
     if not names:
         raise AuthError(f"no client secret key (*{SECRET_SUFFIX}) found in {folder}")
-    raise AuthError(f"{folder} holds several client keys ({', '.join(names)}); name the one to use")
+    raise AuthError(f"{folder} holds several client keys ({', '.join(names)}); name the one to use with "
+                    f"--client-name NAME (or --client-key FILE)")
 
 
 def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
@@ -178,11 +218,21 @@ def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
     return public, secret
 
 
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise AuthError(f"cannot read {what} {path}: {exc}") from exc
+
+
 def _read_certificate(path: Path) -> tuple[bytes, bytes | None]:
+    _read_text(path, "CURVE certificate")  # an unreadable file is named as such, not as a parse error
     try:
         public, secret = zmq.auth.load_certificate(path)
     except (OSError, ValueError) as exc:
         raise AuthError(f"cannot read CURVE certificate {path}: {exc}") from exc
+    if public is None:
+        raise AuthError(f"{path} holds no public-key line: not a CURVE certificate")
     for key in (public, secret):
         if key is not None and len(key) != _Z85_KEY_LEN:
             raise AuthError(f"malformed key in {path}: expected {_Z85_KEY_LEN} Z85 characters, got {len(key)}")
@@ -192,22 +242,34 @@ def _read_certificate(path: Path) -> tuple[bytes, bytes | None]:
 # -- sockets ----------------------------------------------------------------------------------------
 
 
-def start_authenticator(context: zmq.Context, keys: CurveKeys) -> ThreadAuthenticator:
-    """Start a ZAP handler on ``context`` that admits only the client keys in ``keys.allowed_dir``.
+class AllowList:
+    """pyzmq's credentials provider: admit the listed client keys, hand each denied one to ``on_denied``."""
 
-    The caller stops it (``auth.stop()``) before terminating the context. One per context.
+    def __init__(self, keys: frozenset[bytes], on_denied: Callable[[bytes], None] | None = None) -> None:
+        self.keys, self.on_denied = keys, on_denied
+
+    def callback(self, domain: str, key: bytes) -> bool:
+        allowed = key in self.keys
+        if not allowed and self.on_denied is not None:
+            self.on_denied(key)
+        return allowed
+
+
+def start_authenticator(context: zmq.Context, keys: CurveKeys,
+                        on_denied: Callable[[bytes], None] | None = None) -> ThreadAuthenticator:
+    """Start a ZAP handler on ``context`` that admits only the client keys in ``keys.allowed``.
+
+    ``on_denied(z85_public_key)`` runs in the handler's thread for every refused handshake. The
+    caller stops it (``auth.stop()``) before terminating the context. One per context.
     """
-    allowed = keys.allowed_dir
-    if allowed is None or not allowed.is_dir():
-        raise AuthError(f"client allow-list folder not found: {allowed}")
-    if not any(allowed.glob(f"*{PUBLIC_SUFFIX}")):
-        raise AuthError(f"{allowed} holds no client public keys (*{PUBLIC_SUFFIX}): no worker could connect")
+    if not keys.allowed:
+        raise AuthError(f"no client public keys in the allow-list {keys.allowed_from or '(none given)'}")
     auth = ThreadAuthenticator(context)
     try:
         auth.start()
     except zmq.ZMQError as exc:
         raise AuthError(f"cannot start the ZAP authenticator (one already runs on this context?): {exc}") from exc
-    auth.configure_curve(domain="*", location=str(allowed))
+    auth.configure_curve_callback(domain="*", credentials_provider=AllowList(keys.allowed, on_denied))
     return auth
 
 

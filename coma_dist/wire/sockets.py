@@ -90,8 +90,11 @@ def bind_learner(ctx: zmq.Context, ends: Endpoints, max_message_bytes: int, keys
 
 
 def connect_worker(ctx: zmq.Context, ends: Endpoints, identity: bytes, send_hwm: int, max_message_bytes: int,
-                   keys=None) -> WorkerSockets:
-    """A worker's three sockets, connected; subscribe before asking for a snapshot (Clone pattern)."""
+                   keys=None, watch=None) -> WorkerSockets:
+    """A worker's three sockets, connected; subscribe before asking for a snapshot (Clone pattern).
+
+    ``watch(control_socket)`` runs before anything connects (to monitor its handshakes).
+    """
     from coma_dist.wire.auth import secure_client
 
     episodes, params, control = ctx.socket(zmq.PUSH), ctx.socket(zmq.SUB), ctx.socket(zmq.DEALER)
@@ -107,6 +110,8 @@ def connect_worker(ctx: zmq.Context, ends: Endpoints, identity: bytes, send_hwm:
     control.setsockopt(zmq.IDENTITY, identity)
     control.setsockopt(zmq.SNDHWM, 64)
     control.setsockopt(zmq.RCVHWM, 64)
+    if watch is not None:
+        watch(control)
     episodes.connect(ends.url(ends.episode_port))
     params.connect(ends.url(ends.param_port))
     control.connect(ends.url(ends.control_port))

@@ -186,15 +186,18 @@ class Daemons:
 
     def learner(self, *overrides: str, name: str = "learner", run_dir: Path | None = None, t_max: int = 3000,
                 ports: tuple[int, int, int] = (0, 0, 0), extra: Iterable[str] = (), small: bool = True,
-                wait: bool = True, config: str = CONFIG) -> Learner:
-        """``coma-learner`` on loopback; ports 0 pick free ones (read them from ``.endpoints``)."""
+                wait: bool = True, config: str = CONFIG, quiet: bool = True) -> Learner:
+        """``coma-learner`` on loopback; ports 0 pick free ones (read them from ``.endpoints``).
+
+        ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout.
+        """
         run_dir = Path(run_dir) if run_dir is not None else self.tmp / "run"
         ends = self.tmp / f"{name}.endpoints.json"
         ends.unlink(missing_ok=True)
         argv = [sys.executable, "-m", "learner.cli", config, *(SMALL if small else []), f"t_max={t_max}",
                 f"run_dir={run_dir}", *overrides, "--episode-port", str(ports[0]), "--param-port", str(ports[1]),
-                "--control-port", str(ports[2]), "--endpoints-file", str(ends), "--threads", "1", "--quiet",
-                *extra]
+                "--control-port", str(ports[2]), "--endpoints-file", str(ends), "--threads", "1",
+                *(["--quiet"] if quiet else []), *extra]
         learner = Learner(name, argv, self.logs, ends, run_dir)
         self.track(learner)
         if wait:

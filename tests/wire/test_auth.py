@@ -9,6 +9,7 @@ a short quiet wait proves that nothing crosses in either direction.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import stat
 import time
 
@@ -20,6 +21,7 @@ from coma_dist.keys_cli import add_keys_command, run_keys
 from coma_dist.wire.auth import (
     AuthError,
     CurveKeys,
+    load_allowed_keys,
     load_client_keys,
     load_server_keys,
     make_keys,
@@ -194,7 +196,8 @@ def test_make_keys_layout_and_modes(tmp_path):
     assert (root / "allowed/a.key").read_bytes() == (root / "clients/a.key").read_bytes()
     assert not list(root.glob(".coma-keys-*")) and not list((root / "clients").glob(".coma-keys-*"))
     server, client = load_server_keys(root), load_client_keys(root, "b")
-    assert server.server_public == client.server_public and server.allowed_dir == root / "allowed"
+    assert server.server_public == client.server_public
+    assert server.allowed == {load_client_keys(root, n).client_public for n in ("a", "b")}
     assert client.client_secret and client.client_secret not in repr(client).encode()
 
 
@@ -250,10 +253,12 @@ def test_misuse_is_refused(ctx, keys_dir):
         secure_client(ctx.socket(zmq.PUSH), server)
     with pytest.raises(AuthError, match="server secret"):
         secure_server(ctx.socket(zmq.PULL), client)
+    with pytest.raises(AuthError, match="no client public keys"):
+        start_authenticator(ctx, dataclasses.replace(server, allowed=frozenset()))
     for path in (keys_dir / "allowed").iterdir():
         path.unlink()
     with pytest.raises(AuthError, match="no client public keys"):
-        start_authenticator(ctx, server)
+        load_server_keys(keys_dir)
 
 
 def test_keys_command(tmp_path, capsys):
@@ -268,3 +273,54 @@ def test_keys_command(tmp_path, capsys):
     assert "force" in capsys.readouterr().err
     assert run_keys(parser.parse_args(["keys", str(root), "--clients", "a", "b", "--force"])) == 0
     assert sorted(p.name for p in (root / "allowed").iterdir()) == ["a.key", "b.key"]
+
+
+# -- keys as single files (Docker / Kubernetes secrets) ---------------------------------------------
+
+
+def test_keys_load_from_single_files_as_secrets_mount_them(tmp_path):
+    root = tmp_path / "keys"
+    make_keys(root, ["a", "b"])
+    bundle = tmp_path / "allowed.keys"  # cat keys/allowed/*.key: one file, several public-key lines
+    bundle.write_text("".join(p.read_text() for p in sorted((root / "allowed").iterdir())))
+    server = load_server_keys(server_key_file=root / "server.key_secret", allowed=bundle)
+    assert server.allowed == load_server_keys(root).allowed and len(server.allowed) == 2
+    assert server.server_secret == load_server_keys(root).server_secret
+    client = load_client_keys(client_key_file=root / "clients/b.key_secret", server_key_file=root / "server.key")
+    b_public, a_public = load_client_keys(root, "b").client_public, load_client_keys(root, "a").client_public
+    assert client.client_public == b_public != a_public
+    with pytest.raises(AuthError, match="--client-key.*--server-key"):
+        load_client_keys(client_key_file=root / "clients/b.key_secret")
+    with pytest.raises(AuthError, match="--server-key.*--allowed"):
+        load_server_keys(server_key_file=root / "server.key_secret")
+
+
+def test_several_client_keys_need_a_name_and_the_message_names_the_flag(tmp_path):
+    root = tmp_path / "keys"
+    make_keys(root, ["a", "b"])
+    with pytest.raises(AuthError, match="--client-name"):
+        load_client_keys(root)
+    assert load_client_keys(root, "a").client_public == (root / "clients/a.key").read_text().split('"')[1].encode()
+
+
+@pytest.mark.parametrize("content, match", [
+    ('public-key = "tooshort"\n', "malformed key"),
+    ("nothing here\n", "no client public keys"),
+    (b"\xff\xfe\x00", "cannot read client allow-list"),
+])
+def test_a_bad_allow_list_file_is_one_clear_error_naming_it(tmp_path, content, match):
+    path = tmp_path / "allowed.keys"
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(AuthError, match=match) as err:
+        load_allowed_keys(path)
+    assert str(path) in str(err.value)
+    with pytest.raises(AuthError, match="not found"):
+        load_allowed_keys(tmp_path / "missing")
+
+
+def test_a_certificate_without_a_public_key_line_is_refused(tmp_path):
+    root = tmp_path / "keys"
+    make_keys(root, ["a"])
+    (root / "server.key_secret").write_text("# not a certificate\n")
+    with pytest.raises(AuthError, match="server.key_secret"):
+        load_server_keys(root)
