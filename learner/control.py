@@ -114,7 +114,11 @@ class ControlPlane:
             self.refuse(identity, "full", f"the learner already has {MAX_WORKERS} workers")
             return
         self.worker_gone(identity, timed_out=False, quiet=True)  # a hello again: start afresh
-        entry = self.roster.join(identity, body["worker"], body["envs"])
+        for twin in self.roster.same_process(body["worker"], body["host"], body["pid"]):
+            # the same worker process on a new connection (it lost the old one): the old entry's credit,
+            # perhaps lost in flight with that connection, goes back to the budget now, not at its timeout
+            self.worker_gone(twin.identity, timed_out=False, quiet=True)
+        entry = self.roster.join(identity, body["worker"], body["envs"], body["host"], body["pid"])
         entry.index, self.next_index = self.next_index, self.next_index + 1
         entry.explicit_seed = body["seed"] is not None
         entry.seed = body["seed"] if entry.explicit_seed else worker_seed(self.cfg.seed, self.session, entry.index)

@@ -34,6 +34,8 @@ class WorkerEntry:
     revocations: int = 0
     stats: dict = field(default_factory=dict)  # its latest heartbeat's counters (cpu_s, env_cpu_s, env_steps)
     settled: bool = False  # heard from since its welcome (until then it may be building its env)
+    host: str = ""  # what its hello said: with the name and pid, which process it is
+    pid: int = 0
 
 
 class Roster:
@@ -47,9 +49,9 @@ class Roster:
     def __len__(self) -> int:
         return len(self.workers)
 
-    def join(self, identity: bytes, name: str, envs: int) -> WorkerEntry:
+    def join(self, identity: bytes, name: str, envs: int, host: str = "", pid: int = 0) -> WorkerEntry:
         now = self.clock()
-        entry = WorkerEntry(identity, name, envs, joined=now, last_seen=now, last_sent=now)
+        entry = WorkerEntry(identity, name, envs, joined=now, last_seen=now, last_sent=now, host=host, pid=pid)
         self.workers[identity] = entry
         return entry
 
@@ -59,6 +61,10 @@ class Roster:
             entry.last_seen = self.clock()
             entry.settled = True
         return entry
+
+    def same_process(self, name: str, host: str, pid: int) -> list[WorkerEntry]:
+        """Live entries whose hello named this worker, host and pid: one process's earlier connections."""
+        return [w for w in self.workers.values() if (w.name, w.host, w.pid) == (name, host, pid)]
 
     def leave(self, identity: bytes) -> WorkerEntry | None:
         return self.workers.pop(identity, None)

@@ -47,7 +47,7 @@ from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
 from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, decode_single, encode
 from coma_dist.wire.episodes import make_spec, pack_episodes, spec_mismatch
-from coma_dist.wire.handshakes import HandshakeWatch, refusal_hint
+from coma_dist.wire.handshakes import WATCHED, HandshakeWatch, refusal_hint
 from coma_dist.wire.sockets import Endpoints, WorkerSockets, connect_worker
 
 HELLO_TIMEOUT_S = 5.0
@@ -108,6 +108,7 @@ class RolloutWorker:
         self.credit_wait_s = self.send_wait_s = 0.0  # seconds not stepping: no credit / the socket held back
         self.recent: deque[tuple[float, bool]] = deque(maxlen=200)
         self.handshakes: HandshakeWatch | None = None
+        self.drops: HandshakeWatch | None = None  # the episodes socket's dropped connections
         self.handshake_failure = ""  # what the last connection's CURVE handshakes failed with, if they did
         if opts.keys_dir or opts.client_key or opts.server_key:
             from coma_dist.wire.auth import load_client_keys
@@ -136,7 +137,7 @@ class RolloutWorker:
                         self._disconnect()
                     if outcome in ("shutdown", "stop"):
                         return 0
-                    if outcome == "lost":
+                    if outcome in ("lost", "dropped"):
                         backoff, alone_since = 1.0, time.monotonic()
                     problem = self._why(outcome)
                 self.metrics.reconnects.inc()
@@ -166,6 +167,8 @@ class RolloutWorker:
             return f"{refusal_hint(self.handshake_failure, self.keys.client_public if self.keys else None)} ({url})"
         if outcome == "silent":
             return f"no answer from the learner at {url} within {HELLO_TIMEOUT_S:.0f}s"
+        if outcome == "dropped":
+            return f"a connection to the learner at {url} dropped (what was in flight is lost): a new session"
         return f"lost the learner at {url}"
 
     def _connect(self) -> None:
@@ -180,17 +183,21 @@ class RolloutWorker:
         self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
                                       identity, hwm, max_bytes, self.keys, watch=self._watch)
         self.handshake_failure = ""
+        self.drops = HandshakeWatch({"episodes": self.sockets.episodes}, zmq.EVENT_DISCONNECTED)
 
     def _watch(self, control: zmq.Socket) -> None:
         """Monitor the control socket's handshakes (before it connects), so a refusal can be named."""
-        self.handshakes = HandshakeWatch({"control": control})
+        self.handshakes = HandshakeWatch({"control": control}, WATCHED | zmq.EVENT_DISCONNECTED)
 
     def _disconnect(self) -> None:
         if self.handshakes is not None:
-            failures = [outcome for _, outcome in self.handshakes.poll() if outcome != "ok"]
+            failures = [outcome for _, outcome in self.handshakes.poll() if outcome not in ("ok", "disconnected")]
             self.handshake_failure = failures[-1] if failures else ""
             self.handshakes.close()
             self.handshakes = None
+        if self.drops is not None:
+            self.drops.close()
+            self.drops = None
         if self.sockets is not None:
             self.sockets.close()
             self.sockets = None
@@ -253,6 +260,8 @@ class RolloutWorker:
             if now - last_heard > self.heartbeat_s * self.liveness:
                 return "lost"
             if now - last_beat >= self.heartbeat_s:
+                if self._link_dropped():
+                    return "dropped"
                 self._send_control(m.make(m.HEARTBEAT, sender=self.name, version=self.version,
                                           session=self.session, stats=self._stats()))
                 last_beat = now
@@ -269,6 +278,17 @@ class RolloutWorker:
             self.env_steps += steps
             self.metrics.env_steps.inc(steps)
             self._queue_finished(now, k)
+
+    def _link_dropped(self) -> bool:
+        """A TCP connection to the learner (control or episodes) dropped since the last look.
+
+        libzmq re-establishes it by itself under the same identity, but what was in flight on it (credit
+        grants, an episodes message) is gone, and the learner would go on counting credit this worker does not
+        hold until ``cluster.credit_timeout_s`` revokes it. So a drop ends the connection: a new identity, a new
+        hello, credit 0 on both sides (the old identity's credit returns when the learner expires it).
+        """
+        events = self.drops.poll() + (self.handshakes.poll() if self.handshakes is not None else [])
+        return any(outcome == "disconnected" for _, outcome in events)
 
     def _stats(self) -> dict:
         """Cumulative CPU counters for the learner's figures: the whole process, and inside the env."""

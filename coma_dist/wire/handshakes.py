@@ -27,7 +27,9 @@ _CRYPTO = (zmq.PROTOCOL_ERROR_ZMTP_CRYPTOGRAPHIC, zmq.PROTOCOL_ERROR_ZMTP_KEY_EX
 
 
 def classify(event: int, value: int) -> str:
-    """``ok`` or one of :data:`FAILURE_REASONS` for a monitor event."""
+    """``ok``, ``disconnected`` or one of :data:`FAILURE_REASONS` for a monitor event."""
+    if event == zmq.EVENT_DISCONNECTED:  # only seen by a watch asked for it (the worker's)
+        return "disconnected"
     if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
         return "ok"
     if event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
@@ -44,8 +46,8 @@ def classify(event: int, value: int) -> str:
 class HandshakeWatch:
     """Monitor sockets (set up before bind/connect) and hand back their handshake outcomes."""
 
-    def __init__(self, sockets: dict[str, zmq.Socket]) -> None:
-        self._monitors = {name: (sock, sock.get_monitor_socket(WATCHED)) for name, sock in sockets.items()}
+    def __init__(self, sockets: dict[str, zmq.Socket], events: int = WATCHED) -> None:
+        self._monitors = {name: (sock, sock.get_monitor_socket(events)) for name, sock in sockets.items()}
 
     def poll(self) -> list[tuple[str, str]]:
         """(socket name, outcome) for every event waiting; never blocks."""

@@ -264,3 +264,26 @@ def test_a_local_cluster_with_no_worker_left_exits_non_zero(tmp_path, keys):
         assert "every worker is gone for good" in proc.stderr()
         summary = json.loads((run / "summary.json").read_text())
         assert summary["interrupted"] is True
+
+
+# ---------------------------------------------------------------- bad input: one clear line, exit 2, nothing written
+
+
+def test_a_port_in_use_or_an_unwritable_run_dir_is_one_line_and_exit_2(tmp_path):
+    import socket
+
+    with Daemons(tmp_path) as d, socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        busy = learner_cli(d, "busy", tmp_path / "run", "--metrics-port", str(port))
+        assert busy.wait(60) == 2
+        err = [line for line in busy.stderr().splitlines() if line.strip()]
+        assert len(err) == 1 and f"127.0.0.1:{port}" in err[0] and "Traceback" not in busy.stderr(), err
+        assert not list((tmp_path / "run").rglob("*.*"))  # no file written (config, metrics, checkpoint)
+        blocker = tmp_path / "a-file"
+        blocker.write_text("not a folder")
+        bad_dir = learner_cli(d, "bad-dir", blocker / "run")
+        assert bad_dir.wait(60) == 2
+        err = [line for line in bad_dir.stderr().splitlines() if line.strip()]
+        assert len(err) == 1 and str(blocker) in err[0] and "Traceback" not in bad_dir.stderr(), err
