@@ -421,16 +421,22 @@ def test_a_worker_frozen_past_the_liveness_window_rejoins_cleanly_after_sigcont(
         assert frozen.alive() and learner.alive()
 
 
+def linked_worker_training(d: Daemons, learner, link: FaultProxy):
+    """One worker through ``link``, joined and training: (worker, its metrics port, both daemons)."""
+    port = free_port()
+    worker = d.worker(link.ports, name="linked", seed=0, metrics_port=port)
+    everyone = [learner, worker]
+    wait_until(connected_is(learner, 1), 30, "the worker connected", d, watch=everyone)
+    wait_until(metric_reaches(learner, UPDATES, 3), 30, "training under way", d, watch=everyone)
+    return worker, port, everyone
+
+
 def test_a_connection_reset_mid_run_is_survived_without_an_operator(tmp_path):
     """Every TCP connection of the link RST at once: libzmq reconnects both daemons; training goes on."""
     with Daemons(tmp_path) as d:
         learner = d.learner(t_max=10**7, quiet=False)
         with FaultProxy(learner.ports) as link:
-            port = free_port()
-            worker = d.worker(link.ports, name="linked", seed=0, metrics_port=port)
-            everyone = [learner, worker]
-            wait_until(connected_is(learner, 1), 30, "the worker connected", d, watch=everyone)
-            wait_until(metric_reaches(learner, UPDATES, 3), 30, "training under way", d, watch=everyone)
+            worker, port, everyone = linked_worker_training(d, learner, link)
             accepted = link.accepted
             before = learner.metric(UPDATES)
             assert link.reset() == 3  # its episodes, params and control connections
@@ -459,11 +465,7 @@ def test_a_reset_that_loses_messages_in_flight_does_not_stall_training(tmp_path)
         # a 5 s liveness: the 3 s outage kills no session, so only the credit accounting is tested
         learner = d.learner("cluster.liveness=25", t_max=10**7, quiet=False)
         with FaultProxy(learner.ports) as link:
-            port = free_port()
-            worker = d.worker(link.ports, name="linked", seed=0, metrics_port=port)
-            everyone = [learner, worker]
-            wait_until(connected_is(learner, 1), 30, "the worker connected", d, watch=everyone)
-            wait_until(metric_reaches(learner, UPDATES, 3), 30, "training under way", d, watch=everyone)
+            worker, port, everyone = linked_worker_training(d, learner, link)
             blocked = "coma_worker_send_blocked_seconds_total"
             link.blackhole(True)
             held_from = metric_value(scrape(port), blocked)

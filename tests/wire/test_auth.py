@@ -46,13 +46,6 @@ def keys_dir(tmp_path):
 
 
 @pytest.fixture
-def ctx():
-    context = zmq.Context()
-    yield context
-    context.destroy(linger=0)
-
-
-@pytest.fixture
 def server_keys(ctx, keys_dir):
     """The learner's keys with the authenticator running (stopped before the context goes)."""
     keys = load_server_keys(keys_dir)

@@ -16,13 +16,6 @@ HOST = "tcp://127.0.0.1"
 
 
 @pytest.fixture
-def ctx():
-    context = zmq.Context()
-    yield context
-    context.destroy(linger=0)
-
-
-@pytest.fixture
 def keys(tmp_path):
     make_keys(tmp_path / "keys", ["worker"])
     return load_server_keys(tmp_path / "keys"), load_client_keys(tmp_path / "keys")
