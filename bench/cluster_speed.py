@@ -55,7 +55,8 @@ if str(ROOT) not in sys.path:  # the learner/ and workers/ packages, when not in
 
 import numpy as np  # noqa: E402
 
-from coma_dist.config import Config, load_config, split_overrides  # noqa: E402
+from coma_dist.config import Config, split_overrides  # noqa: E402
+from coma_dist.loader import load_config  # noqa: E402
 from coma_dist.service.process import THREAD_VARS, cores, thread_env  # noqa: E402
 from coma_dist.train.lag import lag_quantile  # noqa: E402
 
@@ -166,7 +167,7 @@ def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) ->
     """Bytes on the wire per env step of a real ``episodes`` message (collector episodes, untrained actor)."""
     import torch
 
-    from coma_dist.envs import make_env
+    from coma_dist.envs.factory import make_env
     from coma_dist.nn.actor import RNNActor
     from coma_dist.nn.inputs import actor_input_dim
     from coma_dist.train.streaming import StreamingCollector
@@ -242,7 +243,7 @@ def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
 
 
 def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> dict:
-    from learner.cluster import plan_threads, train_cluster
+    from coma_dist.service.local_cluster import plan_threads, train_cluster
 
     run_dir = Path(cfg.run_dir)
     workers, worker_threads, learner_threads = plan_threads(cfg, cores())

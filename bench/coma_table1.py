@@ -21,15 +21,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from coma_dist.config import load_config, save_config  # noqa: E402
-from coma_dist.report import write_report  # noqa: E402
-from learner.cluster import (  # noqa: E402
+from bench.common import (  # noqa: E402
     add_experiment_args,
     cluster_overrides,
     experiment_seeds,
     parse_experiment_args,
     train_summary,
 )
+from coma_dist.config import save_config  # noqa: E402
+from coma_dist.loader import load_config  # noqa: E402
+from coma_dist.report import write_report  # noqa: E402
 
 MAPS = ("bw_3m", "bw_5m", "bw_5w", "bw_2d_3z")
 ALGOS = ("iac_v", "iac_q", "central_v", "central_qv", "coma")

@@ -21,15 +21,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from coma_dist.config import load_config  # noqa: E402
-from coma_dist.report import write_report  # noqa: E402
-from learner.cluster import (  # noqa: E402
+from bench.common import (  # noqa: E402
     add_experiment_args,
     cluster_overrides,
     experiment_seeds,
     parse_experiment_args,
     train_summary,
 )
+from coma_dist.loader import load_config  # noqa: E402
+from coma_dist.report import write_report  # noqa: E402
 
 ALGOS = ("coma", "de_coma")
 

@@ -38,8 +38,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from coma_dist.config import EnvConfig, load_config, split_overrides  # noqa: E402
-from coma_dist.envs import make_env  # noqa: E402
+from coma_dist.config import EnvConfig, split_overrides  # noqa: E402
+from coma_dist.envs.factory import make_env  # noqa: E402
+from coma_dist.loader import load_config  # noqa: E402
 
 TASKS = {
     "lbf": {"env.name": "gymnasium", "env.args.id": "Foraging-10x10-3p-3f-v3"},

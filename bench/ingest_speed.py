@@ -73,8 +73,9 @@ def say(text: str) -> None:
 def build_service(map_name: str, run_dir: str, overrides: list[str]):
     if str(ROOT) not in sys.path:
         sys.path.insert(0, str(ROOT))
-    from coma_dist.config import load_config
-    from learner.service import LearnerService
+    from coma_dist.learner.service import LearnerService
+
+    from coma_dist.loader import load_config
 
     cfg = load_config(None, [f"map={map_name}", "device=cpu", f"run_dir={run_dir}", "cluster.host=127.0.0.1",
                              "cluster.episode_port=0", "cluster.param_port=0", "cluster.control_port=0",
@@ -96,7 +97,7 @@ def admit_sender(service, name: str) -> None:
 def make_messages(service, n_messages: int, per_message: int, seed: int) -> tuple[list[list[bytes]], dict]:
     import torch
 
-    from coma_dist.envs import make_env
+    from coma_dist.envs.factory import make_env
     from coma_dist.train.streaming import StreamingCollector
     from coma_dist.wire.codec import encode
     from coma_dist.wire.episodes import pack_episodes

@@ -18,7 +18,8 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from coma_dist.config import load_config, split_overrides  # noqa: E402
+from coma_dist.config import split_overrides  # noqa: E402
+from coma_dist.loader import load_config  # noqa: E402
 from coma_dist.train.inline import train_inline  # noqa: E402
 
 KEYS = ("env_steps_per_s", "final_win_rate", "curve_mean_win_rate", "curve_std_win_rate",

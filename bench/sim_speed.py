@@ -8,7 +8,10 @@ cost grows with the number of units against the quadratic (pairwise) expectation
 
     .venv/bin/python bench/sim_speed.py                      # 3m, 2s3z, MMM, 27m_vs_30m x B = 1, 64, 1024
     .venv/bin/python bench/sim_speed.py --maps 3m --envs 1 64 --steps 50 --json
-    .venv/bin/python bench/sim_speed.py --maps 3m --envs 32 --kernels numba numpy   # compiled vs numpy phases
+    .venv/bin/python bench/sim_speed.py --maps 3m 27m_vs_30m --envs 1024 256 --pairs --base HEAD~1  # vs a revision
+
+``--base REV`` times a ``git archive`` copy of revision REV against this tree, each configuration
+in fresh subprocesses taking turns (``--rounds`` each, best of), and reports the time ratios.
 """
 
 from __future__ import annotations
@@ -28,7 +31,9 @@ for _var in (
 import argparse  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
 from dataclasses import fields  # noqa: E402
@@ -59,23 +64,34 @@ def steps_for(n_envs: int, steps: int | None) -> int:
     return 2000 if n_envs == 1 else 300 if n_envs <= 64 else 60
 
 
-def measure(map_name: str, n_envs: int, steps: int, seed: int, kernels: str = "numba") -> StepTiming:
-    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed, kernels=kernels)
+def measure(map_name: str, n_envs: int, steps: int, seed: int) -> StepTiming:
+    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed)
     timing = time_steps(sim, random_valid_chooser(seed), steps)
     timing.extra["n_units"] = int(sim.n_agents + sim.n_enemies)
-    timing.extra["kernels"] = kernels
     return timing
 
 
-def kernel_ratios(results: list[StepTiming]) -> list[dict]:
-    """Per (map, B) run with both backends: step + features time of the numba kernels over the numpy phases."""
-    by_key = {(r.map_name, r.n_envs, r.extra["kernels"]): r for r in results}
+def base_ratios(rev: str, configs: list[tuple[str, int]], steps: int | None, seed: int, rounds: int) -> list[dict]:
+    """Step + features time of this tree over revision ``rev``'s, per (map, B): fresh subprocesses taking turns."""
+    root = Path(__file__).resolve().parents[1]
     out = []
-    for (map_name, n_envs, kind), fast in by_key.items():
-        ref = by_key.get((map_name, n_envs, "numpy"))
-        if kind == "numba" and ref is not None:
-            out.append({"map": map_name, "n_envs": n_envs, "time_ratio": fast.step_us / ref.step_us,
-                        "numba_us": fast.step_us, "numpy_us": ref.step_us})
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(root), "archive", rev], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        trees = {"base": Path(tmp), "head": root}
+        for map_name, n_envs in configs:
+            best = {name: float("inf") for name in trees}
+            for _ in range(rounds):
+                for name, tree in trees.items():
+                    cmd = [sys.executable, str(tree / "bench" / "sim_speed.py"), "--maps", map_name, "--envs",
+                           str(n_envs), "--seed", str(seed), "--steps", str(steps_for(n_envs, steps)),
+                           "--no-memory", "--json"]
+                    run = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tree)
+                    best[name] = min(best[name], json.loads(run.stdout)["results"][0]["step_us"])
+            out.append({"map": map_name, "n_envs": n_envs, "base_us": best["base"], "head_us": best["head"],
+                        "time_ratio": best["head"] / best["base"]})
+            log(f"{map_name} B={n_envs}: {best['head']:.1f} us against {rev}'s {best['base']:.1f} us "
+                f"= {best['head'] / best['base']:.3f}x the time")
     return out
 
 
@@ -135,13 +151,13 @@ def numpy_baseline() -> dict[str, float]:
 
 
 def print_table(results: list[StepTiming]) -> None:
-    head = f"{'map':<11} {'B':>5} {'kernels':>7} {'env st/s':>10} {'agent st/s':>11} {'ms/step':>8} {'us/env':>7}"
+    head = f"{'map':<11} {'B':>5} {'env st/s':>10} {'agent st/s':>11} {'ms/step':>8} {'us/env':>7}"
     head += "".join(f" {p[:8]:>8}" for p in TABLE_PHASES)
     print(head)
     print("-" * len(head))
     for r in results:
         pct = r.phase_pct()
-        line = f"{r.map_name:<11} {r.n_envs:>5} {r.extra['kernels']:>7}"
+        line = f"{r.map_name:<11} {r.n_envs:>5}"
         line += f" {r.env_steps_per_s:>10.0f} {r.agent_steps_per_s:>11.0f}"
         line += f" {r.step_us / 1000:>8.3f} {r.step_us / r.n_envs:>7.2f}"
         line += "".join(f" {pct.get(p, 0.0):>7.1f}%" for p in TABLE_PHASES)
@@ -181,32 +197,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--memory-map", default="27m_vs_30m")
     parser.add_argument("--memory-envs", type=int, default=1024)
     parser.add_argument("--no-memory", action="store_true")
-    parser.add_argument("--kernels", nargs="+", choices=("numba", "numpy"), default=["numba"],
-                        help="simulator backends to time (both: a ratio per configuration, same process)")
+    parser.add_argument("--base", metavar="REV", help="also time git revision REV and report head / base ratios")
+    parser.add_argument("--rounds", type=int, default=3, help="with --base: subprocess runs per tree (best of)")
+    parser.add_argument("--pairs", action="store_true",
+                        help="--maps and --envs pair up (3m 27m_vs_30m with 1024 256) instead of crossing")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = parser.parse_args(argv)
 
+    configs = (list(zip(args.maps, args.envs, strict=True)) if args.pairs
+               else [(m, b) for m in args.maps for b in args.envs])
+    if args.base:
+        ratios = base_ratios(args.base, configs, args.steps, args.seed, args.rounds)
+        if args.json:
+            print(json.dumps({"base": args.base, "ratios": ratios}))
+        return 0
     start = time.perf_counter()
     results: list[StepTiming] = []
-    total = len(args.maps) * len(args.envs) * len(args.kernels)
-    for map_name in args.maps:
-        for n_envs in args.envs:
-            for kernels in args.kernels:
-                steps = steps_for(n_envs, args.steps)
-                t0 = time.perf_counter()
-                r = measure(map_name, n_envs, steps, args.seed, kernels)
-                results.append(r)
-                log(
-                    f"[{len(results)}/{total}] {map_name} B={n_envs} {kernels} steps={steps}: "
-                    f"{r.env_steps_per_s:,.0f} env steps/s, {r.agent_steps_per_s:,.0f} agent steps/s "
-                    f"({time.perf_counter() - t0:.1f}s)"
-                )
+    for map_name, n_envs in configs:
+        steps = steps_for(n_envs, args.steps)
+        t0 = time.perf_counter()
+        r = measure(map_name, n_envs, steps, args.seed)
+        results.append(r)
+        log(
+            f"[{len(results)}/{len(configs)}] {map_name} B={n_envs} steps={steps}: "
+            f"{r.env_steps_per_s:,.0f} env steps/s, {r.agent_steps_per_s:,.0f} agent steps/s "
+            f"({time.perf_counter() - t0:.1f}s)"
+        )
     memory = None
     if not args.no_memory:
         log(f"memory: {args.memory_map} B={args.memory_envs}")
         memory = memory_report(args.memory_map, args.memory_envs, args.seed)
-    scaling = scaling_report([r for r in results if r.extra["kernels"] == args.kernels[0]])
-    ratios = kernel_ratios(results)
+    scaling = scaling_report(results)
     baseline = numpy_baseline()
     meta = {
         "python": platform.python_version(),
@@ -220,8 +241,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.json:
         print(
-            json.dumps({"meta": meta, "results": [r.as_dict() for r in results], "memory": memory, "scaling": scaling,
-                        "kernel_ratios": ratios})
+            json.dumps({"meta": meta, "results": [r.as_dict() for r in results], "memory": memory, "scaling": scaling})
         )
         return 0
     print_table(results)
@@ -232,12 +252,6 @@ def main(argv: list[str] | None = None) -> int:
             f"  {r.map_name:<11} B={r.n_envs:<5} policy {1e6 * r.policy_s / r.steps:9.1f} us/step   "
             f"reset {1e6 * r.reset_s / r.steps:9.1f} us/step   episodes finished {r.episodes}"
         )
-    if ratios:
-        print()
-        print("compiled kernels against the numpy phases (same process; step + obs/state/avail time):")
-        for q in ratios:
-            print(f"  {q['map']:<11} B={q['n_envs']:<5} {q['numba_us']:9.1f} us against {q['numpy_us']:9.1f} us"
-                  f" = {q['time_ratio']:.2f}x the time")
     if memory:
         print()
         print(

@@ -1,5 +1,13 @@
 """The `coma` command: train, evaluate and report COMA / DE-COMA runs, and inspect the simulator.
 
+One naming rule for the commands: each sits in the ``cli.py`` of the package whose code
+it runs, as ``add_<name>_command(subparsers)`` and ``run_<name>(args)`` (``coma eval``:
+``train/cli.py``; ``coma keys``: ``wire/cli.py``; ``coma health``: ``service/cli.py``;
+``coma sim ...``: ``sim/cli.py``; the daemons: ``learner/cli.py``, ``workers/cli.py``).
+This module builds the root parser and holds the commands of the package's top level:
+``train`` (inline, or the local cluster of ``service/local_cluster.py``) and ``report``
+(``report.py``).
+
 Errors a user can fix (bad config, unknown map, missing file) print one clear
 message on stderr and exit with status 2, never a traceback.
 """
@@ -13,14 +21,17 @@ from pathlib import Path
 
 from coma_dist.registry import UnknownNameError
 
+REPORT_OUT = "runs/report"  # beside the runs (git-ignored), not in whatever folder the command ran from
 
-def _train(args: argparse.Namespace) -> int:
-    from coma_dist.config import load_config
+
+def run_train(args: argparse.Namespace) -> int:
+    """``coma train``: inline (``--inline``) or as a local cluster of daemon processes; prints the summary."""
+    from coma_dist.loader import load_config
     from coma_dist.train.inline import train_inline
 
     cfg = load_config(args.config, args.overrides)
     if not args.inline:
-        from learner.cluster import train_cluster
+        from coma_dist.service.local_cluster import train_cluster
 
         rc, summary = train_cluster(cfg, resume=args.resume, quiet=args.quiet, force=args.force)
         if summary is None:
@@ -42,34 +53,45 @@ def _print_summary(summary: dict, as_json: bool) -> None:
         print(summary_line(summary))
 
 
-def _eval(args: argparse.Namespace) -> int:
-    from coma_dist.train.evaluate_cli import run_eval
+def add_report_command(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``coma report RUN_DIR ... [--out DIR] [--mode greedy|sampled] [--paper ...]``."""
+    from coma_dist.report import MODES, PAPERS
 
-    result = run_eval(args.checkpoint, map_name=args.map, episodes=args.episodes, greedy=args.greedy,
-                      render=args.render, seed=args.seed)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(" ".join(f"{k}={v}" for k, v in result.items()))
+    rep = subparsers.add_parser("report", help="tables (DE-COMA Tables 3/8 statistics, ranks) and curves of runs")
+    rep.add_argument("runs", nargs="+", metavar="RUN_DIR",
+                     help="run directories (a folder of run directories stands for all of them)")
+    rep.add_argument("--out", default=REPORT_OUT, help=f"folder for report.md, report.json and PNGs "
+                                                       f"(default: {REPORT_OUT})")
+    rep.add_argument("--mode", choices=MODES, default="greedy", help="which evaluation curve to compare")
+    rep.add_argument("--paper", choices=PAPERS, default="none",
+                     help="put published figures beside ours: de_coma (Tables 3/8) or coma_table1 (final win %%)")
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """``coma report``: write the report, print its path and the win-rate table; 2 on a run directory we cannot
+    read (the statistics are described in :mod:`coma_dist.report`)."""
+    from coma_dist.report import ReportError, expand_run_dirs, load_run, win_table, write_report
+
+    try:
+        runs = [load_run(p, args.mode) for p in expand_run_dirs(args.runs)]
+        path = write_report(runs, args.out, args.mode, args.paper)
+    except (ReportError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    report = json.loads((path.parent / "report.json").read_text())
+    print(f"wrote {path}")
+    for line in win_table(report):
+        print(line)
+    for verdict in report["verdicts"]:
+        print(verdict["text"])
     return 0
 
 
-def _health(args: argparse.Namespace) -> int:
-    from coma_dist.service.http import probe
-
-    ok, line = probe(args.host, args.port, ready=args.ready, timeout_s=args.timeout)
-    if not args.quiet:
-        print(line, file=sys.stdout if ok else sys.stderr)
-    return 0 if ok else 1
-
-
-def build_parser() -> argparse.ArgumentParser:
+def add_train_command(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``coma train [CONFIG] [key=value ...] [--inline] [--resume [auto]] [--force] [--quiet] [--json]``."""
     from coma_dist.config import RESUME_MODES
 
-    parser = argparse.ArgumentParser(prog="coma", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    train = sub.add_parser("train", help="train from a YAML config")
+    train = subparsers.add_parser("train", help="train from a YAML config")
     train.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
     train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. algo=central_v t_max=200000")
     train.add_argument("--inline", action="store_true",
@@ -83,33 +105,22 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--quiet", action="store_true", help="no progress lines")
     train.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
-    ev = sub.add_parser("eval", help="evaluate a checkpoint")
-    ev.add_argument("checkpoint", help="a checkpoint file or a run directory (latest checkpoint)")
-    ev.add_argument("--map", default=None, help="evaluate on another map with the same sizes")
-    ev.add_argument("--episodes", type=int, default=32)
-    ev.add_argument("--greedy", action="store_true", help="argmax actions (default: sampled, epsilon 0)")
-    ev.add_argument("--render", default=None, metavar="FILE.gif", help="also write a replay of one battle")
-    ev.add_argument("--seed", type=int, default=12345)
-    ev.add_argument("--json", action="store_true")
 
-    health = sub.add_parser("health", help="probe a daemon's /healthz (or /readyz): exit 0 when healthy")
-    health.add_argument("--host", default="127.0.0.1")
-    health.add_argument("--port", type=int, default=9100, help="the daemon's --metrics-port")
-    health.add_argument("--ready", action="store_true", help="probe /readyz (ready to work) instead of /healthz")
-    health.add_argument("--timeout", type=float, default=3.0, metavar="S")
-    health.add_argument("--quiet", action="store_true")
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coma", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
 
-    from coma_dist.keys_cli import add_keys_command
-    from coma_dist.report_cli import add_report_command
+    from coma_dist.service.cli import add_health_command
+    from coma_dist.sim.cli import add_sim_commands
+    from coma_dist.train.cli import add_eval_command
+    from coma_dist.wire.cli import add_keys_command
 
+    add_train_command(sub)
+    add_eval_command(sub)
+    add_health_command(sub)
     add_keys_command(sub)
     add_report_command(sub)
-    try:
-        from coma_dist.sim.cli import add_sim_commands
-    except ImportError:  # the simulator CLI is optional at import time
-        add_sim_commands = None
-    if add_sim_commands is not None:
-        add_sim_commands(sub)
+    add_sim_commands(sub)
     return parser
 
 
@@ -132,18 +143,20 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "train":
-            return _train(args)
+            return run_train(args)
         if args.command == "eval":
-            return _eval(args)
+            from coma_dist.train.cli import run_eval
+
+            return run_eval(args)
         if args.command == "health":
-            return _health(args)
+            from coma_dist.service.cli import run_health
+
+            return run_health(args)
         if args.command == "keys":
-            from coma_dist.keys_cli import run_keys
+            from coma_dist.wire.cli import run_keys
 
             return run_keys(args)
         if args.command == "report":
-            from coma_dist.report_cli import run_report
-
             return run_report(args)
         from coma_dist.sim.cli import run_sim
 

@@ -1,20 +1,22 @@
-"""Typed, layered experiment configuration.
+"""Typed, layered experiment configuration: the schema, the YAML layers and the value checks.
 
 Layers, later ones winning, merged recursively:
-``configs/default.yaml`` <- ``configs/algs/<algo>.yaml`` <- ``configs/envs/<map>.yaml``
-<- the experiment file <- command-line ``key=value`` overrides (dotted keys for
-nested sections, e.g. ``learner.actor_lr=1e-4``; top-level shortcuts ``algo``,
-``t_max``, ``seed``, ``run_dir``, ``map``).
+``configs/default.yaml`` <- ``configs/algs/<algo>.yaml`` <- ``configs/envs/<env.name>.yaml`` (the env
+family) <- ``configs/envs/<map>.yaml`` <- the experiment file <- command-line ``key=value`` overrides
+(dotted keys for nested sections, e.g. ``learner.actor_lr=1e-4``; top-level shortcuts ``algo``,
+``t_max``, ``seed``, ``run_dir``, ``map``, ``n_envs``, ``workers``).
 The merged tree loads into frozen dataclasses; an unknown key or a wrong type is an
 error naming the key and the closest valid one, and impossible values are rejected
 before any work starts.
+
+A leaf of the package (it imports only the standard library and yaml): checks that need
+the env or map registries run one layer up, in ``coma_dist/loader.py``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -303,9 +305,7 @@ def _check_type(where: str, value: object, hint: object) -> object:
         if isinstance(value, dict):
             return value
         raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
-    if origin in (typing.Union, types.UnionType):
-        return value
-    return value
+    return value  # unions (``str | None``) and anything else pass as given
 
 
 def build_dataclass(cls: type, data: dict, where: str = ""):
@@ -388,7 +388,7 @@ def validate(cfg: Config) -> Config:
     problems += [msg for ok, msg in checks if not ok]
     problems += check_cluster(cfg.cluster)
     problems += check_de(cfg.de)
-    problems += check_env(cfg.env)
+    problems += check_env_values(cfg.env)
     if problems:
         raise ConfigError("invalid config:\n  " + "\n  ".join(problems))
     return cfg
@@ -443,37 +443,16 @@ def check_de(d: DEConfig) -> list[str]:
     return [msg for ok, msg in checks if not ok]
 
 
-def check_env(env: EnvConfig) -> list[str]:
-    """The env must exist before any work starts: a known map, an importable class, valid options."""
-    from coma_dist.registry import import_object
+ENV_CHECKS = ("first", "always", "off")
 
+
+def check_env_values(env: EnvConfig) -> list[str]:
+    """The env section's own values; whether the env exists is checked one layer up (``coma_dist/loader.py``)."""
     if env.check not in ENV_CHECKS:
         return [f"env.check must be one of {', '.join(ENV_CHECKS)}, got {env.check!r}"]
     if env.latency_ms < 0 or env.latency_jitter_ms < 0:
         return [f"env.latency_ms and env.latency_jitter_ms must be >= 0, got {env.latency_ms}, {env.latency_jitter_ms}"]
-    if ":" in env.name:
-        try:
-            import_object(env.name)
-        except ValueError as exc:
-            return [f"env.name: {exc}"]
-        return []
-    if env.name == "smac_sim":
-        from coma_dist.sim.maps import get_scenario
-        from coma_dist.sim.options import make_options
-
-        try:
-            get_scenario(env.map)
-            make_options(**env.args)
-        except (KeyError, ValueError) as exc:
-            return [f"env: {exc}"]
-        return []
-    from coma_dist.envs import ENVS
-
-    return [] if env.name in ENVS else [f"env.name {env.name!r} is not one of {', '.join(ENVS.names())} "
-                                        "and not an import path 'package.module:Class'"]
-
-
-ENV_CHECKS = ("first", "always", "off")
+    return []
 
 
 def layer_paths(algo: str, map_name: str, config_dir: Path = CONFIG_DIR, env_name: str = "") -> list[Path]:
@@ -493,9 +472,10 @@ def experiment_path(path: str | Path, config_dir: Path = CONFIG_DIR) -> Path:
     return bundled if bundled.is_file() else path
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
-                config_dir: Path = CONFIG_DIR) -> Config:
-    """Resolve defaults <- algorithm <- map <- file <- overrides into a validated Config."""
+def resolve_config(path: str | Path | None = None, overrides: list[str] | None = None,
+                   config_dir: Path = CONFIG_DIR) -> Config:
+    """Resolve defaults <- algorithm <- env family <- map <- file <- overrides into a Config whose values are
+    checked; ``coma_dist.loader.load_config`` also checks that the env exists (it needs the registries)."""
     user = load_yaml(experiment_path(path, config_dir)) if path else {}
     cli = overrides_to_dict(overrides or [])
     top = deep_merge(user, cli)

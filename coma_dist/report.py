@@ -101,10 +101,6 @@ class Run:
     budget_counts_eval: bool | None = None  # None: the logs cannot tell
     final_win: float | None = field(default=None)
 
-    @property
-    def is_heuristic(self) -> bool:
-        return self.algo == HEURISTIC
-
 
 # ------------------------------------------------------------------ reading
 def _read_json(path: Path, root: Path) -> dict:

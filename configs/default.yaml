@@ -1,5 +1,6 @@
 # Defaults for every run. Layers merged over this, later winning:
-#   configs/algs/<algo>.yaml <- configs/envs/<map>.yaml <- the experiment file <- key=value overrides
+#   configs/algs/<algo>.yaml <- configs/envs/<env.name>.yaml (the env family) <- configs/envs/<map>.yaml
+#   <- the experiment file <- key=value overrides (coma_dist/config.py)
 algo: coma              # coma | iac_v | iac_q | central_v | central_qv | de_coma
 t_max: 1000000          # env-step budget (agent-steps counted once per battle step)
 seed: 0

@@ -66,7 +66,8 @@ def flag_overrides(args: argparse.Namespace) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from coma_dist.config import ConfigError, load_config, split_overrides
+    from coma_dist.config import ConfigError, split_overrides
+    from coma_dist.loader import load_config
     from coma_dist.registry import UnknownNameError
 
     parser = build_parser()
@@ -86,12 +87,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def serve(cfg, args: argparse.Namespace) -> int:
     import zmq
+    from coma_dist.learner.service import LearnerService
 
     from coma_dist.service.process import StopFlag, cores, set_threads
-    from coma_dist.train.lifecycle import default_run_dir
-    from coma_dist.train.run_dir import claim_run_dir
+    from coma_dist.train.run_dir import claim_run_dir, default_run_dir
     from coma_dist.train.summary import summary_line
-    from learner.service import LearnerService
 
     resume = claim_run_dir(default_run_dir(cfg), args.resume, args.force, say=None if args.quiet else print)
     set_threads(cfg.cluster.learner_threads or cores())

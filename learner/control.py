@@ -26,13 +26,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from coma_dist.learner.credit import CreditRule, batch_target, plan_grants, revoke_stalled, spend
+from coma_dist.learner.roster import Roster, WorkerEntry
+from coma_dist.learner.tasks import TaskBoard
 
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import Message, WireError
+from coma_dist.wire.base import Message, WireError
 from coma_dist.wire.episodes import spec_mismatch
-from learner.credit import CreditRule, batch_target, plan_grants, revoke_stalled, spend
-from learner.roster import Roster, WorkerEntry
-from learner.tasks import TaskBoard
 
 MAX_WORKERS = 4096  # a flood of hellos from made-up identities cannot grow the roster past this
 SEED_SPACE = 1 << 31  # derived seeds stay in int32 with room for seed + battle index

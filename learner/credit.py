@@ -38,7 +38,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from learner.roster import WorkerEntry
+from coma_dist.learner.roster import WorkerEntry
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,6 @@ def revoke_stalled(rule: CreditRule, workers: list[WorkerEntry], now: float) -> 
     for w in workers:
         if w.credit > 0 and now - max(w.last_sent, w.last_grant) > rule.timeout_s:
             w.grace, w.credit, w.probation = w.grace + w.credit, 0, True
-            w.revocations += 1
             revoked.append(w)
     return revoked
 

@@ -31,7 +31,6 @@ class WorkerEntry:
     last_grant: float = 0.0  # when it was last granted credit
     grace: int = 0  # revoked credit it may still have spent in flight (accepted once)
     probation: bool = False  # credit revoked: one message at a time until it sends again
-    revocations: int = 0
     stats: dict = field(default_factory=dict)  # its latest heartbeat's counters (cpu_s, env_cpu_s, env_steps)
     settled: bool = False  # heard from since its welcome (until then it may be building its env)
     host: str = ""  # what its hello said: with the name and pid, which process it is

@@ -28,11 +28,14 @@ from pathlib import Path
 import numpy as np
 import torch
 import zmq
+from coma_dist.learner.control import ControlPlane, Snapshot
+from coma_dist.learner.intake import EpisodeIntake
+from coma_dist.learner.tasks import summarise_job
 
 from coma_dist.algo.learner import NonFiniteError, make_learner
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 from coma_dist.metrics import LearnerMetrics, start_metrics_server, stop_metrics_server
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters
 from coma_dist.service.http import Health
@@ -40,17 +43,15 @@ from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.episodes import action_frequencies, episodes_to_batch
 from coma_dist.train.evaluate import evaluation_cost_note
-from coma_dist.train.lifecycle import EVAL_SEED_OFFSET, RunLifecycle, default_run_dir, next_multiple, resolve_device
+from coma_dist.train.lifecycle import EVAL_SEED_OFFSET, RunLifecycle, next_multiple, resolve_device
 from coma_dist.train.progress import Progress
-from coma_dist.train.run_dir import RunDir, check_resumable, env_label, load_checkpoint
+from coma_dist.train.run_dir import RunDir, check_resumable, default_run_dir, env_label, load_checkpoint
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, encode, encode_single
+from coma_dist.wire.base import PROTOCOL_VERSION, Limits, Message, WireError
+from coma_dist.wire.codec import decode, encode, encode_single
 from coma_dist.wire.episodes import make_spec, unpack_episodes
 from coma_dist.wire.handshakes import HandshakeWatch
 from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner
-from learner.control import ControlPlane, Snapshot
-from learner.intake import EpisodeIntake
-from learner.tasks import summarise_job
 
 EVAL_SEED_STRIDE = 100_003  # evaluation k plays battles seeded base + k * stride
 MAX_EPISODES_PER_MESSAGE = 256
@@ -119,7 +120,7 @@ class LearnerService(RunLifecycle):
         self.auth = None
         self.de = None
         if cfg.algo == "de_coma":  # DE-COMA: fitness battles go to the workers as evaluation tasks
-            from learner.de_coordinator import DECoordinator
+            from coma_dist.train.de_coordinator import DECoordinator
 
             self.de = DECoordinator(cfg, self.learner.actor, self._submit_fitness)
         self.de_env_steps = 0

@@ -28,7 +28,6 @@ class Task:
     seed: int
     assigned_to: bytes | None = None
     sent_at: float = 0.0
-    attempts: int = 0
 
 
 @dataclass
@@ -77,7 +76,6 @@ class TaskBoard:
 
     def assigned(self, task: Task, identity: bytes) -> None:
         task.assigned_to, task.sent_at = identity, self.clock()
-        task.attempts += 1
 
     def requeue(self, task_id: str) -> None:
         task = self.tasks.get(task_id)
@@ -110,11 +108,6 @@ class TaskBoard:
             del self.jobs[job.id]
             return "ok", job
         return "ok", None
-
-    def cancel_all(self) -> None:
-        self.jobs.clear()
-        self.tasks.clear()
-        self.pending.clear()
 
 
 def summarise_job(job: Job) -> dict[str, dict[str, float]]:

@@ -12,6 +12,6 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip show torch >/dev/null 2>&1 || .venv/bin/python -m pip install --quiet "torch==2.13.0"
 .venv/bin/python -m pip install --quiet -e ".[dev,viz,envs]"
-# Compile the simulator's numba kernels once now (about 10 s; cached beside coma_dist/sim/kernels.py),
+# Compile the simulator's numba kernels once now (about 10 s; cached beside the coma_dist/sim modules),
 # so the first run's processes, and the test daemons, start in well under a second.
 .venv/bin/python -c "from coma_dist.sim.engine import BatchedSim; BatchedSim('3m'); BatchedSim('MMM')"

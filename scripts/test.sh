@@ -6,4 +6,11 @@ bash scripts/bootstrap.sh
 bash scripts/system_deps.sh
 bash scripts/tools.sh
 .venv/bin/ruff check .
-.venv/bin/python -m pytest "$@"
+# Three test processes on two cores: most process tests wait on sockets and timers, not the CPU.
+# COMA_TEST_WORKERS=0 runs them in this process (pytest-xdist off), e.g. to debug one.
+workers=${COMA_TEST_WORKERS:-3}
+if [ "$workers" = "0" ]; then
+  .venv/bin/python -m pytest "$@"
+else
+  .venv/bin/python -m pytest -n "$workers" --dist worksteal "$@"
+fi

@@ -6,7 +6,8 @@ import re
 
 import pytest
 
-from coma_dist.config import Config, ConfigError, load_config, overrides_to_dict, save_config
+from coma_dist.config import Config, ConfigError, overrides_to_dict, save_config
+from coma_dist.loader import load_config
 
 
 def test_defaults_load_and_layers_apply(tmp_path):
@@ -97,7 +98,8 @@ def test_value_ablations_default_to_the_td_error_and_accept_the_lambda_return(al
 
 
 def test_the_growing_batch_and_credit_options_are_checked():
-    from coma_dist.config import ConfigError, load_config
+    from coma_dist.config import ConfigError
+    from coma_dist.loader import load_config
 
     assert load_config(None, ["learner.max_batch_episodes=64"]).learner.max_batch_episodes == 64
     assert load_config(None, ["learner.batch_episodes=512"]).learner.batch_episodes == 512  # then a fixed batch

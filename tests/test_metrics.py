@@ -18,7 +18,7 @@ from prometheus_client import REGISTRY, CollectorRegistry, Counter
 from coma_dist import __version__
 from coma_dist import metrics as metrics_module
 from coma_dist.algo.learner import NonFiniteError
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.metrics import (
     METRIC_NAMES,
     LearnerMetrics,
@@ -257,7 +257,8 @@ def test_no_exported_drop_reason_that_nothing_counts():
 
 
 def test_auth_failure_reasons_are_the_handshake_classifier_s():
-    handshakes = pytest.importorskip("coma_dist.wire.handshakes")
+    from coma_dist.wire import handshakes
+
     assert tuple(handshakes.FAILURE_REASONS) == metrics_module.AUTH_REASONS
 
 
@@ -378,7 +379,7 @@ def fake_episodes(info: dict, k: int, seed: int = 0) -> list[dict]:
 
 
 def learner_service(tmp_path, *overrides: str):
-    from learner.service import LearnerService
+    from coma_dist.learner.service import LearnerService
 
     cfg = load_config(None, ["env.n_envs=4", "learner.batch_episodes=4", "eval.interval=0", "cluster.metrics_port=0",
                              f"run_dir={tmp_path / 'myrun'}", *overrides])

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from coma_dist.cli import add_report_command, run_report
 from coma_dist.report import (
     ReportError,
     average_ranks,
@@ -24,7 +25,6 @@ from coma_dist.report import (
     seed_grid,
     write_report,
 )
-from coma_dist.report_cli import add_report_command, run_report
 
 
 def fake_run(root: Path, map_name: str, algo: str, seed: int, win: list[float], ret: list[float] | None = None,
@@ -230,7 +230,7 @@ def test_cli_prints_the_path_and_table_or_one_error_line(tmp_path, capsys):
 
 # ------------------------------------------------------------------ the real writer
 def test_report_reads_a_real_inline_run(tmp_path):
-    from coma_dist.config import load_config
+    from coma_dist.loader import load_config
     from coma_dist.train.inline import train_inline
 
     run_dir = tmp_path / "run"

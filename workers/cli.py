@@ -44,10 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from coma_dist.config import ConfigError, load_config, split_overrides
+    from coma_dist.workers.worker import RolloutWorker, WorkerOptions
+
+    from coma_dist.config import ConfigError, split_overrides
+    from coma_dist.loader import load_config
     from coma_dist.registry import UnknownNameError
     from coma_dist.service.process import StopFlag, set_threads
-    from workers.worker import RolloutWorker, WorkerOptions
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)

@@ -34,8 +34,9 @@ import numpy as np
 import torch
 import zmq
 
-from coma_dist.config import ClusterConfig, Config, ConfigError, build_dataclass, validate
-from coma_dist.envs import make_env
+from coma_dist.config import ClusterConfig, Config, ConfigError, build_dataclass
+from coma_dist.envs.factory import make_env
+from coma_dist.loader import check_config
 from coma_dist.metrics import WorkerMetrics, start_metrics_server, stop_metrics_server
 from coma_dist.nn.actor import RNNActor, load_flat_parameters
 from coma_dist.nn.inputs import actor_input_dim
@@ -45,7 +46,8 @@ from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import PROTOCOL_VERSION, Limits, Message, WireError, decode, decode_single, encode
+from coma_dist.wire.base import PROTOCOL_VERSION, Limits, Message, WireError
+from coma_dist.wire.codec import decode, decode_single, encode
 from coma_dist.wire.episodes import make_spec, pack_episodes, spec_mismatch
 from coma_dist.wire.handshakes import WATCHED, HandshakeWatch, refusal_hint
 from coma_dist.wire.sockets import Endpoints, WorkerSockets, connect_worker
@@ -519,6 +521,6 @@ def config_from_wire(data: object) -> Config:
     if not isinstance(data, dict):
         raise Refused("the learner sent a config that is not a mapping")
     try:
-        return validate(build_dataclass(Config, data))
+        return check_config(build_dataclass(Config, data))
     except (ConfigError, TypeError, ValueError) as exc:
         raise Refused(f"the learner's config does not load here: {exc}") from None

@@ -55,10 +55,6 @@ class EpisodeBatch:
     def n_agents(self) -> int:
         return self.obs.shape[2]
 
-    @property
-    def episode_lengths(self) -> torch.Tensor:
-        return self.filled.sum(dim=1)
-
     def to(self, device: torch.device | str) -> EpisodeBatch:
         moved = {
             f.name: (getattr(self, f.name).to(device) if isinstance(getattr(self, f.name), torch.Tensor)

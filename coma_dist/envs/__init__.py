@@ -1,54 +1,12 @@
-"""Environment registry: short names for built-in envs and adapters, import paths for user envs.
+"""Environments: the batched MultiAgentEnv protocol (``protocol.py``), the built-in envs and the adapters.
 
-Entries are import paths, resolved only when used, so importing this package pulls
-in no simulator code and no third-party package (the adapters' packages are the
-optional ``envs`` extra). ``make_env`` wraps every env but our verified built-ins in
-the output checks of ``checks.py`` (``env.check``).
+Importing this package loads only the protocol (numpy): the simulator imports it for
+the ``EnvInfo`` / ``StepResult`` types. The registry of env names and ``make_env``
+live one layer up, in ``factory.py``, with the config.
 """
 
 from __future__ import annotations
 
-from coma_dist.config import EnvConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv, StepResult
-from coma_dist.registry import Registry, import_object
 
-__all__ = ["ENVS", "EnvInfo", "MultiAgentEnv", "StepResult", "make_env"]
-
-ENVS: Registry[str] = Registry("env")
-ENVS.add("smac_sim", "coma_dist.envs.smac_sim:make_smac_sim")
-ENVS.add("matrix_game", "coma_dist.envs.matrix_game:MatrixGame")
-ENVS.add("gymnasium", "coma_dist.envs.gymnasium_env:GymnasiumEnv")
-ENVS.add("pettingzoo", "coma_dist.envs.pettingzoo_env:PettingZooEnv")
-ENVS.add("smac_api", "coma_dist.envs.smac_api:SmacApiEnv")
-
-_NEEDS_MAP = {"smac_sim"}
-VERIFIED = {"smac_sim", "matrix_game"}  # tested against the protocol: checked only with env.check=always
-
-
-def make_env(env_cfg: EnvConfig, seed: int, n_envs: int | None = None) -> MultiAgentEnv:
-    """Build the configured env: ``Class(n_envs=..., seed=..., **args)`` (smac_sim also gets the map)."""
-    from coma_dist.envs.checks import CheckedEnv
-
-    n = env_cfg.n_envs if n_envs is None else n_envs
-    target = env_cfg.name if ":" in env_cfg.name else ENVS.get(env_cfg.name)
-    factory = import_object(target)
-    kwargs = dict(env_cfg.args)
-    if env_cfg.name in _NEEDS_MAP:
-        kwargs["map_name"] = env_cfg.map
-    try:
-        env = factory(n_envs=n, seed=seed, **kwargs)
-    except TypeError as exc:
-        raise ValueError(f"cannot build env {env_cfg.name!r} with args {kwargs}: {exc}") from exc
-    missing = [m for m in ("get_env_info", "reset", "step", "get_obs", "get_state", "get_avail_actions")
-               if not callable(getattr(env, m, None))]
-    if missing:
-        raise ValueError(f"env {env_cfg.name!r} does not implement the MultiAgentEnv protocol: missing {missing}")
-    if not hasattr(env, "n_envs"):
-        raise ValueError(f"env {env_cfg.name!r} ({type(env).__name__}) has no n_envs attribute (the protocol's)")
-    if env_cfg.check == "always" or (env_cfg.check == "first" and env_cfg.name not in VERIFIED):
-        env = CheckedEnv(env, "always" if env_cfg.check == "always" else "first")
-    if env_cfg.latency_ms or env_cfg.latency_jitter_ms:
-        from coma_dist.envs.latency import LatencyEnv
-
-        env = LatencyEnv(env, env_cfg.latency_ms, env_cfg.latency_jitter_ms, seed=seed)
-    return env
+__all__ = ["EnvInfo", "MultiAgentEnv", "StepResult"]

@@ -1,1 +1,3 @@
-"""Pieces both daemons share: process set-up (threads, signals) and rate-limited logs."""
+"""Pieces around the daemons: process set-up (threads, signals), the health / metrics HTTP server,
+rate-limited logs, and the local-cluster launcher (``coma train`` without ``--inline``) that starts
+them as subprocesses."""

@@ -1,19 +1,29 @@
-"""What the step phases share: time constants, the static arrays (``Consts``) and the per-step scratch.
+"""What the step phases share: time constants, the static record (``Consts``), the per-step ``Scratch``, the jit.
 
-The engine imports the phases and this module; the phases import only this module and
-``state``, so the engine sits above its phases and nothing imports it back.
+The engine imports the phases and this module; the phases import only this module, ``rng``
+and ``state``, so the engine sits above its phases and nothing imports it back.
+
+The phases are numba kernels (``jit``: compiled, cached beside the source). With
+``NUMBA_DISABLE_JIT=1`` they run as plain Python on the same arrays (slowly), for a debugger.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from types import SimpleNamespace
+from typing import NamedTuple
 
+import numba
 import numpy as np
 
+from coma_dist.sim import rng
 from coma_dist.sim.maps import Scenario
 from coma_dist.sim.tables import UnitTables
+
+MOVE_AMOUNT = 2.0  # SMAC: a move order targets a point 2 away
+# goal offsets of each action index 0..5 (no-op, stop, north, south, east, west)
+DIR_X = np.array([0, 0, 0, 0, 1, -1], dtype=np.float32) * MOVE_AMOUNT
+DIR_Y = np.array([0, 0, 1, -1, 0, 0], dtype=np.float32) * MOVE_AMOUNT
 
 DT = 0.5  # normal game-seconds per agent step (SMAC step_mul 8 at 16 loops per second)
 LOOPS = 8  # game loops per agent step
@@ -21,51 +31,27 @@ LOOP_DT = DT / LOOPS  # seconds per game loop (1/16)
 SHIELD_DELAY, SHIELD_RATE = 10.0, 2.0  # seconds unhurt before regeneration; shield per second
 ENERGY_RATE = 0.5625  # energy per second
 
-
-def positions_at_loops(
-    k: SimpleNamespace, sc: Scratch, rows: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """[L, B, U] x and y at each game loop of the step (straight walk at full speed, then standing).
-
-    ``rows``: only these battles ([L, R, U]). A unit that does not walk (t_stop 0) but was
-    pushed by separation is at its end position from loop 1 on.
-    """
-    pick = (lambda a: a) if rows is None else (lambda a: a[rows])
-    x0, y0 = pick(sc.x0), pick(sc.y0)
-    frac = k.loop_t / np.maximum(pick(sc.t_stop), np.float32(1e-9))
-    np.minimum(frac, 1.0, out=frac)
-    xl = pick(sc.x) - x0
-    xl = xl * frac
-    xl += x0
-    yl = pick(sc.y) - y0
-    yl = yl * frac
-    yl += y0
-    return xl, yl
+# numba freezes module globals as typed constants: float32 ones keep the arithmetic in float32
+F32 = np.float32
+ONE, ZERO, HALF = F32(1.0), F32(0.0), F32(0.5)
+TINY = F32(1e-9)  # floor on t_stop in ``at``
+EPS6 = F32(1e-6)  # floor on distances that are divided by
+FAR = F32(1e3)  # distance stand-in for "attacking me but outside scan range"
+BIG = F32(1e8)  # key offset for non-candidates
 
 
-def track(k: SimpleNamespace, start: np.ndarray, end: np.ndarray, t_stop: np.ndarray) -> np.ndarray:
-    """[L, ...] one coordinate at each loop for gathered units: ``positions_at_loops`` without the [L] gathers."""
-    loop_t = k.loop_t_col if start.ndim == 1 else k.loop_t.reshape(-1, *([1] * start.ndim))
-    frac = loop_t / np.maximum(t_stop, np.float32(1e-9))
-    np.minimum(frac, 1.0, out=frac)
-    frac *= end - start
-    frac += start
-    return frac
+def jit(fn):
+    """A compiled per-battle kernel (cached beside the source; the first run after an edit recompiles)."""
+    return numba.njit(cache=True, nogil=True)(fn)
 
 
-def path(k: SimpleNamespace, sc: Scratch, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """[L, K] x and y at each loop of the flat unit indices ``f`` [K] (``positions_at_loops`` for a few units).
-
-    ``track``'s arithmetic with the walked fraction computed once for both coordinates.
-    """
-    frac = k.loop_t_col / np.maximum(sc.t_stop.reshape(-1)[f], np.float32(1e-9))
-    np.minimum(frac, 1.0, out=frac)
-    x0, y0 = sc.x0.reshape(-1)[f], sc.y0.reshape(-1)[f]
-    xs = frac * (sc.x.reshape(-1)[f] - x0)
-    xs += x0
-    frac *= sc.y.reshape(-1)[f] - y0
-    frac += y0
-    return xs, frac
+@jit
+def at(a0, a1, t_stop, loop_t):
+    """One coordinate at a game loop: a straight walk from a0 at full speed until t_stop, then standing at a1."""
+    frac = loop_t / (t_stop if t_stop > TINY else TINY)
+    if not frac < ONE:
+        frac = ONE
+    return frac * (a1 - a0) + a0
 
 
 def ready_loop(cooldown: np.ndarray) -> np.ndarray:
@@ -73,41 +59,151 @@ def ready_loop(cooldown: np.ndarray) -> np.ndarray:
     return np.ceil(np.maximum(cooldown, 0.0) * np.float32(1 / LOOP_DT) - np.float32(1e-3)).astype(np.int32)
 
 
-_LOOP_IDX = np.arange(LOOPS, dtype=np.int32)
+@dataclass
+class Scratch:
+    """Per-step working arrays shared by the phases ([B, U] unless noted; contiguous x / y)."""
+
+    active: np.ndarray  # [B] battle was live at the start of the step
+    alive0: np.ndarray  # alive at the start of the step
+    live: np.ndarray  # alive and in a live battle (updated on deaths)
+    x: np.ndarray  # current x (end of the movement once it has run)
+    y: np.ndarray  # current y
+    gx: np.ndarray  # goal x
+    gy: np.ndarray  # goal y
+    stop: np.ndarray  # stop this far from the goal (weapon reach for a target)
+    moving: np.ndarray  # the unit moves this step
+    anchored: np.ndarray  # stands at its weapon reach this step (not pushed by separation)
+    damaged: np.ndarray  # took damage this step (resets the shield delay)
+    x0: np.ndarray  # x at the start of the step
+    y0: np.ndarray  # y at the start of the step
+    t_stop: np.ndarray  # seconds into the step at which the unit stops moving (0: it does not move)
+    from_loop: np.ndarray  # int32, first loop at which the unit may fire at its target
+    near: np.ndarray  # [B, m] bool, the enemy may react inside the step (an ally attacks it or may come in scan)
+    ready: np.ndarray  # int32 ``ready_loop`` of the step's cooldowns (the reaction and combat share it)
+
+    @classmethod
+    def zeros(cls, b: int, u: int, m: int) -> Scratch:
+        f = {name: np.zeros((b, u), np.float32) for name in ("x", "y", "gx", "gy", "stop", "x0", "y0", "t_stop")}
+        flags = {name: np.zeros((b, u), bool) for name in ("alive0", "live", "moving", "anchored", "damaged")}
+        return cls(active=np.zeros(b, bool), from_loop=np.zeros((b, u), np.int32), near=np.zeros((b, m), bool),
+                   ready=np.zeros((b, u), np.int32), **f, **flags)
 
 
-def first_loop(ok: np.ndarray) -> np.ndarray:
-    """[...] int32 index of the first loop where ``ok`` [L, ...] holds, LOOPS where it never does."""
-    return np.where(ok, _LOOP_IDX.reshape(-1, *([1] * (ok.ndim - 1))), np.int32(LOOPS)).min(0)
+class Movement(NamedTuple):
+    """What orders, movement, separation and spawn placement read (movement.py, spawn.py)."""
 
+    n: int
+    u: int
+    attack_offset: np.ndarray  # [n] first target slot of an ally's attack actions (enemies, or allies for healers)
+    reach_base: np.ndarray  # [U] attack range + own radius
+    radius: np.ndarray
+    dir_x: np.ndarray  # [6] goal offset of each non-attack action
+    dir_y: np.ndarray
+    step_len: np.ndarray  # [U] map units walked per step (enemy healers at their team's slowest pace)
+    inv_speed_s: np.ndarray  # [U] seconds per map unit walked (0 for static units)
+    ground: np.ndarray
+    flying: np.ndarray
+    x_max: np.float32
+    y_max: np.float32
+    any_blocked: bool
+    pathable: np.ndarray  # [H * W] walkable cells, row y
+    width: int
+    pair_i: np.ndarray  # [P] same-plane pairs i < j with a mobile unit
+    pair_j: np.ndarray
+    pair_rs: np.ndarray  # [P] sum of radii
+    pair_wi: np.ndarray  # [P] share of the overlap i takes (j takes pair_wj) when neither is anchored
+    pair_wj: np.ndarray
+    pair_full_i: np.ndarray  # [P] i is mobile: it takes all of it when j is anchored
+    pair_full_j: np.ndarray
+
+
+class EnemyAI(NamedTuple):
+    """What the enemy AI reads (enemy_ai.py, and combat's re-targeting); ``_em`` tables are [m, n], ``_ee`` [m, m]."""
+
+    n: int
+    u: int
+    index_bits: int  # low mantissa bits that carry an index in packed argmin keys
+    loop_t: np.ndarray  # [L] seconds into the step of each game loop
+    reach_base: np.ndarray
+    radius: np.ndarray
+    health_max: np.ndarray
+    healer: np.ndarray
+    reach_flat: np.ndarray  # [U * U] weapon reach edge to edge + 1e-4, at attacker * U + target
+    reach2_flat: np.ndarray
+    scan_reach_em: np.ndarray
+    reach_em: np.ndarray
+    can_hit_em: np.ndarray
+    all_hit: bool
+    healer_key: np.ndarray  # [n] healers first in the acquisition order
+    ally_healers: bool
+    enemy_healers: bool
+    enemy_armed: np.ndarray  # [m]
+    all_armed: bool
+    heal_mask_ee: np.ndarray
+    scan_reach2_ee: np.ndarray
+    react_slack: np.float32  # closing distance of two units in a step
+    attack_point: np.ndarray  # [2]
+    has_attack_point: bool
+
+
+class Combat(NamedTuple):
+    """What the shot queue reads (combat.py); ``_flat`` tables are [U * U] at attacker * U + target."""
+
+    n: int
+    u: int
+    simple_hits: bool  # no shields and single hits: a shot's HP loss is max(damage - armour, 0.5)
+    max_hits: int
+    loop_t: np.ndarray
+    radius: np.ndarray
+    armor: np.ndarray
+    hits: np.ndarray
+    armed_flat: np.ndarray
+    reach2_flat: np.ndarray
+    damage_flat: np.ndarray
+    loss_flat: np.ndarray  # HP loss of one hit without shields
+    splash_kind: np.ndarray  # [U] 0 none, 1 line (colossus), 2 suicide (baneling)
+    splash_radius: np.ndarray
+    splash_length: np.ndarray
+    splash_width: np.ndarray
+    purpose: np.uint64  # rng purpose of the same-loop tie order
 
 
 @dataclass
-class Scratch:
-    """Per-step working arrays shared by the phases (contiguous x / y: see movement.py)."""
+class Consts:
+    """A map's static record: each phase's typed record (passed whole to its kernels) and what numpy code reads."""
 
-    active: np.ndarray  # [B] battle was live at the start of the step
-    alive0: np.ndarray  # [B, U] alive at the start of the step
-    live: np.ndarray  # [B, U] alive and in a live battle (updated on deaths)
-    x: np.ndarray  # [B, U] current x
-    y: np.ndarray  # [B, U] current y
-    gx: np.ndarray  # [B, U] goal x
-    gy: np.ndarray  # [B, U] goal y
-    stop: np.ndarray  # [B, U] stop this far from the goal (weapon reach for a target)
-    moving: np.ndarray  # [B, U] the unit moves this step
-    anchored: np.ndarray  # [B, U] stands at its weapon reach this step (not pushed by separation)
-    damaged: np.ndarray  # [B, U] took damage this step (resets the shield delay)
-    # time inside the step ('loop' resolution; movement.py, enemy_ai.py, combat.py)
-    x0: np.ndarray  # [B, U] x at the start of the step
-    y0: np.ndarray  # [B, U] y at the start of the step
-    t_stop: np.ndarray  # [B, U] seconds into the step at which the unit stops moving (0: it does not move)
-    from_loop: np.ndarray  # [B, U] int32, first loop at which the unit may fire at its target
-    near: np.ndarray  # [B, m] bool, the enemy may react inside the step (an ally attacks it or may come in scan)
-    ready: np.ndarray | None = None  # [B, U] int32 ``ready_loop`` of the step's cooldowns (midstep and combat share it)
+    n: int
+    m: int
+    u: int
+    move: Movement
+    enemy: EnemyAI
+    combat: Combat
+    dt: np.float32
+    reach_base: np.ndarray
+    radius: np.ndarray
+    cooldown: np.ndarray
+    health_max: np.ndarray
+    shield_max: np.ndarray
+    energy_max: np.ndarray
+    healer: np.ndarray
+    any_healer: bool  # healing in combat, and SMAC's healer outcome rules
+    heal_step: np.ndarray
+    heal_per_energy: np.ndarray
+    hp_regen_step: np.ndarray
+    any_shield: bool
+    any_energy: bool
+    any_regen: bool
+    ally_w: np.ndarray  # [U] float32 team indicators (and non-healer fighters) for matmul counts
+    enemy_w: np.ndarray
+    ally_fighter_w: np.ndarray
+    enemy_fighter_w: np.ndarray
+    max_reward: float
+    max_reward_coma: float
+    b_off: np.ndarray  # [B, 1] flat offset of each battle's units
 
 
-def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
-    """Static arrays the phases read: gathered once so the step never branches on unit type."""
+def make_consts(t: UnitTables, scenario: Scenario, n_envs: int) -> Consts:
+    """The map's ``Consts`` for a batch of ``n_envs`` battles (built from the tables: change those, then rebuild)."""
     n, m, u = t.n_agents, t.n_enemies, t.n_agents + t.n_enemies
     f32 = np.float32
     ground = ~t.flying
@@ -120,97 +216,53 @@ def make_consts(t: UnitTables, sc: Scenario, n_envs: int) -> SimpleNamespace:
         mates = [j for j in range(n, u) if not healer[j] and j != e]
         if healer[e] and mates:
             step_len[e] = min(step_len[e], min(t.speed[j] for j in mates) * DT)
-    pi, pj = np.nonzero(np.triu(sep_w + sep_w.T > 0, 1))  # same-plane pairs i < j with a mobile unit
-    rs = (t.radius[pi] + t.radius[pj]).astype(f32)
-    matrix = bool((t.shield_max > 0).any() or (t.splash_kind > 0).any())
-    grid = t.pathable
+    pi, pj = np.nonzero(np.triu(sep_w + sep_w.T > 0, 1))
     armed = t.damage.max(1) > 0
-    # shots that land identically on any target (same damage row and hits): such shots commute
-    sig_key = [tuple(t.damage[i].tolist()) + (int(t.hits[i]),) for i in range(u)]
-    shot_sig = np.array([sig_key.index(key) for key in sig_key], dtype=np.int64)
     if (t.cooldown[armed] < DT).any():  # the loop resolution fires each weapon at most once per step
         fast = sorted({t.unit_names[i] for i in np.flatnonzero(armed & (t.cooldown < DT))})
         raise ValueError(f"weapon cooldown must be >= {DT} s (one agent step); too fast: {', '.join(fast)}")
-    # (enemy, ally) and (enemy, enemy) tables: the kernels read the [m, n] arrays, numpy phases broadcast views of them
-    loop_t = np.arange(LOOPS, dtype=f32) * f32(LOOP_DT)  # [L] seconds into the step
-    reach_em = (t.attack_range[n:, None] + t.radius[n:, None] + t.radius[None, :n]).astype(f32)
-    scan_em = (t.scan_range[n:, None] + t.radius[None, :n]).astype(f32)
+    grid = t.pathable
+    reach_base = (t.attack_range + t.radius).astype(f32)
+    reach = reach_base[:, None] + t.radius[None, :] + f32(1e-4)  # weapon reach edge to edge (+ EPS)
+    loop_t = np.arange(LOOPS, dtype=f32) * f32(LOOP_DT)
     scan_ee = (t.scan_range[n:, None] + t.radius[None, n:]).astype(f32)
-    can_hit_em = t.damage[n:, :n] > 0
-    healer_key = np.where(healer[:n], 0.0, 1e4).astype(f32)  # [n] healers first in the acquisition order
-    heal_mask_em = np.ascontiguousarray(t.heal_mask[n:, n:])
-    k = SimpleNamespace(
-        n=n, m=m, u=u, dt=f32(DT),
-        loop_t=loop_t[:, None, None], loop_t_flat=loop_t,  # [L, 1, 1] and [L] seconds
-        loop_idx=np.arange(LOOPS, dtype=np.int32)[:, None, None],
-        loop_col=np.arange(LOOPS, dtype=np.int32)[:, None],  # [L, 1] for flat [L, K] work
-        loop_t_col=loop_t[:, None],
-        slot_of=np.tile(np.arange(u, dtype=np.int64), n_envs),  # [B * U] slot of a flat unit index
-        shot_sig=shot_sig, uniform_shots=len(set(shot_sig[armed].tolist())) <= 1,
-        # no shields and single hits: a shot's HP loss is max(damage - armour, 0.5), no per-hit shield rule
-        simple_hits=bool(not (t.shield_max > 0).any() and int(t.hits.max()) <= 1),
-        react_slack=f32(step_len[n:].max(initial=0) + step_len[:n].max(initial=0) + 1e-3),  # closing speed per step
-        inv_speed_s=np.where(step_len > 0, f32(DT) / np.maximum(step_len, f32(1e-9)), 0).astype(f32),  # s per unit
-        b_off=(np.arange(n_envs, dtype=np.int64) * u)[:, None],
-        slots=np.arange(u),
-        enemy_slots=np.arange(n, u, dtype=np.int32),
-        radius=t.radius, health_max=t.health_max, armor=t.armor, cooldown=t.cooldown, healer=healer,
-        damage=t.damage, hits=t.hits, hits_f=t.hits.astype(f32), max_hits=int(t.hits.max()),
-        reach_base=(t.attack_range + t.radius).astype(f32),
-        reach_ea=reach_em[:, :, None], reach_ea_em=reach_em,
-        scan_reach=scan_em[:, :, None], scan_reach_em=scan_em,
-        scan_reach_ae=np.ascontiguousarray(scan_em.T),  # [n, m]
-        can_hit_ae=np.ascontiguousarray(can_hit_em.T), ally_col=np.arange(n, dtype=np.int32)[:, None],
-        scan_reach_ee=scan_ee[:, :, None], scan_reach_ee2=np.square(scan_ee),
-        can_hit_ea=can_hit_em[:, :, None], can_hit_em=can_hit_em, can_hit=t.damage > 0,
-        all_hit_ea=bool(can_hit_em.all()), ally_slots=np.arange(n, dtype=np.int32),
-        all_enemies_armed=bool((t.damage[n:].max(1) > 0).all()),
-        damage_flat=t.damage.reshape(-1), slot_off=np.arange(u) * u,
-        healer_key=healer_key[None, :, None], healer_key_flat=healer_key,
-        heal_mask_ee=heal_mask_em[:, :, None], heal_mask_em=heal_mask_em,
-        index_bits=max(1, math.ceil(math.log2(max(n, m, 2)))),
-        ally_w=(np.arange(u) < n).astype(f32), enemy_w=(np.arange(u) >= n).astype(f32),
-        ally_fighter_w=((np.arange(u) < n) & ~healer).astype(f32),
-        enemy_fighter_w=((np.arange(u) >= n) & ~healer).astype(f32),
-        enemy_armed=t.damage[n:].max(1) > 0,
-        ally_healers=bool(healer[:n].any()), enemy_healers=bool(healer[n:].any()),
-        any_healer=bool(healer.any()), healer_rules=bool(healer.any()),
-        heal_step=(t.heal_rate * DT).astype(f32), heal_per_energy=t.heal_per_energy,
-        attack_offset=np.where(healer[:n], 0, n).astype(np.int64),
-        attack_point=np.array(sc.attack_point or (0.0, 0.0), dtype=f32),
-        has_attack_point=sc.attack_point is not None,
-        step_len=step_len, ground=ground,
-        width=grid.shape[1], x_max=f32(t.map_size[0] - 1e-3), y_max=f32(t.map_size[1] - 1e-3),
-        pathable_flat=grid.reshape(-1), any_blocked=bool((~grid).any()) and bool(ground.any()),
-        pair_i=pi, pair_j=pj, n_pairs=len(pi), pair_rs=rs, pair_rs2=(rs * rs)[:, None],
-        pair_wi=sep_w[pi, pj].astype(f32), pair_wj=sep_w[pj, pi].astype(f32),
-        pair_full_i=mobile[pi].astype(f32), pair_full_j=mobile[pj].astype(f32), any_sep=len(pi) > 0,
-        matrix_damage=matrix, any_splash=bool((t.splash_kind > 0).any()),
-        any_suicide=bool((t.splash_kind == 2).any()),
-        splash_kind=t.splash_kind, splash_radius=t.splash_radius,
-        splash_length=t.splash_length, splash_width=t.splash_width,
-        shield_max=t.shield_max, energy_max=t.energy_max, hp_regen_step=(t.hp_regen * DT).astype(f32),
+    team = np.arange(u) < n
+    move = Movement(
+        n=n, u=u, attack_offset=np.where(healer[:n], 0, n).astype(np.int64), reach_base=reach_base, radius=t.radius,
+        dir_x=DIR_X, dir_y=DIR_Y, step_len=step_len,
+        inv_speed_s=np.where(step_len > 0, f32(DT) / np.maximum(step_len, f32(1e-9)), 0).astype(f32),
+        ground=ground, flying=t.flying, x_max=f32(t.map_size[0] - 1e-3), y_max=f32(t.map_size[1] - 1e-3),
+        any_blocked=bool((~grid).any()) and bool(ground.any()), pathable=grid.reshape(-1), width=grid.shape[1],
+        pair_i=pi, pair_j=pj, pair_rs=(t.radius[pi] + t.radius[pj]).astype(f32), pair_wi=sep_w[pi, pj].astype(f32),
+        pair_wj=sep_w[pj, pi].astype(f32), pair_full_i=mobile[pi].astype(f32), pair_full_j=mobile[pj].astype(f32))
+    enemy = EnemyAI(
+        n=n, u=u, index_bits=max(1, math.ceil(math.log2(max(n, m, 2)))), loop_t=loop_t, reach_base=reach_base,
+        radius=t.radius, health_max=t.health_max, healer=healer, reach_flat=reach.reshape(-1),
+        reach2_flat=(reach * reach).reshape(-1),
+        scan_reach_em=(t.scan_range[n:, None] + t.radius[None, :n]).astype(f32),
+        reach_em=(t.attack_range[n:, None] + t.radius[n:, None] + t.radius[None, :n]).astype(f32),
+        can_hit_em=t.damage[n:, :n] > 0, all_hit=bool((t.damage[n:, :n] > 0).all()),
+        healer_key=np.where(healer[:n], 0.0, 1e4).astype(f32), ally_healers=bool(healer[:n].any()),
+        enemy_healers=bool(healer[n:].any()), enemy_armed=t.damage[n:].max(1) > 0,
+        all_armed=bool((t.damage[n:].max(1) > 0).all()), heal_mask_ee=np.ascontiguousarray(t.heal_mask[n:, n:]),
+        scan_reach2_ee=np.square(scan_ee),
+        react_slack=f32(step_len[n:].max(initial=0) + step_len[:n].max(initial=0) + 1e-3),
+        attack_point=np.array(scenario.attack_point or (0.0, 0.0), dtype=f32),
+        has_attack_point=scenario.attack_point is not None)
+    combat = Combat(
+        n=n, u=u, simple_hits=bool(not (t.shield_max > 0).any() and int(t.hits.max()) <= 1),
+        max_hits=int(t.hits.max()), loop_t=loop_t, radius=t.radius, armor=t.armor, hits=t.hits,
+        armed_flat=(t.damage > 0).reshape(-1), reach2_flat=enemy.reach2_flat, damage_flat=t.damage.reshape(-1),
+        loss_flat=np.maximum(t.damage - t.armor[None, :], f32(0.5)).reshape(-1), splash_kind=t.splash_kind,
+        splash_radius=t.splash_radius, splash_length=t.splash_length, splash_width=t.splash_width,
+        purpose=np.uint64(rng.LOOP_TIES))
+    return Consts(
+        n=n, m=m, u=u, move=move, enemy=enemy, combat=combat, dt=f32(DT), reach_base=reach_base, radius=t.radius,
+        cooldown=t.cooldown, health_max=t.health_max, shield_max=t.shield_max, energy_max=t.energy_max,
+        healer=healer, any_healer=bool(healer.any()), heal_step=(t.heal_rate * DT).astype(f32),
+        heal_per_energy=t.heal_per_energy, hp_regen_step=(t.hp_regen * DT).astype(f32),
         any_shield=bool((t.shield_max > 0).any()), any_energy=bool((t.energy_max > 0).any()),
         any_regen=bool((t.hp_regen > 0).any()),
-        max_reward=t.max_reward, max_reward_coma=t.max_reward_coma,
-    )
-    refresh_pair_tables(k)
-    return k
-
-
-def refresh_pair_tables(k: SimpleNamespace) -> None:
-    """[U * U] per (attacker, target) tables, flat at attacker * U + target: per-shot arithmetic as lookups.
-
-    The same float32 operations as computing them per shot, so the same bits. Built once by
-    ``make_consts``; whoever replaces a stat array they come from calls this again.
-    """
-    u = k.u
-    reach = k.reach_base[:, None] + k.radius[None, :] + np.float32(1e-4)  # weapon reach + EPS (combat, enemy_ai)
-    damage = k.damage_flat.reshape(u, u)
-    loss = np.maximum(damage - k.armor[None, :], np.float32(0.5))  # HP loss of one hit without shields
-    k.reach_flat, k.reach2_flat = reach.reshape(-1), (reach * reach).reshape(-1)
-    k.loss_flat, k.worst_flat = loss.reshape(-1), (k.hits_f[:, None] * loss).reshape(-1)
-    k.armed_flat = (damage > 0).reshape(-1)
-
-
-Consts = SimpleNamespace  # the type the phase modules annotate against
+        ally_w=team.astype(f32), enemy_w=(~team).astype(f32), ally_fighter_w=(team & ~healer).astype(f32),
+        enemy_fighter_w=(~team & ~healer).astype(f32), max_reward=t.max_reward, max_reward_coma=t.max_reward_coma,
+        b_off=(np.arange(n_envs, dtype=np.int64) * u)[:, None])

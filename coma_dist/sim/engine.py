@@ -1,8 +1,7 @@
-"""BatchedSim: B SMAC-style battles stepped together as whole-array numpy code.
+"""BatchedSim: B SMAC-style battles stepped together; the phases are compiled per-battle loops.
 
-One agent step is 0.5 normal game-seconds = 8 game loops (SMAC's step_mul 8). With the
-default ``time_resolution='loop'`` ``step`` runs these named phases, each writing only the
-fields its name promises:
+One agent step is 0.5 normal game-seconds = 8 game loops (SMAC step_mul 8). ``step`` runs
+these named phases, each writing only the fields its name promises:
 
 1. ``validate``  check the actions (shape, dtype, range, availability) or turn
                  unavailable ones into stop / no-op (options.invalid_action='noop');
@@ -15,29 +14,23 @@ fields its name promises:
 6. ``regen``     shields (2/s after 10 s unhurt), energy, zerg HP;
 7. ``reward``    outcome, truncation at the episode limit and the team reward (reward.py).
 
-``time_resolution='step'`` keeps the older order (enemy AI on pre-move positions, then
-orders, movement and simultaneous combat with mutual kills). Battles that are already
-done ignore their actions, keep their state and return zero reward; the caller resets
-them (``reset(env_mask)``). Randomness (spawn jitter, same-loop ties) is a counter-based
-hash of (seed + i, episode, slot / step), so battle i of a batch equals the same battle
-run alone with seed + i.
+Battles that are already done ignore their actions, keep their state and return zero
+reward; the caller resets them (``reset(env_mask)``). Randomness (spawn jitter, same-loop
+ties) is a counter-based hash of (seed + i, episode, slot / step), so battle i of a batch
+equals the same battle run alone with seed + i.
 """
 
 from __future__ import annotations
 
 import ctypes
-import math
+import dataclasses
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 
 from coma_dist.envs.protocol import EnvInfo, StepResult
-from coma_dist.sim import rng
-from coma_dist.sim.combat import combat, combat_ordered
+from coma_dist.sim.combat import combat
 from coma_dist.sim.consts import DT as DT
 from coma_dist.sim.consts import (
     ENERGY_RATE,
@@ -48,37 +41,14 @@ from coma_dist.sim.consts import (
     make_consts,
     ready_loop,
 )
-from coma_dist.sim.enemy_ai import enemy_ai, enemy_ai_midstep, enemy_retarget
+from coma_dist.sim.enemy_ai import enemy_ai, enemy_midstep
 from coma_dist.sim.maps import Scenario, get_scenario
 from coma_dist.sim.movement import ally_orders, move_units, separate
 from coma_dist.sim.options import SimOptions, make_options
 from coma_dist.sim.reward import outcome, team_reward
+from coma_dist.sim.spawn import spawn_layout, spawn_positions
 from coma_dist.sim.state import SimState
 from coma_dist.sim.tables import build_tables
-
-SPAWN_GAP = 0.05  # SMAClite spawn grid gap between neighbours
-
-
-@dataclass(frozen=True)
-class LoopPhases:
-    """The loop-resolution step's phases: the numpy reference (NUMPY_PHASES) or the compiled kernels (kernels.py).
-
-    Both give the same bits (tests/sim/test_kernels.py). ``shots`` None runs combat's numpy queue;
-    ``spawn`` None runs reset's numpy placement.
-    """
-
-    ally_orders: Callable
-    enemy_ai: Callable
-    move_units: Callable
-    midstep: Callable
-    separate: Callable
-    shots: Callable | None = None
-    spawn: Callable | None = None
-
-
-NUMPY_PHASES = LoopPhases(ally_orders=ally_orders, enemy_ai=enemy_ai, move_units=move_units, midstep=enemy_ai_midstep,
-                          separate=separate)
-
 
 _MALLOC_TUNED = False
 
@@ -102,31 +72,6 @@ def tune_malloc() -> None:
         pass
 
 
-def spawn_layout(sc: Scenario) -> np.ndarray:
-    """[U, 2] SMAClite-like spawns: units sharing a point form a square grid packed by radii.
-
-    Enemy groups are mirrored (offsets negated) so the layout is centre-symmetric.
-    """
-    names = sc.ally_units + sc.enemy_units
-    points = sc.ally_spawn + sc.enemy_spawn
-    sign = [1.0] * sc.n_agents + [-1.0] * sc.n_enemies
-    out = np.zeros((len(names), 2), dtype=np.float64)
-    groups: dict[tuple, list[int]] = {}
-    for u, p in enumerate(points):
-        groups.setdefault((p, sign[u]), []).append(u)
-    for (p, s), slots in groups.items():
-        side = math.ceil(math.sqrt(len(slots)))
-        rows = math.ceil(len(slots) / side)
-        gap = 2 * max(sc.units[names[u]].radius for u in slots) + SPAWN_GAP
-        for k, u in enumerate(slots):
-            c, r = k % side, k // side
-            off = np.array([(c - (side - 1) / 2) * gap, ((rows - 1) / 2 - r) * gap])
-            out[u] = np.array(p) + s * off
-    return out.astype(np.float32)
-
-
-
-
 def regen(k: Consts, st: SimState, sc: Scratch) -> None:
     """Shield regeneration after 10 s unhurt, energy and zerg HP regeneration (alive, live battles)."""
     live = sc.live
@@ -139,6 +84,34 @@ def regen(k: Consts, st: SimState, sc: Scratch) -> None:
         np.minimum(st.unit_energy + ENERGY_RATE * k.dt * live, k.energy_max, out=st.unit_energy)
     if k.any_regen:
         np.minimum(st.unit_health + k.hp_regen_step * live, k.health_max, out=st.unit_health)
+
+
+def warm_up(k: Consts) -> None:
+    """Load (or compile) every kernel now, on zero battles, so that no step or reset pays for it.
+
+    The arrays have the dtypes and layout the engine passes; a step with any other would compile a
+    second specialisation (a test checks that stepping adds none).
+    """
+    k = dataclasses.replace(k, b_off=k.b_off[:0])
+    b0 = zero_state(k, 0)
+    sc = Scratch.zeros(0, k.u, k.m)
+    ally_orders(k, b0, sc, np.zeros((0, k.n), np.int64))
+    enemy_ai(k, b0, sc)
+    move_units(k, b0, sc)
+    enemy_midstep(k, b0, sc)
+    separate(k, b0, sc)
+    combat(k, b0, sc)
+    spawn_positions(k, np.zeros((k.u, 2), np.float32), b0.env_seed, b0.episode_index, 0.5, np.zeros(k.n, np.int64))
+
+
+def zero_state(k: Consts, b: int) -> SimState:
+    """A SimState of b battles, all zero (``reset`` fills it)."""
+    u, f, i = (k.u,), np.float32, np.int64
+    layout = dict(unit_pos=((k.u, 2), f), unit_health=(u, f), unit_shield=(u, f), unit_energy=(u, f),
+                  unit_cooldown=(u, f), unit_since_hit=(u, f), unit_alive=(u, bool), unit_target=(u, np.int32),
+                  unit_shot=(u, np.int32), last_actions=((k.n,), i), prev_hp_shield=(u, f), step_count=((), np.int32),
+                  done=((), bool), won=((), bool), env_seed=((), i), episode_index=((), i))
+    return SimState(**{name: np.zeros((b, *shape), dtype) for name, (shape, dtype) in layout.items()})
 
 
 class BatchedSim:
@@ -162,47 +135,15 @@ class BatchedSim:
         self._avail_off = np.arange(self.n_envs * self.n_agents, dtype=np.int64).reshape(-1, self.n_agents)
         self._avail_off *= self.n_actions
         self._features = None
-        b, u = self.n_envs, self.k.u
-        self.state = SimState(
-            unit_pos=np.zeros((b, u, 2), np.float32),
-            unit_health=np.zeros((b, u), np.float32),
-            unit_shield=np.zeros((b, u), np.float32),
-            unit_energy=np.zeros((b, u), np.float32),
-            unit_cooldown=np.zeros((b, u), np.float32),
-            unit_since_hit=np.zeros((b, u), np.float32),
-            unit_alive=np.zeros((b, u), bool),
-            unit_target=np.full((b, u), -1, np.int32),
-            unit_shot=np.full((b, u), -1, np.int32),
-            last_actions=np.zeros((b, self.n_agents), np.int64),
-            prev_hp_shield=np.zeros((b, u), np.float32),
-            step_count=np.zeros(b, np.int32),
-            done=np.zeros(b, bool),
-            won=np.zeros(b, bool),
-            env_seed=self.seed + np.arange(b, dtype=np.int64),
-            episode_index=np.zeros(b, np.int64),
-        )
-        zf, zb = (lambda: np.zeros((b, u), np.float32)), (lambda: np.zeros((b, u), bool))
-        self._sc = Scratch(active=np.zeros(b, bool), alive0=zb(), live=zb(), x=zf(), y=zf(), gx=zf(), gy=zf(),
-                           stop=zf(), moving=zb(), anchored=zb(), damaged=zb(), x0=zf(), y0=zf(), t_stop=zf(),
-                           from_loop=np.zeros((b, u), np.int32), near=np.zeros((b, self.n_enemies), bool))
-        self._loop = self.options.time_resolution == "loop"
+        b, k = self.n_envs, self.k
+        self.state = zero_state(k, b)
+        self.state.env_seed[:] = self.seed + np.arange(b, dtype=np.int64)
+        self._sc = Scratch.zeros(b, k.u, k.m)
         names = self.tables.unit_names[: self.n_agents]  # SMAC's ally order: the type group of each slot
         run = np.cumsum([0] + [a != b for a, b in zip(names, names[1:], strict=False)]).astype(np.int64)
         self._order_keys = run if self.options.ally_order == "smac" else np.zeros(0, np.int64)
-        self._phases = self._kernel_phases() if self._loop and self.options.kernels == "numba" else NUMPY_PHASES
+        warm_up(k)
         self.reset()
-
-    def _kernel_phases(self) -> LoopPhases:
-        """The compiled phases (kernels.py), loaded now so that no step compiles; splash keeps combat's numpy queue."""
-        from coma_dist.sim import kernels
-
-        if not kernels.available():
-            raise ValueError("kernels='numba' needs the numba package (pip install numba); "
-                             "kernels='numpy' runs the same rules without it")
-        kernels.warm_up(self.k)
-        return LoopPhases(ally_orders=kernels.ally_orders, enemy_ai=kernels.enemy_ai, move_units=kernels.move_units,
-                          midstep=kernels.enemy_midstep, separate=kernels.separate,
-                          shots=None if self.k.any_splash else kernels.ordered_shots, spawn=kernels.spawn_positions)
 
     # ----------------------------------------------------------------- features
     @property
@@ -213,10 +154,6 @@ class BatchedSim:
 
             self._features = FeatureBuilder(self.tables, self.scenario, self.options)
         return self._features
-
-    @features.setter
-    def features(self, builder) -> None:
-        self._features = builder
 
     def get_obs(self) -> np.ndarray:
         return self.features.obs(self.state)
@@ -243,7 +180,8 @@ class BatchedSim:
         idx = np.flatnonzero(mask)
         if idx.size == 0:
             return
-        pos = self._spawn_positions(idx)
+        pos = spawn_positions(self.k, self.spawn, st.env_seed[idx], st.episode_index[idx], self.options.spawn_jitter,
+                              self._order_keys)
         st.unit_pos[idx] = pos
         st.unit_health[idx] = t.health_max
         st.unit_shield[idx] = t.shield_max
@@ -259,31 +197,6 @@ class BatchedSim:
         st.done[idx] = False
         st.won[idx] = False
         st.episode_index[idx] += 1
-
-    def _spawn_positions(self, idx: np.ndarray) -> np.ndarray:
-        """[K, U, 2] start positions of battles idx: spawn grid + per-episode jitter, SMAC's ally slot order."""
-        st, t = self.state, self.tables
-        if self._phases.spawn is not None:
-            return self._phases.spawn(self.k, self.spawn, st.env_seed[idx], st.episode_index[idx],
-                                      self.options.spawn_jitter, t.flying, self._order_keys)
-        pos = np.broadcast_to(self.spawn, (idx.size, self.k.u, 2)).copy()
-        jit = self.options.spawn_jitter
-        if jit > 0:
-            seed, ep = st.env_seed[idx, None], st.episode_index[idx, None]
-            slot = np.arange(self.k.u)[None]
-            jx = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_X) - 1) * jit
-            jy = (2 * rng.uniform(seed, ep, slot, rng.SPAWN_Y) - 1) * jit
-            moved = pos + np.stack([jx, jy], -1).astype(np.float32)
-            moved[..., 0] = np.clip(moved[..., 0], 0, self.k.x_max)
-            moved[..., 1] = np.clip(moved[..., 1], 0, self.k.y_max)
-            cell = t.pathable[moved[..., 1].astype(int), moved[..., 0].astype(int)] | t.flying
-            pos = np.where(cell[..., None], moved, pos)
-        if self._order_keys.size:  # SMAC numbers agents by (unit type, x, y): same-type slots trade spawns
-            n = self.n_agents
-            keys = np.broadcast_to(self._order_keys, (idx.size, n))
-            order = np.lexsort((pos[:, :n, 1], pos[:, :n, 0], keys), axis=-1)
-            pos[:, :n] = np.take_along_axis(pos[:, :n], order[..., None], axis=1)
-        return pos
 
     # --------------------------------------------------------------------- step
     def _validate(self, actions: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -312,11 +225,6 @@ class BatchedSim:
             raise ValueError(f"battle {b} agent {i}: action {a[b, i]} is not available; available: {allowed}")
         return a
 
-    def _tie_bits(self) -> np.ndarray:
-        """[B, U] uint64 random bits per (seed + i, episode, step, unit): the order of same-loop attacks."""
-        st = self.state
-        return rng.step_bits(st.env_seed, st.episode_index, st.step_count, self.k.u, rng.LOOP_TIES)
-
     def step(self, actions: np.ndarray, timings: dict[str, float] | None = None) -> StepResult:
         """Advance every live battle one agent step (0.5 s); done battles ignore actions."""
         st, k, sc = self.state, self.k, self._sc
@@ -329,32 +237,20 @@ class BatchedSim:
         np.logical_and(st.unit_alive, sc.active[:, None], out=sc.live)
         sc.x, sc.y = st.unit_pos[..., 0].copy(), st.unit_pos[..., 1].copy()
         np.add(st.unit_health, st.unit_shield, out=st.prev_hp_shield)
-        if self._loop:  # orders first: the enemy sees this step's attackers from loop 0
-            ph = self._phases
-            ph.ally_orders(k, st, a, sc)
-            t_orders = clock() - t1
-            ph.enemy_ai(k, st, sc)
-            t2 = clock()
-            ph.move_units(k, st, sc)
-            sc.from_loop.fill(0)
-            sc.ready = ready_loop(st.unit_cooldown)  # cooldowns do not change before combat
-            ph.midstep(k, st, sc)
-            ph.separate(k, st, sc)
-            t3 = clock()
-            tie_bits = lambda rows: rng.step_bits(  # noqa: E731  only the battles whose shots need ordering
-                st.env_seed[rows], st.episode_index[rows], st.step_count[rows], k.u, rng.LOOP_TIES)
-            combat_ordered(k, st, sc, tie_bits, partial(enemy_retarget, k), ph.shots)
-            t4 = clock()
-            t2 -= t_orders  # ally orders count as movement
-        else:
-            enemy_ai(k, st, sc)
-            t2 = clock()
-            ally_orders(k, st, a, sc)
-            move_units(k, st, sc)
-            separate(k, st, sc)
-            t3 = clock()
-            combat(k, st, sc)
-            t4 = clock()
+        # orders first: the enemy sees this step's attackers from loop 0; ally orders count as movement
+        ally_orders(k, st, sc, a)
+        t_orders = clock() - t1
+        enemy_ai(k, st, sc)
+        t2 = clock()
+        move_units(k, st, sc)
+        sc.from_loop.fill(0)
+        sc.ready = ready_loop(st.unit_cooldown)  # cooldowns do not change before combat
+        enemy_midstep(k, st, sc)
+        separate(k, st, sc)
+        t3 = clock()
+        combat(k, st, sc)
+        t4 = clock()
+        t2 -= t_orders
         regen(k, st, sc)
         t5 = clock()
         won, lost, draw = outcome(k, st)

@@ -258,7 +258,6 @@ class FeatureBuilder:
                 for fname, fw in self.state_enemy_row() if enemy else self.state_ally_row():
                     idx += [base[fname].start + b * u + unit for b in range(fw)]
         assert len(idx) == self.state_size
-        self._state_src = base
         return np.asarray(idx, dtype=np.intp)
 
     # ------------------------------------------------------------------ geometry + avail

@@ -1,21 +1,17 @@
-"""Ally orders from actions, then movement, map bounds, pathing and separation.
+"""Ally orders from actions, then movement, map bounds, pathing and separation (compiled per-battle loops).
 
-Every unit ends the order phase with a goal point, a stop distance (0 for a point,
-the edge-to-edge weapon reach for a chased target) and a moving flag; this module
-turns those into positions. Movement uses the pre-move positions of everyone
-(simultaneous), a ground unit that would enter an unpathable cell slides along the
-free axis or stays, and overlapping units of the same plane are pushed apart once
-per step (ground among ground, flyers among flyers). Static units and units standing
-at their weapon reach to attack hold their ground: the others take the whole overlap.
+Every unit ends the order phase with a goal point, a stop distance (0 for a point, the
+edge-to-edge weapon reach for a chased target) and a moving flag; ``move_units`` turns those
+into positions. Movement uses the pre-move positions of everyone (simultaneous); a ground
+unit that would enter an unpathable cell slides along the free axis or stays; overlapping
+units of the same plane are pushed apart once per step (ground among ground, flyers among
+flyers). Static units and units standing at their weapon reach to attack hold their ground:
+the others take the whole overlap.
 
-Inside the step a unit walks in a straight line at its full speed until it stops
-(``t_stop`` seconds in), so its position at any game loop is an interpolation between
-the start and end of the step (``consts.positions_at_loops``); the enemy AI and combat
-read those positions to act at loop resolution without moving everyone eight times.
-
-Coordinates are kept as separate contiguous x / y arrays [B, U] in the scratch
-(numpy is many times slower on the strided [..., 2] views). With loop resolution ``kernels.py``
-runs these phases as compiled per-battle loops by default; the functions here are their reference.
+Inside the step a unit walks in a straight line at its full speed until it stops (``t_stop``
+seconds in), so its position at any game loop is an interpolation between the start and end
+of the step (``consts.at``); the enemy AI and combat read those positions to act at loop
+resolution without moving everyone eight times.
 """
 
 from __future__ import annotations
@@ -24,113 +20,137 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from coma_dist.sim.consts import EPS6, ONE, ZERO, jit
+
 if TYPE_CHECKING:
     from coma_dist.sim.consts import Consts, Scratch
     from coma_dist.sim.state import SimState
 
-MOVE_AMOUNT = 2.0  # SMAC: a move order targets a point 2 away
-# offsets of each action index 0..5 (no-op, stop, north, south, east, west)
-DIR_X = np.array([0, 0, 0, 0, 1, -1], dtype=np.float32) * MOVE_AMOUNT
-DIR_Y = np.array([0, 0, 1, -1, 0, 0], dtype=np.float32) * MOVE_AMOUNT
-EPS = np.float32(1e-6)
 
 
-def ally_orders(k: Consts, st: SimState, actions: np.ndarray, sc: Scratch) -> None:
-    """Decode validated actions into ally targets and goals (writes the ally part of the scratch)."""
-    n = k.n
-    attack = actions >= 6
-    tgt = ((actions - 5 + k.attack_offset) * attack - 1).astype(np.int32)  # -1 unless attacking
-    safe = np.maximum(tgt, 0)
-    flat = k.b_off + safe
-    move = np.minimum(actions, 5)
-    walk = ~attack  # products instead of np.where (much faster here, and exact for finite values)
-    sc.gx[:, :n] = sc.x.reshape(-1)[flat] * attack + (sc.x[:, :n] + DIR_X[move]) * walk
-    sc.gy[:, :n] = sc.y.reshape(-1)[flat] * attack + (sc.y[:, :n] + DIR_Y[move]) * walk
-    sc.stop[:, :n] = (k.reach_base[:n] + k.radius[safe]) * attack
-    sc.moving[:, :n] = actions >= 2
-    st.unit_target[:, :n] = tgt
+@jit
+def _orders(k, actions, x, y, gx, gy, stop, moving, target):
+    n, attack_offset, dir_x, dir_y, reach_base = k.n, k.attack_offset, k.dir_x, k.dir_y, k.reach_base
+    radius = k.radius
+    for b in range(actions.shape[0]):
+        for i in range(n):
+            a = actions[b, i]
+            attack = a >= 6
+            on, off = (ONE, ZERO) if attack else (ZERO, ONE)
+            tgt = np.int32(a - 5 + attack_offset[i] - 1) if attack else np.int32(-1)
+            safe, move = max(tgt, 0), min(a, 5)
+            gx[b, i] = x[b, safe] * on + (x[b, i] + dir_x[move]) * off
+            gy[b, i] = y[b, safe] * on + (y[b, i] + dir_y[move]) * off
+            stop[b, i] = (reach_base[i] + radius[safe]) * on
+            moving[b, i] = a >= 2
+            target[b, i] = tgt
 
 
-def _settle(k: Consts, ox: np.ndarray, oy: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> None:
-    """Clamp to the map and keep ground units off unpathable cells (slide along x, then y, else stay)."""
-    np.minimum(np.maximum(nx, 0.0, out=nx), k.x_max, out=nx)  # np.clip's wrapper costs more than the work
-    np.minimum(np.maximum(ny, 0.0, out=ny), k.y_max, out=ny)
-    if not k.any_blocked:
-        return
-    cx, cy = nx.astype(np.int32), ny.astype(np.int32)
-    grid = k.pathable_flat
-    bad = ~grid[cy * k.width + cx] & k.ground
-    if bad.any():
-        ocx, ocy = ox.astype(np.int32), oy.astype(np.int32)
-        free_x = grid[ocy * k.width + cx]  # keep the old y
-        free_y = grid[cy * k.width + ocx]  # keep the old x
-        keep_y = bad & ~free_x  # x-slide blocked: revert x
-        keep_x = bad & (free_x | ~free_y)  # use old y when sliding along x, or when stuck
-        np.copyto(ny, oy, where=keep_x)
-        np.copyto(nx, ox, where=keep_y)
+def ally_orders(k: Consts, st: SimState, sc: Scratch, actions: np.ndarray) -> None:
+    """Validated actions into ally targets and goals: attacks chase a target, moves aim 2 away, stop / no-op stay."""
+    _orders(k.move, actions, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.moving, st.unit_target)
+
+
+@jit
+def settle(x_old, y_old, nx, ny, x_max, y_max, ground, any_blocked, grid, width):
+    """Clamp unit i to the map, then keep a ground unit off unpathable cells: slide along x, along y, or stay."""
+    nx = nx if nx > ZERO else ZERO
+    nx = nx if nx < x_max else x_max
+    ny = ny if ny > ZERO else ZERO
+    ny = ny if ny < y_max else y_max
+    if any_blocked and ground:
+        cx, cy = np.int32(nx), np.int32(ny)
+        if not grid[cy * width + cx]:
+            ocx, ocy = np.int32(x_old), np.int32(y_old)
+            free_x, free_y = grid[ocy * width + cx], grid[cy * width + ocx]
+            if free_x or not free_y:
+                ny = y_old
+            if not free_x:
+                nx = x_old
+    return nx, ny
+
+
+@jit
+def _move(k, live, moving, x, y, gx, gy, stop, x0, y0, t_stop, anchored):
+    step_len, inv_speed_s, x_max, y_max, ground = k.step_len, k.inv_speed_s, k.x_max, k.y_max, k.ground
+    any_blocked, grid, width = k.any_blocked, k.pathable, k.width
+    for b in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            dx, dy = gx[b, i] - x[b, i], gy[b, i] - y[b, i]
+            dist = np.sqrt(dx * dx + dy * dy)
+            gap = dist - stop[b, i]
+            go = moving[b, i] and live[b, i]
+            travel = gap if gap > ZERO else ZERO
+            travel = (travel if travel < step_len[i] else step_len[i]) * (ONE if go else ZERO)
+            # a unit that reaches (or holds) its weapon reach stands its ground: separation does not push it
+            anchored[b, i] = go and stop[b, i] > ZERO and gap <= step_len[i]
+            scale = travel / (dist if dist > EPS6 else EPS6)
+            x0[b, i], y0[b, i] = x[b, i], y[b, i]
+            t_stop[b, i] = travel * inv_speed_s[i]
+            x[b, i], y[b, i] = settle(x[b, i], y[b, i], x[b, i] + dx * scale, y[b, i] + dy * scale, x_max, y_max,
+                                      ground[i], any_blocked, grid, width)
 
 
 def move_units(k: Consts, st: SimState, sc: Scratch) -> None:
-    """Step every moving unit toward its goal by at most speed*dt, stopping at its stop distance."""
-    dx = sc.gx - sc.x
-    dy = sc.gy - sc.y
-    dist = np.sqrt(dx * dx + dy * dy)
-    gap = dist - sc.stop
-    go = sc.moving & sc.live
-    travel = np.minimum(np.maximum(gap, 0.0), k.step_len) * go
-    # a unit that reaches (or holds) its weapon reach stands its ground: separation does not push it
-    np.logical_and(go & (sc.stop > 0), gap <= k.step_len, out=sc.anchored)
-    scale = travel / np.maximum(dist, EPS)
-    nx = sc.x + dx * scale
-    ny = sc.y + dy * scale
-    _settle(k, sc.x, sc.y, nx, ny)
-    sc.x0, sc.y0 = sc.x, sc.y  # the phases replace sc.x / sc.y, never write into them
-    sc.t_stop = travel * k.inv_speed_s
-    sc.x, sc.y = nx, ny
+    """Every unit toward its goal by at most step_len, held at its stop distance: x0 / y0 the start, x / y the end."""
+    _move(k.move, sc.live, sc.moving, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.x0, sc.y0, sc.t_stop, sc.anchored)
+
+
+@jit
+def _separate(k, live, anchored, x, y):
+    pair_i, u, pair_j, pair_rs, pair_wi, pair_full_i = k.pair_i, k.u, k.pair_j, k.pair_rs, k.pair_wi, k.pair_full_i
+    pair_wj, pair_full_j, x_max, y_max, ground = k.pair_wj, k.pair_full_j, k.x_max, k.y_max, k.ground
+    any_blocked, grid, width = k.any_blocked, k.pathable, k.width
+    n_p = pair_i.size
+    ux, uy = np.empty(n_p, np.float32), np.empty(n_p, np.float32)
+    wi, wj = np.empty(n_p, np.float32), np.empty(n_p, np.float32)
+    hit = np.empty(n_p, np.bool_)
+    push_x, push_y = np.empty(u, np.float64), np.empty(u, np.float64)
+    for b in range(live.shape[0]):
+        any_near = False
+        for p in range(n_p):
+            i, j, rs = pair_i[p], pair_j[p], pair_rs[p]
+            dx, dy = x[b, i] - x[b, j], y[b, i] - y[b, j]
+            d2 = dx * dx + dy * dy
+            hit[p] = d2 < rs * rs
+            if not hit[p]:
+                continue
+            any_near = True
+            # share of the overlap each side takes: anchored / static units none, their partner all of it
+            ai, aj = anchored[b, i], anchored[b, j]
+            ok = live[b, i] and live[b, j]
+            wi[p] = (pair_wi[p] * (ZERO if aj else ONE) + pair_full_i[p] * (ONE if aj else ZERO)) * (
+                ONE if ok and not ai else ZERO)
+            wj[p] = (pair_wj[p] * (ZERO if ai else ONE) + pair_full_j[p] * (ONE if ai else ZERO)) * (
+                ONE if ok and not aj else ZERO)
+            dist = np.sqrt(d2)
+            over = rs - dist
+            tie = dist < EPS6  # coincident units: a fixed direction along x
+            inv = over / (dist if dist > EPS6 else EPS6) * (ZERO if tie else ONE)
+            ux[p] = dx * inv + over * (ONE if tie else ZERO)
+            uy[p] = dy * inv
+        if not any_near:
+            continue
+        push_x[:] = 0.0
+        push_y[:] = 0.0
+        for p in range(n_p):
+            if hit[p]:
+                push_x[pair_i[p]] += np.float64(ux[p] * wi[p])
+                push_y[pair_i[p]] += np.float64(uy[p] * wi[p])
+        for p in range(n_p):
+            if hit[p]:
+                push_x[pair_j[p]] += np.float64(-ux[p] * wj[p])
+                push_y[pair_j[p]] += np.float64(-uy[p] * wj[p])
+        for s in range(u):
+            nx = x[b, s] + np.float32(push_x[s])
+            ny = y[b, s] + np.float32(push_y[s])
+            x[b, s], y[b, s] = settle(x[b, s], y[b, s], nx, ny, x_max, y_max, ground[s], any_blocked, grid, width)
 
 
 def separate(k: Consts, st: SimState, sc: Scratch) -> None:
-    """Push overlapping same-plane units apart (one pass over the pairs i < j that overlap).
-
-    Dense work is only the culling test on the [P, B] same-plane pairs; the few
-    overlapping pairs are then resolved sparsely and scattered back with bincount.
-    """
-    if k.any_sep:
-        xt, yt = np.ascontiguousarray(sc.x.T), np.ascontiguousarray(sc.y.T)
-        dx = xt[k.pair_i]  # [P, B], in place to keep the peak memory low
-        dx -= xt[k.pair_j]
-        dy = yt[k.pair_i]
-        dy -= yt[k.pair_j]
-        d2 = dx * dx
-        d2 += np.square(dy)
-        near = (d2 < k.pair_rs2).ravel().nonzero()[0]
-        if near.size:
-            _push(k, sc, near, dx, dy, d2)
+    """Push overlapping same-plane pairs apart in one pass (each unit's pushes summed in float64, first as the
+    first unit of its pairs, then as the second, each in pair order); writes sc.x / sc.y and unit_pos."""
+    if k.move.pair_i.size:
+        _separate(k.move, sc.live, sc.anchored, sc.x, sc.y)
     st.unit_pos[..., 0] = sc.x
     st.unit_pos[..., 1] = sc.y
-
-
-def _push(k: Consts, sc: Scratch, near: np.ndarray, dx: np.ndarray, dy: np.ndarray, d2: np.ndarray) -> None:
-    p, b = np.divmod(near, dx.shape[1])
-    fi, fj = b * k.u + k.pair_i[p], b * k.u + k.pair_j[p]
-    live = sc.live.reshape(-1)
-    anch = sc.anchored.reshape(-1)
-    ai, aj = anch[fi], anch[fj]
-    # share of the overlap each side takes: anchored/static units none, their partner all of it
-    ok = live[fi] & live[fj]
-    wi = (k.pair_wi[p] * ~aj + k.pair_full_i[p] * aj) * (ok & ~ai)
-    wj = (k.pair_wj[p] * ~ai + k.pair_full_j[p] * ai) * (ok & ~aj)
-    dist = np.sqrt(d2.reshape(-1)[near])
-    over = k.pair_rs[p] - dist
-    tie = dist < EPS  # coincident units: a fixed direction along x
-    inv = over / np.maximum(dist, EPS) * ~tie
-    ux = dx.reshape(-1)[near] * inv + over * tie
-    uy = dy.reshape(-1)[near] * inv
-    size = sc.x.size
-    index = np.concatenate([fi, fj, fi + size, fj + size])
-    weight = np.concatenate([ux * wi, -ux * wj, uy * wi, -uy * wj])
-    push = np.bincount(index, weight, minlength=2 * size).astype(np.float32)
-    nx = sc.x + push[:size].reshape(sc.x.shape)
-    ny = sc.y + push[size:].reshape(sc.y.shape)
-    _settle(k, sc.x, sc.y, nx, ny)
-    sc.x, sc.y = nx, ny

@@ -39,13 +39,6 @@ class SimOptions:
     # Uniform +-jitter (map units) on each spawn position, drawn per episode. SC2 battles differ run to run
     # (placement, cooldown jitter); without it 3m is an exact mirror that always ends in a draw.
     spawn_jitter: float = 0.5
-    # 'loop': attacks and enemy reactions in game-loop order inside a step (SC2: 8 loops of 1/16 s);
-    # 'step': the older rule, one decision per step and every attack of a step at once (docs/simulator.md)
-    time_resolution: str = "loop"
-    # 'numba': with loop resolution, the step's phases (orders, enemy AI, movement, mid-step reaction, separation,
-    # shot queue) and reset's placement as compiled per-battle loops (kernels.py); 'numpy': the whole-array
-    # reference they are pinned to bit for bit (the same results; the step about 6x slower at 32 battles)
-    kernels: str = "numba"
     # SMAC rules that can be turned off (docs/simulator.md, "SMAC parity")
     attack_avail: str = "smac"  # 'smac': any living enemy within shoot range; 'can_damage': also damage > 0
     ally_order: str = "smac"  # 'smac': same-type ally slots sorted by (x, y) at reset; 'spawn': spawn-grid order
@@ -57,8 +50,6 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "invalid_action": ("error", "noop"),
     "attack_avail": ("smac", "can_damage"),
     "ally_order": ("smac", "spawn"),
-    "time_resolution": ("loop", "step"),
-    "kernels": ("numba", "numpy"),
 }
 
 

@@ -35,7 +35,7 @@ def outcome(k: Consts, st: SimState) -> tuple[np.ndarray, np.ndarray, np.ndarray
     alive = st.unit_alive.astype(np.float32)
     allies = alive @ k.ally_w > 0
     enemies = alive @ k.enemy_w > 0
-    if k.healer_rules:
+    if k.any_healer:
         lost = alive @ k.ally_fighter_w == 0
         enemy_fighters = alive @ k.enemy_fighter_w > 0
         won = ~lost & (~enemies | ~enemy_fighters)

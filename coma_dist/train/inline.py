@@ -19,7 +19,7 @@ import torch
 from coma_dist.algo.learner import NonFiniteError, make_learner
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 from coma_dist.nn.actor import load_flat_parameters
 from coma_dist.train.episodes import action_frequencies
 from coma_dist.train.evaluate import evaluate, evaluation_cost_note
@@ -27,13 +27,20 @@ from coma_dist.train.lag import LagTally
 from coma_dist.train.lifecycle import (
     EVAL_SEED_OFFSET,
     RunLifecycle,
-    default_run_dir,
     next_multiple,
     resolve_device,
 )
 from coma_dist.train.progress import Progress
 from coma_dist.train.rollout import RolloutCollector
-from coma_dist.train.run_dir import RESUME_FIXED, RunDir, check_resumable, claim_run_dir, env_label, load_checkpoint
+from coma_dist.train.run_dir import (
+    RESUME_FIXED,
+    RunDir,
+    check_resumable,
+    claim_run_dir,
+    default_run_dir,
+    env_label,
+    load_checkpoint,
+)
 from coma_dist.train.streaming import StreamingCollector
 
 
@@ -96,7 +103,7 @@ class InlineTrainer(RunLifecycle):
         self.lags = LagTally()  # same-process policy lag of the streaming collector (docs/training.md)
         self.de, self.farm = None, None
         if cfg.algo == "de_coma":  # the DE coordinator with battles played in this process
-            from learner.de_coordinator import DECoordinator, LocalFarm
+            from coma_dist.train.de_coordinator import DECoordinator, LocalFarm
 
             self.farm = LocalFarm(cfg, self.device)
             self.de = DECoordinator(cfg, self.learner.actor, self.farm.submit)

@@ -25,10 +25,6 @@ from coma_dist.train.summary import summarise
 EVAL_SEED_OFFSET = 1_000_003  # eval battles never share seeds with training battles
 
 
-def default_run_dir(cfg: Config) -> str:
-    return cfg.run_dir or f"runs/{env_label(cfg.env)}_{cfg.algo}_s{cfg.seed}"
-
-
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")

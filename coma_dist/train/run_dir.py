@@ -46,6 +46,11 @@ def env_label(env_cfg) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", label).strip("-.") or "env"
 
 
+def default_run_dir(cfg) -> str:
+    """``cfg.run_dir``, else ``runs/<env label>_<algo>_s<seed>``."""
+    return cfg.run_dir or f"runs/{env_label(cfg.env)}_{cfg.algo}_s{cfg.seed}"
+
+
 def held_run(root: str | Path) -> list[str]:
     """What in ``root`` shows it already holds a run (empty when it does not)."""
     root = Path(root)

@@ -248,7 +248,7 @@ class AllowList:
     def __init__(self, keys: frozenset[bytes], on_denied: Callable[[bytes], None] | None = None) -> None:
         self.keys, self.on_denied = keys, on_denied
 
-    def callback(self, domain: str, key: bytes) -> bool:
+    def callback(self, _domain: str, key: bytes) -> bool:
         allowed = key in self.keys
         if not allowed and self.on_denied is not None:
             self.on_denied(key)

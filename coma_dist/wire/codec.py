@@ -14,54 +14,24 @@ structure, protocol version, message type, the body against the type's schema
 (``messages.py``), dtype whitelist, rank, and that every frame's length equals its
 declared shape. Every failure raises :class:`WireError` with a short ``reason`` used
 as a metrics label; nothing is pickled and nothing is evaluated.
+
+The codec does the framing only: the message record, error type, limits and dtypes are
+``base.py``'s, the schemas ``messages.py``'s.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 2
+from coma_dist.wire.base import CODES, DTYPES, PROTOCOL_VERSION, Limits, Message, WireError
+from coma_dist.wire.messages import check_message
 
-# wire dtype code -> numpy dtype; anything else is refused (no object, void or complex arrays)
-DTYPES: dict[str, np.dtype] = {
-    "f4": np.dtype("<f4"), "i4": np.dtype("<i4"), "i8": np.dtype("<i8"), "u1": np.dtype("u1"),
-    "b1": np.dtype("?"),
-}
-CODES = {dt: code for code, dt in DTYPES.items()}
 _LEN = struct.Struct("<I")
-
-
-class WireError(ValueError):
-    """A message that failed validation; ``reason`` is a short label (for counters and logs)."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(f"{reason}: {detail}")
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Caps applied while decoding (the socket's ZMQ_MAXMSGSIZE caps each frame before this)."""
-
-    max_message_bytes: int = 64 * 1024 * 1024
-    max_header_bytes: int = 1024 * 1024
-    max_arrays: int = 16
-    max_rank: int = 4
-
-
-@dataclass
-class Message:
-    type: str
-    body: dict = field(default_factory=dict)
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    sender: str = ""
-    seq: int = 0
-    nbytes: int = 0  # size on the wire (set by decode)
+_DEFAULT_LIMITS = Limits()
 
 
 def _header(msg: Message, arrays: list[tuple[str, np.ndarray]]) -> bytes:
@@ -161,14 +131,12 @@ def _finish(head: dict, buffers: list[memoryview], limits: Limits, nbytes: int) 
         arr = np.frombuffer(buf, dtype=dtype).reshape(shape) if size else np.zeros(shape, dtype)
         arr.flags.writeable = False  # zmq.Frame buffers are writable; a decoded message must not be
         arrays[name] = arr
-    from coma_dist.wire.messages import check_message  # the schemas need the codec's error type
-
     msg = Message(type=head["t"], body=head["b"], arrays=arrays, sender=head["s"], seq=head["q"], nbytes=nbytes)
     check_message(msg)
     return msg
 
 
-def decode(frames: list, limits: Limits = Limits()) -> Message:
+def decode(frames: list, limits: Limits = _DEFAULT_LIMITS) -> Message:
     """Multipart frames (bytes or zmq.Frame) -> a validated :class:`Message`."""
     if not frames:
         raise WireError("frames", "empty message")
@@ -182,7 +150,7 @@ def decode(frames: list, limits: Limits = Limits()) -> Message:
     return _finish(head, buffers[1:], limits, total)
 
 
-def decode_single(frame, limits: Limits = Limits()) -> Message:
+def decode_single(frame, limits: Limits = _DEFAULT_LIMITS) -> Message:
     """One frame from :func:`encode_single` -> a validated :class:`Message`."""
     buf = _buffer(frame)
     if len(buf) > limits.max_message_bytes:

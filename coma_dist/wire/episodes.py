@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coma_dist.wire.codec import Message, WireError
+from coma_dist.wire.base import PROTOCOL_VERSION, Message, WireError
 from coma_dist.wire.messages import EPISODES, make
 
 SPEC_KEYS = ("env", "map", "n_agents", "n_actions", "obs_shape", "state_shape", "episode_limit", "protocol")
@@ -28,8 +28,6 @@ STEP_ARRAYS = ("reward", "terminated", "truncated")
 
 def make_spec(env_name: str, map_name: str, info: dict) -> dict:
     """What both sides must agree on before a worker's episodes mean anything to the learner."""
-    from coma_dist.wire.codec import PROTOCOL_VERSION
-
     return {"env": env_name, "map": map_name, "n_agents": int(info["n_agents"]), "n_actions": int(info["n_actions"]),
             "obs_shape": int(info["obs_shape"]), "state_shape": int(info["state_shape"]),
             "episode_limit": int(info["episode_limit"]), "protocol": PROTOCOL_VERSION}

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 
-from coma_dist.wire.codec import DTYPES, Message, WireError
+from coma_dist.wire.base import DTYPES, Message, WireError
 
 HELLO, WELCOME, REFUSE, HEARTBEAT = "hello", "welcome", "refuse", "heartbeat"
 PARAMS, EPISODES, EVAL_TASK, EVAL_RESULT, BYE = "params", "episodes", "eval_task", "eval_result", "bye"

@@ -24,7 +24,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from coma_dist.config import ClusterConfig, Config, load_config, resume_argv, split_overrides
+from coma_dist.config import ClusterConfig, Config, resume_argv, split_overrides
+from coma_dist.loader import load_config
 from coma_dist.metrics import METRIC_NAMES
 from tests.helpers.prometheus import require_binary
 
@@ -37,7 +38,7 @@ STACK = DOCKER / "docker-stack.yml"
 PROMETHEUS_YML = DOCKER / "prometheus.yml"
 ALERTS_YML = DOCKER / "alerts.yml"
 DASHBOARD = DOCKER / "grafana" / "dashboards" / "coma.json"
-PARSERS = {"coma-learner": "learner.cli", "coma-worker": "workers.cli"}
+PARSERS = {"coma-learner": "coma_dist.learner.cli", "coma-worker": "coma_dist.workers.cli"}
 LEARNER_ZMQ_PORTS = {5555, 5556, 5557}
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 COMA_UID = 10001
@@ -60,9 +61,9 @@ class Daemon:
     overrides: list[str]
 
     def config(self) -> Config:
-        """The learner's whole config, built as ``learner.cli.main`` builds it (ConfigError when invalid)."""
+        """The learner's whole config, built as ``coma_dist.learner.cli.main`` builds it (ConfigError when invalid)."""
         assert self.program == "coma-learner"
-        from learner.cli import flag_overrides
+        from coma_dist.learner.cli import flag_overrides
 
         path = self.args.config
         return load_config(REPO / path if path else None, [*self.overrides, *flag_overrides(self.args)])

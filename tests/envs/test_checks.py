@@ -8,10 +8,11 @@ import warnings
 import numpy as np
 import pytest
 
-from coma_dist.config import ConfigError, EnvConfig, load_config
-from coma_dist.envs import make_env
+from coma_dist.config import ConfigError, EnvConfig
 from coma_dist.envs.checks import FIRST_EPISODES, CheckedEnv, EnvCheckError, EnvOutputWarning
+from coma_dist.envs.factory import make_env
 from coma_dist.envs.protocol import StepResult
+from coma_dist.loader import load_config
 
 
 class LBFBatched:

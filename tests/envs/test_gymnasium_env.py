@@ -9,9 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from coma_dist.config import EnvConfig, load_config
-from coma_dist.envs import make_env
+from coma_dist.config import EnvConfig
+from coma_dist.envs.factory import make_env
 from coma_dist.envs.vector import episode_seed
+from coma_dist.loader import load_config
 from tests.helpers.optional import need
 
 gym = need("gymnasium")

@@ -7,9 +7,10 @@ import time
 import numpy as np
 import pytest
 
-from coma_dist.config import ConfigError, EnvConfig, load_config
-from coma_dist.envs import make_env
+from coma_dist.config import ConfigError, EnvConfig
+from coma_dist.envs.factory import make_env
 from coma_dist.envs.latency import LatencyEnv
+from coma_dist.loader import load_config
 
 
 def test_each_step_waits_and_the_battles_are_the_plain_envs():

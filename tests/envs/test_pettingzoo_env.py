@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from coma_dist.config import EnvConfig
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 from tests.helpers.optional import need
 
 need("pettingzoo")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from coma_dist.config import EnvConfig
-from coma_dist.envs import ENVS, MultiAgentEnv, make_env
+from coma_dist.envs import MultiAgentEnv
+from coma_dist.envs.factory import ENVS, make_env
 from coma_dist.registry import Registry, UnknownNameError
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from coma_dist.config import EnvConfig
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 
 
 class FakeSmac:

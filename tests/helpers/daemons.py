@@ -24,15 +24,20 @@ from pathlib import Path
 
 from prometheus_client.parser import text_string_to_metric_families
 
+from tests.helpers.forkserver import ForkServer
+
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = "configs/3m.yaml"
 
-# Small enough for a 2-core machine: few battles, tiny batches, no periodic evaluation,
-# fast liveness (a silent peer is dead after 5 x 0.2 s).
+# Small enough for a 2-core machine: few battles, tiny batches, no periodic evaluation, and a
+# liveness window the harness owns: a silent peer is dead after LIVENESS x HEARTBEAT_S (2 s), short for
+# quick tests, long enough that a loaded machine (the suite runs tests in parallel) kills no live session.
+HEARTBEAT_S, LIVENESS = 0.2, 10
+LIVENESS_S = HEARTBEAT_S * LIVENESS
 SMALL = [
     "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=0", "eval.final_episodes=4", "eval.episodes=4",
-    "cluster.metrics_port=0", "cluster.worker_metrics_port=0", "cluster.heartbeat_interval_s=0.2",
-    "cluster.liveness=5",
+    "cluster.metrics_port=0", "cluster.worker_metrics_port=0", f"cluster.heartbeat_interval_s={HEARTBEAT_S}",
+    f"cluster.liveness={LIVENESS}",
 ]
 
 START_TIMEOUT_S = 60.0
@@ -56,6 +61,19 @@ def free_port() -> int:
 
 # ---------------------------------------------------------------- processes
 
+# Commands started by forking a server that has imported them (tests/helpers/forkserver.py), not by a
+# fresh interpreter: the same processes, without 2.5 s of imports each. COMA_TEST_FORK=0 turns it off.
+FORKED = {"coma_dist.learner.cli", "coma_dist.workers.cli", "coma_dist.cli"}
+_fork_server: ForkServer | None = None
+
+
+def fork_server() -> ForkServer:
+    global _fork_server
+    if _fork_server is None or _fork_server.dead:
+        _fork_server = ForkServer(REPO, daemon_env())
+    return _fork_server
+
+
 
 class Daemon:
     """One subprocess with its output in files."""
@@ -67,6 +85,10 @@ class Daemon:
         while (log_dir / f"{name}.{n}.out").exists():
             n += 1
         self.out_path, self.err_path = log_dir / f"{name}.{n}.out", log_dir / f"{name}.{n}.err"
+        module = argv[2] if argv[:2] == [sys.executable, "-m"] and len(argv) > 2 else None
+        if module in FORKED and env is None and os.environ.get("COMA_TEST_FORK", "1") != "0":
+            self.proc = fork_server().start(module, argv[3:], daemon_env(), REPO, self.out_path, self.err_path)
+            return
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
             self.proc = subprocess.Popen(argv, cwd=REPO, env=env or daemon_env(), stdout=out, stderr=err,
                                          stdin=subprocess.DEVNULL)
@@ -194,7 +216,7 @@ class Daemons:
         run_dir = Path(run_dir) if run_dir is not None else self.tmp / "run"
         ends = self.tmp / f"{name}.endpoints.json"
         ends.unlink(missing_ok=True)
-        argv = [sys.executable, "-m", "learner.cli", config, *(SMALL if small else []), f"t_max={t_max}",
+        argv = [sys.executable, "-m", "coma_dist.learner.cli", config, *(SMALL if small else []), f"t_max={t_max}",
                 f"run_dir={run_dir}", *overrides, "--episode-port", str(ports[0]), "--param-port", str(ports[1]),
                 "--control-port", str(ports[2]), "--endpoints-file", str(ends), "--threads", "1",
                 *(["--quiet"] if quiet else []), *extra]
@@ -208,8 +230,9 @@ class Daemons:
                envs: int = 4, metrics_port: int = 0, quiet: bool = False) -> Daemon:
         """``coma-worker`` against a learner (or explicit episode/param/control ports)."""
         ports = learner.ports if isinstance(learner, Learner) else learner
-        argv = [sys.executable, "-m", "workers.cli", "--learner", "127.0.0.1", "--episode-port", str(ports[0]),
-                "--param-port", str(ports[1]), "--control-port", str(ports[2]), "--envs", str(envs),
+        argv = [sys.executable, "-m", "coma_dist.workers.cli", "--learner", "127.0.0.1",
+                "--episode-port", str(ports[0]), "--param-port", str(ports[1]), "--control-port", str(ports[2]),
+                "--envs", str(envs),
                 *([] if seed is None else ["--seed", str(seed)]), "--threads", "1", "--id", name, *extra]
         if metrics_port:
             argv += ["--metrics-port", str(metrics_port)]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from learner.cli import main
+from coma_dist.learner.cli import main
 
 
 def test_fresh_learner_refuses_a_held_run_directory(tmp_path, capsys):

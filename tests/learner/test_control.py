@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from coma_dist.learner.control import SEED_SPACE, ControlPlane, Snapshot, worker_seed
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.metrics import LearnerMetrics
 from coma_dist.wire import messages as m
-from learner.control import SEED_SPACE, ControlPlane, Snapshot, worker_seed
 from tests.helpers.clock import Clock
 
 

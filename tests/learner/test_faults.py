@@ -321,7 +321,7 @@ def test_training_completes_through_50ms_of_latency(tmp_path):
         summary = json.loads((learner.run_dir / "summary.json").read_text())
         assert summary["env_steps"] >= 800 and summary["interrupted"] is False and summary["error"] is None
         assert metric_value(last, TRAINED) > 0 and metric_value(last, UPDATES) >= 3
-        assert metric_value(last, TIMEOUTS) == 0  # 100 ms round trips are far inside the 1 s liveness
+        assert metric_value(last, TIMEOUTS) == 0  # 100 ms round trips are far inside the 2 s liveness
         assert metric_sum(last, BAD) == 0
         finals = [r for r in read_jsonl(learner.run_dir / "metrics.jsonl") if r.get("kind") == "eval" and r["final"]]
         assert finals, "the final evaluation (tasks and results over the slow links) did not complete"

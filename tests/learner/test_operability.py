@@ -38,7 +38,7 @@ def http_status(port: int, path: str) -> int:
 
 
 def learner_cli(d: Daemons, name: str, run_dir: Path, *args: str):
-    argv = [sys.executable, "-m", "learner.cli", "configs/3m.yaml", *SMALL, f"run_dir={run_dir}",
+    argv = [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml", *SMALL, f"run_dir={run_dir}",
             "--episode-port", "0", "--param-port", "0", "--control-port", "0", *args]
     return d.process(name, argv)
 
@@ -72,7 +72,7 @@ def test_metrics_and_probes_listen_on_loopback_by_default(tmp_path):
         assert probe.wait(30) == 0, probe.tail()
         learner.send(signal.SIGKILL)
         learner.wait(10)
-        # the worker notices the silence (5 x 0.2 s) and is no longer ready; still alive (healthz 200)
+        # the worker notices the silence (LIVENESS_S) and is no longer ready; still alive (healthz 200)
         wait_until(lambda: http_status(port, "/readyz") == 503, 20, "the worker unready without its learner", d)
         assert http_status(port, "/healthz") == 200
         probe = d.process("probe2", [sys.executable, "-m", "coma_dist.cli", "health", "--port", str(port), "--ready"])
@@ -177,8 +177,8 @@ def test_a_restart_policy_brings_the_learner_back_with_resume_auto(tmp_path):
         while rc != 0 and starts < 4:
             starts += 1
             ends.unlink(missing_ok=True)
-            learner = d.process(f"learner{starts}", [sys.executable, "-m", "learner.cli", "configs/3m.yaml", *SMALL,
-                                                     f"run_dir={run}", *args, *port_args])
+            learner = d.process(f"learner{starts}", [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml",
+                                                     *SMALL, f"run_dir={run}", *args, *port_args])
             if starts == 1:  # kill the first one once it has a checkpoint beyond the first
                 wait_until(lambda: len(list((run / "checkpoints").glob("ckpt_*.pt"))) >= 1
                            and _newest(run) >= 600, 90, "a checkpoint to resume", d, watch=[learner, worker])
@@ -192,7 +192,7 @@ def test_a_restart_policy_brings_the_learner_back_with_resume_auto(tmp_path):
         trains = [r["t_env"] for r in read_jsonl(run / "metrics.jsonl") if r.get("kind") == "train"]
         assert trains == sorted(trains) and trains[0] < killed_at < trains[-1]  # continued, not from zero
         # and one more restart of a finished run is a no-op that exits 0 at once, keeping its final test
-        again = d.process("learner-after", [sys.executable, "-m", "learner.cli", "configs/3m.yaml", *SMALL,
+        again = d.process("learner-after", [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml", *SMALL,
                                             f"run_dir={run}", *args, *port_args])
         assert again.wait(60) == 0, again.tail()
         assert json.loads((run / "summary.json").read_text())["final_win_rate"] == summary["final_win_rate"]

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from coma_dist.learner.intake import EpisodeIntake
+from coma_dist.learner.roster import JOIN_GRACE_S, Roster
+from coma_dist.learner.tasks import TaskBoard, summarise_job
 
 from coma_dist.train.lag import LagTally
-from learner.intake import EpisodeIntake
-from learner.roster import JOIN_GRACE_S, Roster
-from learner.tasks import TaskBoard, summarise_job
 from tests.helpers.clock import Clock
 
 

@@ -21,7 +21,8 @@ import zmq
 from zmq.utils.monitor import recv_monitor_message
 
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import PROTOCOL_VERSION, decode, encode
+from coma_dist.wire.base import PROTOCOL_VERSION
+from coma_dist.wire.codec import decode, encode
 from tests.helpers.daemons import (
     SMALL,
     Daemons,
@@ -531,7 +532,7 @@ def test_curve_worker_trains_while_the_intruder_still_gets_nothing(tmp_path, cur
 
 def test_a_stalled_learner_holds_the_worker_back_without_growing_its_memory(tmp_path):
     # liveness 10 x 0.5 s outlasts the 3 s stall, so the worker stays in its session and waits on credit
-    # (with the 5 x 0.2 s default of these tests it would reconnect instead, which is also fine)
+    # (with the harness's 2 s default (LIVENESS_S) it would reconnect instead, which is also fine)
     with Daemons(tmp_path) as d:
         learner = d.learner("cluster.heartbeat_interval_s=0.5", "cluster.liveness=10", t_max=10**7)
         port = free_port()

@@ -10,12 +10,12 @@ import time
 
 import numpy as np
 import zmq
+from coma_dist.learner.service import LearnerService
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.wire import messages as m
 from coma_dist.wire.codec import decode
 from coma_dist.wire.episodes import unpack_episodes
-from learner.service import LearnerService
 from tests.helpers.daemons import SMALL, Daemons
 
 

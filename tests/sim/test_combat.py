@@ -5,12 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coma_dist.sim.consts import refresh_pair_tables
+from coma_dist.sim.consts import make_consts
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import load_map_file
 from tests.helpers.sim_worlds import splash_map, world
-
-pytest.importorskip("coma_dist.sim.features")
 
 
 def act(sim: BatchedSim, *actions: int):
@@ -20,20 +18,19 @@ def act(sim: BatchedSim, *actions: int):
     return sim.step(a)
 
 
-@pytest.mark.parametrize("resolution", ["loop", "step"])
-def test_stalker_vs_stalker_shield_then_armour(resolution: str) -> None:
+def test_stalker_vs_stalker_shield_then_armour() -> None:
     # 2s3z: allies 0-1 stalkers, enemies 5-6 stalkers; 6 apart (reach 6 + 2 * 0.625)
-    sim = world("2s3z", {0: (10, 16), 5: (16, 16)}, time_resolution=resolution)
+    sim = world("2s3z", {0: (10, 16), 5: (16, 16)})
     act(sim, 6)
     st = sim.state
     assert st.unit_shield[0, 5] == 80 - 18 and st.unit_health[0, 5] == 80  # 13 + 5 armored, all absorbed
-    # 6 away is outside the enemy's scan range (5 + 0.625), but it retaliates against its attacker:
-    # at once with loop resolution (it sees the order at loop 0), one step late with 'step'
-    assert st.unit_shield[0, 0] == (80 - 18 if resolution == "loop" else 80)
+    # 6 away is outside the enemy's scan range (5 + 0.625), but it retaliates against its attacker
+    # at once (it sees the order at loop 0)
+    assert st.unit_shield[0, 0] == 80 - 18
     st.unit_shield[0, 5] = 10
     st.unit_cooldown[0, [0, 5]] = 0
     act(sim, 6)
-    assert st.unit_shield[0, 0] == 80 - 18 * (2 if resolution == "loop" else 1)
+    assert st.unit_shield[0, 0] == 80 - 18 * 2
     assert st.unit_shield[0, 5] == 0 and st.unit_health[0, 5] == 80 - (18 - 10 - 1)  # rest 8, armour 1
 
 
@@ -58,8 +55,8 @@ def test_zealot_two_hits_armour_per_hit() -> None:
 
 def test_half_point_minimum_after_armour() -> None:
     sim = world("3m", {0: (10, 16), 3: (15, 16)})
-    sim.k.armor = np.full_like(sim.k.armor, 10.0)  # marine 6 damage vs armour 10 still does 0.5
-    refresh_pair_tables(sim.k)  # the per-pair tables derive from the armour
+    sim.tables.armor[:] = 10.0  # marine 6 damage vs armour 10 still does 0.5
+    sim.k = make_consts(sim.tables, sim.scenario, sim.n_envs)  # the per-pair tables derive from the armour
     act(sim, 6)
     assert sim.state.unit_health[0, 3] == 45 - 0.5
 
@@ -85,16 +82,6 @@ def test_ranges_edge_to_edge(gap: float, moved: float) -> None:
     st = sim.state
     assert st.unit_pos[0, 0, 0] == pytest.approx(10 + moved, abs=1e-5)
     assert st.unit_health[0, 3] == 45 - 6
-
-
-def test_step_resolution_keeps_simultaneous_deaths() -> None:
-    sim = world("3m", {0: (10, 16), 3: (15, 16)}, time_resolution="step")
-    sim.state.unit_health[0, [0, 3]] = 3
-    sim.state.unit_cooldown[0, [0, 3]] = [0.1, 0.3]  # ready at different loops, yet both land
-    sim.state.unit_target[0, 3] = 0
-    res = act(sim, 6)
-    assert not sim.state.unit_alive[0, [0, 3]].any()
-    assert res.terminated[0] and not res.battle_won[0]  # a draw
 
 
 def _duel(cooldowns: tuple[float, float], seed: int = 0, n_envs: int = 1) -> BatchedSim:
@@ -150,7 +137,8 @@ def test_walking_into_reach_fires_on_arrival_and_reloads_from_it() -> None:
     assert sim.state.unit_health[0, 3] == 45 - 6
     assert sim.state.unit_cooldown[0, 0] == pytest.approx(1 / 16 + 0.861 - 0.5)
     sim = world("3m", {0: (10, 16), 3: (15.9, 16)})
-    sim.k.step_len = sim.k.step_len * np.array([1, 1, 1, 0, 1, 1], np.float32)  # the enemy cannot walk
+    step_len = sim.k.move.step_len * np.array([1, 1, 1, 0, 1, 1], np.float32)  # the enemy cannot walk
+    sim.k.move = sim.k.move._replace(step_len=step_len)
     sim.state.unit_cooldown[0, 3] = 5.0
     act(sim, 6)
     assert sim.state.unit_cooldown[0, 0] == pytest.approx(2 / 16 + 0.861 - 0.5)
@@ -214,34 +202,3 @@ def test_baneling_burst_and_suicide(tmp_path) -> None:
     assert st.unit_shot[0, 1] == 2
     # burst radius 2.2 + 0.375 around the baneling: marines at 0.9 and 2.0 are hit (16 + 19 light)
     assert st.unit_health[0, 2:5].tolist() == [10, 10, 45]
-
-
-@pytest.mark.parametrize("map_name", ["3m", "2s3z", "MMM", "27m_vs_30m"])
-def test_bulk_queue_equals_one_shot_per_round(monkeypatch, map_name: str) -> None:
-    # the queue applies each battle's shots up to its first kill at once; one shot per battle per
-    # round (the plain rule, kept for splash maps) must give the same bits on every field
-    from dataclasses import fields
-
-    from coma_dist.sim import combat
-
-    def run() -> list:
-        sim = BatchedSim(map_name, n_envs=12, seed=5)
-        rng = np.random.default_rng(1)
-        states = []
-        for _ in range(80):
-            avail = sim.get_avail_actions()
-            scores = rng.random(avail.shape) + avail + avail * (np.arange(sim.n_actions) >= 6)  # attack-biased
-            sim.step(scores.argmax(-1))
-            states.append(sim.state.copy())
-            done = sim.state.done.copy()
-            if done.any():
-                sim.reset(env_mask=done)
-        return states
-
-    bulk = run()
-    monkeypatch.setattr(combat, "_resolve_bulk", combat._resolve)
-    single = run()
-    assert any((s.unit_alive.sum(1) < s.unit_alive.shape[1]).any() for s in bulk)  # kills happened
-    for a, b in zip(bulk, single, strict=True):
-        for f in fields(a):
-            assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name

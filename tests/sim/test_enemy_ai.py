@@ -8,8 +8,6 @@ import pytest
 from coma_dist.sim.engine import BatchedSim
 from tests.helpers.sim_worlds import step, world
 
-pytest.importorskip("coma_dist.sim.features")
-
 
 def test_attack_move_toward_ally_spawn() -> None:
     sim = world("3m", {0: (2, 20), 3: (23, 16)})
@@ -42,11 +40,6 @@ def test_retaliates_from_outside_scan_range() -> None:
     step(sim, 6)
     assert sim.state.unit_target[0, 3] == 0  # it sees the attack order at loop 0 and answers
     assert sim.state.unit_health[0, 0] == 45 - 6
-    old = world("3m", {0: (10, 16), 3: (15.6, 16)}, time_resolution="step")
-    step(old, 6)
-    assert old.state.unit_target[0, 3] == -1  # 'step': it learns who shot it from the last step
-    step(old, 6)
-    assert old.state.unit_target[0, 3] == 0
 
 
 def test_acquires_and_fires_mid_step() -> None:
@@ -56,24 +49,19 @@ def test_acquires_and_fires_mid_step() -> None:
     st = sim.state
     assert st.unit_target[0, 3] == 0 and st.unit_health[0, 0] == 45 - 6  # acquired and fired in the step
     assert st.unit_pos[0, 3, 0] == pytest.approx(15.975 - 2.25 * 5 / 16, abs=1e-4)  # stopped where it acquired
-    old = world("3m", {0: (10, 16), 3: (15.975, 16)}, time_resolution="step")
-    step(old, 1)
-    assert old.state.unit_target[0, 3] == -1 and old.state.unit_health[0, 0] == 45
-    assert old.state.unit_pos[0, 3, 0] == pytest.approx(15.975 - 1.125, abs=1e-4)
 
 
 def test_switches_target_when_it_walks_out_of_reach_mid_step() -> None:
     # spine reach 7 + 1.125 + 0.625 = 8.75; stalker 0 at 8.5 walks south out of it at loop 2
     spine = (13.92, 20.04)
     place = {0: (spine[0], spine[1] - 8.5), 1: (spine[0] + 2.0, spine[1] - 7.0), 2: spine}
-    for resolution, shield in (("loop", (80, 50)), ("step", (80, 80))):
-        sim = world("2s_vs_1sc", place, time_resolution=resolution)
-        st = sim.state
-        st.unit_target[0, 2] = 0
-        st.unit_cooldown[0, 2] = 0.3  # ready at loop 5, after the stalker has left
-        step(sim, 3, 1)
-        assert tuple(st.unit_shield[0, :2]) == shield  # 'loop': it turned to stalker 1 and fired (30)
-        assert st.unit_target[0, 2] == (1 if resolution == "loop" else 0)
+    sim = world("2s_vs_1sc", place)
+    st = sim.state
+    st.unit_target[0, 2] = 0
+    st.unit_cooldown[0, 2] = 0.3  # ready at loop 5, after the stalker has left
+    step(sim, 3, 1)
+    assert tuple(st.unit_shield[0, :2]) == (80, 50)  # it turned to stalker 1 and fired (30)
+    assert st.unit_target[0, 2] == 1
 
 
 def test_medivac_priority_and_marauder_ground_only() -> None:

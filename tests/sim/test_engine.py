@@ -8,8 +8,6 @@ import pytest
 from coma_dist.envs.smac_sim import make_smac_sim
 from coma_dist.sim.engine import BatchedSim
 
-pytest.importorskip("coma_dist.sim.features")
-
 
 def focus_fire(sim: BatchedSim) -> np.ndarray:
     """Attack the lowest-index available enemy, else move east, else stop / no-op."""
@@ -45,12 +43,6 @@ def test_env_info_and_factory() -> None:
 def test_unknown_option_is_rejected() -> None:
     with pytest.raises(ValueError, match="did you mean 'spawn_jitter'"):
         BatchedSim("3m", spawn_jiter=1.0)
-
-
-def test_time_resolution_is_validated() -> None:
-    with pytest.raises(ValueError, match=r"time_resolution must be one of 'loop', 'step', got 'tick'"):
-        BatchedSim("3m", time_resolution="tick")
-    assert BatchedSim("3m").options.time_resolution == "loop"
 
 
 def test_perfect_win_returns_20() -> None:
@@ -97,7 +89,7 @@ def test_smac_reward_step_and_negative_variant() -> None:
 
 
 def test_loss_and_win_and_draw() -> None:
-    sim = BatchedSim("3m", n_envs=3, time_resolution="step")  # a draw needs simultaneous kills
+    sim = BatchedSim("3m", n_envs=3)
     st = sim.state
     for b in range(3):
         kill(sim, b, [1, 2, 4, 5])
@@ -105,8 +97,8 @@ def test_loss_and_win_and_draw() -> None:
         st.unit_target[b, 3] = 0
     st.unit_health[0, 0] = 3  # battle 0: the ally dies
     st.unit_health[1, 3] = 3  # battle 1: the enemy dies
-    st.unit_health[2, [0, 3]] = 3  # battle 2: both die
-    res = sim.step(np.array([[1, 0, 0], [6, 0, 0], [6, 0, 0]]))
+    kill(sim, 2, [0, 3])  # battle 2: both sides dead (shots land one at a time: no mutual kill here)
+    res = sim.step(np.array([[1, 0, 0], [6, 0, 0], [0, 0, 0]]))
     assert res.terminated.tolist() == [True, True, True] and not res.truncated.any()
     assert res.battle_won.tolist() == [False, True, False]
     assert res.reward[1] == pytest.approx((3 + 10 + 200) / (365 / 20))

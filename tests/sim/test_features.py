@@ -135,7 +135,8 @@ def test_sizes_match_smac_reference(name):
 
 @pytest.mark.parametrize("name", list(MAPS))
 def test_sizes_on_real_maps(name):
-    engine = pytest.importorskip("coma_dist.sim.engine")
+    from coma_dist.sim import engine
+
     sim = engine.BatchedSim(name, n_envs=2)
     _, obs, state = MAPS[name]
     assert (sim.features.obs_size, sim.features.state_size) == (obs, state)
@@ -323,7 +324,7 @@ def test_avail_is_a_copy():
 
 @pytest.mark.parametrize("name", ["2s3z", "MMM", "2s_vs_1sc", "3s_vs_5z"])
 def test_matches_slow_reference_on_real_maps(name):
-    engine = pytest.importorskip("coma_dist.sim.engine")
+    from coma_dist.sim import engine
     from coma_dist.sim.policies import make_policy
 
     sim = engine.BatchedSim(name, n_envs=8, seed=1, spawn_jitter=1.0, obs_pathing_grid=True)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from coma_dist.registry import UnknownNameError
-from coma_dist.sim.engine import spawn_layout
 from coma_dist.sim.maps import get_scenario, list_maps, load_map_file
+from coma_dist.sim.spawn import spawn_layout
 from coma_dist.sim.tables import build_tables
 from coma_dist.sim.units import DataError
 
@@ -49,7 +49,8 @@ def test_smac_registry_facts(name: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(SIZES))
 def test_obs_and_state_sizes_match_smac(name: str) -> None:
-    features = pytest.importorskip("coma_dist.sim.features")
+    from coma_dist.sim import features
+
     sc = get_scenario(name)
     from coma_dist.sim.options import make_options
 

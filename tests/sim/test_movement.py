@@ -6,10 +6,8 @@ import numpy as np
 import pytest
 
 from coma_dist.sim.engine import BatchedSim
-from coma_dist.sim.movement import _settle
+from coma_dist.sim.movement import settle
 from tests.helpers.sim_worlds import step, world
-
-pytest.importorskip("coma_dist.sim.features")
 
 
 @pytest.mark.parametrize(("action", "dx", "dy"), [(2, 0, 1.125), (3, 0, -1.125), (4, 1.125, 0), (5, -1.125, 0)])
@@ -33,12 +31,14 @@ def test_map_bounds_clamp() -> None:
 
 
 def test_pathing_blocks_and_slides() -> None:
-    k = BatchedSim("3m").k  # band y in [8, 24)
+    k = BatchedSim("3m").k.move  # band y in [8, 24)
     ox, oy = np.full((1, 6), 10.0, np.float32), np.full((1, 6), 8.5, np.float32)
     nx, ny = ox.copy(), oy.copy()
     nx[0, :3] = (11.0, 10.0, 12.0)
     ny[0, :3] = (7.5, 7.9, 9.0)
-    _settle(k, ox, oy, nx, ny)
+    for i in range(6):
+        nx[0, i], ny[0, i] = settle(ox[0, i], oy[0, i], nx[0, i], ny[0, i], k.x_max, k.y_max, True, k.any_blocked,
+                                    k.pathable, k.width)
     # unit 0 slides along x (keeps y), unit 1 has nowhere to go and stays, unit 2 moves freely
     np.testing.assert_allclose(nx[0, :3], [11.0, 10.0, 12.0])
     np.testing.assert_allclose(ny[0, :3], [8.5, 8.5, 9.0])

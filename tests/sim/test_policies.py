@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from coma_dist.registry import UnknownNameError
+from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.features import FeatureBuilder
 from coma_dist.sim.options import make_options
 from coma_dist.sim.policies import POLICIES, make_policy
@@ -70,8 +71,7 @@ def test_attack_nearest_keeps_its_target_until_it_dies():
 
 # --------------------------------------------------------------------------- against the engine
 def win_rate(map_name: str, policy: str, n_envs: int = 256, **options) -> float:
-    engine = pytest.importorskip("coma_dist.sim.engine")
-    sim = engine.BatchedSim(map_name, n_envs=n_envs, seed=0, **options)
+    sim = BatchedSim(map_name, n_envs=n_envs, seed=0, **options)
     pol = make_policy(policy, sim, seed=0)
     for _ in range(sim.episode_limit + 1):
         if sim.state.done.all():
@@ -85,8 +85,7 @@ def win_rate(map_name: str, policy: str, n_envs: int = 256, **options) -> float:
 @pytest.mark.parametrize("map_name", ["MMM", "2s3z", "2s_vs_1sc"])
 @pytest.mark.parametrize("name", ["random", "attack_nearest", "focus_fire", "alternate"])
 def test_policies_stay_available_through_real_episodes(map_name, name):
-    engine = pytest.importorskip("coma_dist.sim.engine")
-    sim = engine.BatchedSim(map_name, n_envs=16, seed=3, spawn_jitter=1.0)
+    sim = BatchedSim(map_name, n_envs=16, seed=3, spawn_jitter=1.0)
     policy = make_policy(name, sim, seed=0)
     for _ in range(80):
         if sim.state.done.any():
@@ -105,10 +104,9 @@ def test_focus_fire_beats_random(map_name, options):
 
 
 def test_alternate_wins_2s_vs_1sc_where_focus_fire_cannot():
-    # measured (B=256, seed 0): alternate 0.86 with loop resolution (0.05 with 'step': mutual kills), focus fire 0
+    # measured (B=256, seed 0): alternate 0.86, focus fire 0
     assert win_rate("2s_vs_1sc", "alternate", n_envs=48) >= 0.6
     assert win_rate("2s_vs_1sc", "focus_fire", n_envs=48) == 0.0
-    assert win_rate("2s_vs_1sc", "alternate", n_envs=48, time_resolution="step") <= 0.25
 
 
 def test_alternate_swaps_out_the_hunted_worn_down_agent():

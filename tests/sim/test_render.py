@@ -12,8 +12,9 @@ from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.policies import make_policy
 from coma_dist.sim.render import _CAPTION_H as CAPTION_H
 from coma_dist.sim.render import PillowMissingError, Replay, record_episode
+from tests.helpers.optional import need
 
-Image = pytest.importorskip("PIL.Image")
+Image = need("PIL.Image")  # the viz extra: a skip locally without it, a failure under CI
 
 SCALE = 8  # small frames keep the test fast
 

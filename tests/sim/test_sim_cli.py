@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from coma_dist.sim.cli import ENGINE_PHASES, FEATURE_PHASES, add_sim_commands, run_sim
+from tests.helpers.optional import need
 
 
 def parser() -> argparse.ArgumentParser:
@@ -82,7 +83,7 @@ def test_maps_lists_the_registry(capsys) -> None:
 
 
 def test_render_writes_a_gif(capsys, tmp_path) -> None:
-    pytest.importorskip("PIL")
+    need("PIL")
     out = tmp_path / "3m.gif"
     r = run_json(["render", "3m", "--policy", "focus_fire", "--out", str(out), "--scale", "6"], capsys)
     assert out.exists() and r["out"] == str(out)

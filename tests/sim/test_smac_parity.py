@@ -417,7 +417,7 @@ def test_smac_rule_options_are_validated() -> None:
 
 
 def test_ally_order_spawn_keeps_the_spawn_grid() -> None:
-    from coma_dist.sim.engine import spawn_layout
+    from coma_dist.sim.spawn import spawn_layout
 
     sc = get_scenario("MMM")
     grid = spawn_layout(sc)

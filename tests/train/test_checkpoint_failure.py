@@ -17,7 +17,7 @@ import time
 import pytest
 import torch
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.train.inline import train_inline
 from coma_dist.train.lifecycle import RunLifecycle
 from coma_dist.train.run_dir import RunDir, load_checkpoint

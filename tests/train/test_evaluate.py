@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.train.evaluate import evaluation_cost_note
 
 

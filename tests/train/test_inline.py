@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.train.inline import InlineTrainer, train_inline
 from coma_dist.train.run_dir import load_checkpoint
 from tests.helpers.optional import need

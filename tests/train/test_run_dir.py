@@ -8,7 +8,8 @@ import pytest
 import yaml
 
 from coma_dist.cli import main
-from coma_dist.config import EnvConfig, config_to_dict, load_config, save_config
+from coma_dist.config import EnvConfig, config_to_dict, save_config
+from coma_dist.loader import load_config
 from coma_dist.train.run_dir import (
     RunDirInUse,
     check_resumable,
@@ -34,7 +35,7 @@ def test_env_label_names_the_env_not_the_default_map():
 
 
 def test_default_run_dir_uses_the_env_label():
-    from coma_dist.train.lifecycle import default_run_dir
+    from coma_dist.train.run_dir import default_run_dir
 
     cfg = load_config(None, ["env.name=matrix_game", "seed=3"])
     assert default_run_dir(cfg) == "runs/matrix_game_coma_s3"

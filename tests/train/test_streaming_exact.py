@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from coma_dist.config import ActorConfig, EnvConfig
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.inputs import actor_input_dim
 from coma_dist.train.acting import act

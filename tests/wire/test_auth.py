@@ -17,7 +17,6 @@ import pytest
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
-from coma_dist.keys_cli import add_keys_command, run_keys
 from coma_dist.wire.auth import (
     AuthError,
     CurveKeys,
@@ -29,6 +28,7 @@ from coma_dist.wire.auth import (
     secure_server,
     start_authenticator,
 )
+from coma_dist.wire.cli import add_keys_command, run_keys
 
 HOST = "tcp://127.0.0.1"
 ARRIVE_MS = 5000  # upper bound for a message that should arrive

@@ -12,17 +12,8 @@ import pytest
 import zmq
 
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import (
-    DTYPES,
-    PROTOCOL_VERSION,
-    Limits,
-    Message,
-    WireError,
-    decode,
-    decode_single,
-    encode,
-    encode_single,
-)
+from coma_dist.wire.base import DTYPES, PROTOCOL_VERSION, Limits, Message, WireError
+from coma_dist.wire.codec import decode, decode_single, encode, encode_single
 
 SPEC = {"env": "smac_sim", "map": "3m", "n_agents": 3, "n_actions": 9, "obs_shape": 30, "state_shape": 48,
         "episode_limit": 60, "protocol": PROTOCOL_VERSION}

@@ -9,13 +9,14 @@ import pytest
 import torch
 
 from coma_dist.config import ActorConfig, EnvConfig
-from coma_dist.envs import make_env
+from coma_dist.envs.factory import make_env
 from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.inputs import actor_input_dim
 from coma_dist.train.episodes import episodes_to_batch
 from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire import messages as m
-from coma_dist.wire.codec import PROTOCOL_VERSION, Message, WireError, decode, encode
+from coma_dist.wire.base import PROTOCOL_VERSION, Message, WireError
+from coma_dist.wire.codec import decode, encode
 from coma_dist.wire.episodes import (
     ROW_ARRAYS,
     SPEC_KEYS,

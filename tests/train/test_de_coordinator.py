@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from coma_dist.config import load_config
+from coma_dist.loader import load_config
 from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters
-from learner.de_coordinator import DECoordinator
+from coma_dist.train.de_coordinator import DECoordinator
 
 
 class QuadraticFarm:
@@ -140,7 +140,7 @@ class LuckyFarm(QuadraticFarm):
 
 
 def test_validated_reentry_scores_on_fresh_battles_and_resists_the_winners_curse():
-    from learner.de_coordinator import VALIDATE_SEED_OFFSET
+    from coma_dist.train.de_coordinator import VALIDATE_SEED_OFFSET
 
     actor = small_actor()
     farm = LuckyFarm(flat_parameters(actor).numpy(), VALIDATE_SEED_OFFSET)  # the actor is truly optimal

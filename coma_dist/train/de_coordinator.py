@@ -21,6 +21,11 @@ through a *farm*: ``submit(params, episodes, seed, meta) -> job id``, answered l
 board (workers play the battles over the control socket, re-sent when a worker dies or
 times out); the inline trainer's plays them in process. Vectors are kept in the paper's
 order (``de.encode``) and sent in the wire's order (``flat_parameters``).
+
+Library code beside the other trainer pieces: both trainers drive it (``train/inline.py`` with
+:class:`LocalFarm`, the learner daemon with its task board), the DE operators stay pure in
+``algo/de.py``, and the local farm needs the env factory and the rollout collector, which the
+``algo`` layer does not import.
 """
 
 from __future__ import annotations
@@ -75,7 +80,6 @@ class DECoordinator:
 
     def _start(self, t_env: int) -> None:
         self.invocation += 1
-        self.t_env_started = t_env
         self.seed = self.cfg.seed + DE_SEED_OFFSET + self.invocation * 100_003
         center = encode(self.actor)
         if self.state is None or not self.d.keep_population:
@@ -98,10 +102,6 @@ class DECoordinator:
     def to_wire(self, vec: np.ndarray) -> np.ndarray:
         decode(np.ascontiguousarray(vec, np.float32), self.scratch)
         return flat_parameters(self.scratch).numpy().astype(np.float32)
-
-    def from_wire(self, flat: np.ndarray) -> np.ndarray:
-        load_flat_parameters(self.scratch, torch.from_numpy(np.asarray(flat, np.float32)))
-        return encode(self.scratch)
 
     # ------------------------------------------------------------ results
     def owns(self, job_id: str) -> bool:
@@ -215,7 +215,7 @@ class LocalFarm:
 
     def run(self, coordinator: DECoordinator, t_env: int) -> None:
         """Play every queued job (and the ones their results queue) and hand the returns back."""
-        from coma_dist.envs import make_env
+        from coma_dist.envs.factory import make_env
         from coma_dist.train.rollout import RolloutCollector
 
         while self.queue:

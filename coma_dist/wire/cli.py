@@ -1,7 +1,8 @@
 """``coma keys DIR``: make the CURVE key set for ``cluster.curve=true``.
 
 The top-level parser (``coma_dist/cli.py``) calls :func:`add_keys_command` and hands
-``args.command == "keys"`` to :func:`run_keys`. The file layout is described in
+``args.command == "keys"`` to :func:`run_keys` (every ``coma`` command sits in the
+``cli.py`` of the package whose code it runs). The file layout is described in
 :mod:`coma_dist.wire.auth`.
 """
 

@@ -1,5 +1,8 @@
 """``coma train CONFIG`` without ``--inline``: a learner and N workers as processes on this machine.
 
+A subprocess launcher: it starts the daemons as ``python -m coma_dist.learner.cli`` /
+``python -m coma_dist.workers.cli`` and imports none of their code.
+
 The supervisor writes the resolved config once, starts ``coma-learner`` on free ports
 (it reports them in ``<run_dir>/endpoints.json``), then N ``coma-worker`` processes with
 thread counts that add up to the cores (the learner gets what the workers leave) and
@@ -13,7 +16,6 @@ exhausted its restarts; 130 after an interrupt.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -23,10 +25,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from coma_dist.config import Config, config_to_dict, save_config
+from coma_dist.config import Config, save_config
 from coma_dist.service.process import cores, thread_env
-from coma_dist.train.lifecycle import default_run_dir
-from coma_dist.train.run_dir import claim_run_dir, finished_summary
+from coma_dist.train.run_dir import claim_run_dir, default_run_dir
 
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 30.0
@@ -71,10 +72,8 @@ class LocalCluster:
 
     # ------------------------------------------------------------ starting
     def _env(self, threads: int) -> dict[str, str]:
-        env = dict(os.environ, **thread_env(threads))
-        root = str(Path(__file__).resolve().parent.parent)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        return env
+        """The daemons run from the installed package (editable or not): no PYTHONPATH needed."""
+        return dict(os.environ, **thread_env(threads))
 
     def _start_learner(self) -> dict:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -82,8 +81,9 @@ class LocalCluster:
         save_config(self.cfg, resolved)
         ends_file = self.run_dir / "endpoints.json"
         ends_file.unlink(missing_ok=True)
-        argv = [sys.executable, "-m", "learner.cli", str(resolved), "--episode-port", "0", "--param-port", "0",
-                "--control-port", "0", "--threads", str(self.learner_threads), "--endpoints-file", str(ends_file)]
+        argv = [sys.executable, "-m", "coma_dist.learner.cli", str(resolved), "--episode-port", "0",
+                "--param-port", "0", "--control-port", "0", "--threads", str(self.learner_threads),
+                "--endpoints-file", str(ends_file)]
         argv += ["--resume"] if self.resume else []
         argv += ["--quiet"] if self.quiet else []
         self.learner = Child("learner", argv, self._env(self.learner_threads))
@@ -103,7 +103,7 @@ class LocalCluster:
     def _worker_argv(self, i: int, ends: dict) -> list[str]:
         """No --seed: the learner hands every worker (and every restart of one) a distinct seed at welcome."""
         c = self.cfg.cluster
-        argv = [sys.executable, "-m", "workers.cli", "--learner", "127.0.0.1",
+        argv = [sys.executable, "-m", "coma_dist.workers.cli", "--learner", "127.0.0.1",
                 "--episode-port", str(ends["episode_port"]), "--param-port", str(ends["param_port"]),
                 "--control-port", str(ends["control_port"]), "--id", f"w{i}",
                 "--threads", str(self.worker_threads), "--device", "cpu"]
@@ -225,62 +225,5 @@ def train_cluster(cfg: Config, resume: str | bool | None = False, quiet: bool = 
     return rc, None
 
 
-def train_summary(cfg: Config, cluster: bool, quiet: bool = True, force: bool = False) -> dict:
-    """Train ``cfg`` inline or as a local cluster and return the summary (benchmarks run many such runs).
-
-    A finished run of the same config in the run directory is reused (unless ``force``, which
-    archives it and trains again), so an interrupted benchmark picks up where it stopped.
-    """
-    if not force:
-        done = finished_summary(default_run_dir(cfg), config_to_dict(cfg))
-        if done is not None:
-            if not quiet:
-                print(f"coma: {default_run_dir(cfg)} already holds this finished run; reusing it", flush=True)
-            return done
-    if not cluster:
-        from coma_dist.train.inline import train_inline
-
-        return train_inline(cfg, quiet=quiet, force=force)
-    rc, summary = train_cluster(cfg, quiet=quiet, force=force)
-    if rc != 0 or summary is None:
-        raise ClusterError(f"{default_run_dir(cfg)}: the local cluster failed (status {rc})")
-    return summary
-
-
 def _count(n: int, noun: str) -> str:
     return f"{n} {noun}" + ("" if n == 1 else "s")
-
-
-def cluster_overrides(workers: int) -> list[str]:
-    """A local cluster of ``workers`` with its metrics servers off (benchmarks and tests)."""
-    return [f"workers={workers}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
-
-
-def add_experiment_args(ap: argparse.ArgumentParser, out: str) -> None:
-    """The options every many-run experiment benchmark shares (bench/de_vs_coma.py, bench/coma_table1.py)."""
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--first-seed", type=int, default=0,
-                    help="seeds first-seed .. first-seed + seeds - 1 (split one experiment over processes)")
-    ap.add_argument("--steps", type=int, default=1_000_000)
-    ap.add_argument("--out", default=out)
-    ap.add_argument("--force", action="store_true",
-                    help="train every run again (old run directories are archived; default: reuse finished ones)")
-    ap.add_argument("--cluster", action="store_true", help="train each run as a local cluster (default: inline)")
-    ap.add_argument("--workers", type=int, default=1)
-
-
-def experiment_seeds(args: argparse.Namespace) -> range:
-    """The seeds an experiment benchmark runs (``--first-seed``, ``--seeds``)."""
-    return range(args.first_seed, args.first_seed + args.seeds)
-
-
-def parse_experiment_args(ap: argparse.ArgumentParser) -> tuple[argparse.Namespace, list[str], list[str]]:
-    """(args, maps, key=value overrides); overrides may sit among the map names or after the options."""
-    from coma_dist.config import split_overrides
-
-    args, extra = ap.parse_known_args()
-    overrides, unknown = split_overrides(extra)
-    if unknown:
-        ap.error(f"unrecognized arguments: {' '.join(unknown)}")
-    maps = [m for m in args.maps if "=" not in m]
-    return args, maps, overrides + [m for m in args.maps if "=" in m]
