@@ -22,9 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from coma_dist.registry import unknown_name_message
-
-ENGINE_PHASES = ("validate", "enemy_ai", "movement", "combat", "regen", "reward")
 FEATURE_PHASES = ("obs", "state", "avail")
 SUBCOMMANDS = ("info", "play", "bench", "render", "maps")
 
@@ -95,7 +92,7 @@ def time_steps(sim: Any, choose: Callable[[np.ndarray], np.ndarray], steps: int,
     ``reset(env_mask=done)`` as a rollout would, timed apart as well.
     """
     clock = time.perf_counter
-    phases = dict.fromkeys((*ENGINE_PHASES, "step_other", *FEATURE_PHASES), 0.0)
+    phases = dict.fromkeys((*sim.PHASES, "step_other", *FEATURE_PHASES), 0.0)
     totals = {"policy": 0.0, "reset": 0.0, "episodes": 0}
     sim.reset()
     avail = sim.get_avail_actions()
@@ -184,10 +181,9 @@ def play_episodes(sim: Any, policy: Callable[[Any], np.ndarray], episodes: int) 
         wins.append(won)
         returns.append(ret)
         lengths.append(length)
-    n = episodes
-    won_all, ret_all, len_all = (np.concatenate(x)[:n] for x in (wins, returns, lengths))
+    won_all, ret_all, len_all = (np.concatenate(x)[:episodes] for x in (wins, returns, lengths))
     return {
-        "episodes": n,
+        "episodes": episodes,
         "win_rate": float(won_all.mean()),
         "mean_return": float(ret_all.mean()),
         "mean_length": float(len_all.mean()),
@@ -251,14 +247,6 @@ class _UsageError(Exception):
     """A bad name on the command line: printed on stderr, exit code 2."""
 
 
-def _check_map(name: str) -> None:
-    from coma_dist.sim.maps import list_maps
-
-    names = list(list_maps())
-    if name not in names:
-        raise _UsageError(unknown_name_message("map", name, names))
-
-
 def _parse_options(pairs: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings to simulator options; values are read as YAML scalars (1.0, true, noop)."""
     import yaml
@@ -274,25 +262,19 @@ def _parse_options(pairs: list[str]) -> dict[str, Any]:
 
 def _make_sim(args: argparse.Namespace, n_envs: int = 1, seed: int = 0) -> Any:
     from coma_dist.sim.engine import BatchedSim
+    from coma_dist.sim.maps import get_scenario
 
-    _check_map(args.map)
+    scenario = get_scenario(args.map)  # an unknown name raises UnknownNameError, listing the valid ones
     try:
-        return BatchedSim(args.map, n_envs=n_envs, seed=seed, **_parse_options(args.options))
+        return BatchedSim(scenario, n_envs=n_envs, seed=seed, **_parse_options(args.options))
     except ValueError as exc:  # an unknown option name or a bad option value
         raise _UsageError(str(exc)) from None
 
 
-def _make_policy(name: str, sim: Any, seed: int) -> Callable[[Any], np.ndarray]:
-    from coma_dist.sim.policies import POLICIES, make_policy
+def _make_policy(args: argparse.Namespace, sim: Any) -> Callable[[Any], np.ndarray]:
+    from coma_dist.sim.policies import make_policy
 
-    if ":" not in name and name not in POLICIES:
-        raise _UsageError(unknown_name_message("policy", name, list(POLICIES)))
-    return make_policy(name, sim, seed)
-
-
-def _roster(scenario: Any) -> dict[str, dict[str, int]]:
-    """Unit counts per side, in slot order (e.g. {'allies': {'marine': 3}, 'enemies': {...}})."""
-    return {"allies": dict(Counter(scenario.ally_units)), "enemies": dict(Counter(scenario.enemy_units))}
+    return make_policy(args.policy, sim, args.seed)  # an unknown name raises UnknownNameError
 
 
 def _cmd_info(args: argparse.Namespace) -> dict[str, Any]:
@@ -304,7 +286,7 @@ def _cmd_info(args: argparse.Namespace) -> dict[str, Any]:
 
 def _cmd_play(args: argparse.Namespace) -> dict[str, Any]:
     sim = _make_sim(args, n_envs=min(args.envs, args.episodes), seed=args.seed)
-    policy = _make_policy(args.policy, sim, args.seed)
+    policy = _make_policy(args, sim)
     start = time.perf_counter()
     stats = play_episodes(sim, policy, args.episodes)
     return {
@@ -320,7 +302,7 @@ def _cmd_play(args: argparse.Namespace) -> dict[str, Any]:
 
 def _cmd_bench(args: argparse.Namespace) -> dict[str, Any]:
     sim = _make_sim(args, n_envs=args.envs, seed=args.seed)
-    policy = _make_policy(args.policy, sim, args.seed)
+    policy = _make_policy(args, sim)
     timing = time_steps(sim, lambda _avail: policy(sim), args.steps)
     return {"policy": args.policy, "options": _parse_options(args.options), **timing.as_dict()}
 
@@ -329,7 +311,7 @@ def _cmd_render(args: argparse.Namespace) -> dict[str, Any]:
     from coma_dist.sim.render import record_episode
 
     sim = _make_sim(args, n_envs=1, seed=args.seed)
-    policy = _make_policy(args.policy, sim, args.seed)
+    policy = _make_policy(args, sim)
     replay = record_episode(sim, policy, battle=0, max_steps=args.max_steps)
     path = replay.save_gif(args.out, scale=args.scale, fps=args.fps, crop=not args.full_map)
     return {
@@ -349,6 +331,7 @@ def _cmd_maps(args: argparse.Namespace) -> dict[str, Any]:
     rows = []
     for name in list_maps():
         scenario = get_scenario(name)
+        roster = {"allies": dict(Counter(scenario.ally_units)), "enemies": dict(Counter(scenario.enemy_units))}
         rows.append(
             {
                 "name": name,
@@ -356,7 +339,7 @@ def _cmd_maps(args: argparse.Namespace) -> dict[str, Any]:
                 "n_enemies": int(scenario.n_enemies),
                 "episode_limit": int(scenario.episode_limit),
                 "unit_set": str(scenario.roster),
-                "roster": _roster(scenario),
+                "roster": roster,  # unit counts per side, in slot order
             }
         )
     return {"maps": rows}

@@ -1,23 +1,10 @@
 """Attacks, splash, healing and deaths, in game-loop order (a compiled per-battle shot queue).
 
-Each armed unit fires at most once per step (every cooldown is >= 0.5 s), at the first game
-loop (of 8) at which its weapon is ready, it may act (``from_loop``: the enemy's mid-step
-acquisition) and its live target is within reach on that loop's positions (``consts.at``).
-A battle's shots are then applied one by one in loop order, ties in an order drawn from the
-counter-based hash of (seed + i, episode, step, unit); a shot is lost when its shooter or its
-target died earlier in the step, so a unit killed earlier does not fire and two units only
-trade kills if the shot order says so. When an ally dies, the enemies that were shooting it and
-have not fired re-acquire on that loop's positions (``enemy_ai.retarget``) and their shot moves
-to the new target's first loop in reach. A unit that fires reloads from the moment its weapon
-was ready (or from the loop it came into reach), keeping the long-run rate exact.
-
-Damage per hit: d = base + attribute bonuses (tables.damage). Shields absorb first
-(min(d, shield)); the rest loses armour with a 0.5 minimum: hp -= max(rest - armor, 0.5).
-Multi-hit weapons repeat this per hit. Splash, on the shot's loop positions: a colossus
-beam (line) hits every hittable live unit within a rectangle of length L (perpendicular to
-the shot) and width W centred on the target, radii included; a baneling burst (suicide) hits
-everything within its radius and the baneling dies with it. Healers with energy heal a live
-target in reach on the end positions after the shots.
+The rules (fire time, shot order with hashed ties, lost shots, re-acquisition after a kill, damage
+per hit through shields and armour with the 0.5 minimum, the colossus beam, the baneling burst,
+healing) are in docs/simulator.md, "Combat" and "Time inside a step". Here each battle's shots are
+keyed by (loop, tie) and applied one by one; a re-acquiring enemy's shot moves to the new
+target's first loop in reach (``enemy_ai.retarget``).
 """
 
 from __future__ import annotations

@@ -1,22 +1,10 @@
 """The built-in enemy: SMAClite's attack-move approximation of the SC2 AI (smac-reference §7), per battle.
 
-``enemy_ai``, at the start of each agent step (loop 0), on the pre-move positions:
-
-1. keep the current target while it lives and is in weapon range (edge to edge) or is
-   attacking this enemy; otherwise drop it;
-2. without a target, acquire the best valid ally: alive, hittable (damage > 0) and within
-   scan range (centre distance < scan + r_target) or attacking this enemy; healers first,
-   then the closest (``acquisition_key``; ties to the lowest slot);
-3. on maps whose allies include a healer, an enemy whose target is not a healer re-picks
-   every step (so a medivac in scan range is preferred);
-4. goal: the target (stop at weapon reach), else the attack-move point, else hold;
-5. an enemy healer heals the lowest-HP damaged friendly unit in scan range, otherwise it
-   follows the attack-move at its team's slowest speed.
-
-``enemy_midstep``, after movement: an enemy whose target stops being valid at some game loop,
-or that has none, acquires at the first loop where an ally is a candidate, on the positions of
-that loop; if the new target is already within weapon reach it stops walking there.
-``retarget`` is the same rule inside combat's shot queue, on the loop an ally died.
+``enemy_ai`` keeps or acquires each enemy's target at loop 0 on the pre-move positions (ranked by
+``acquisition_key``: healers first, then the closest, ties to the lowest slot) and sets its goal: the
+target (stop at weapon reach), else the attack-move point, else hold; ``enemy_midstep`` re-acquires
+after movement at the first loop where an ally is a candidate; ``retarget`` is that rule inside
+combat's shot queue, on the loop an ally died. The rules: docs/simulator.md, "Enemy AI".
 """
 
 from __future__ import annotations

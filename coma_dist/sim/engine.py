@@ -1,29 +1,21 @@
 """BatchedSim: B SMAC-style battles stepped together; the phases are compiled per-battle loops.
 
-One agent step is 0.5 normal game-seconds = 8 game loops (SMAC step_mul 8). ``step`` runs
-these named phases, each writing only the fields its name promises:
-
-1. ``validate``  check the actions (shape, dtype, range, availability) or turn
-                 unavailable ones into stop / no-op (options.invalid_action='noop');
-2. ``movement``  (part 1) ally orders from actions, so the enemy sees this step's attackers;
-3. ``enemy_ai``  enemy targets and goals at loop 0 on the start positions (enemy_ai.py);
-4. ``movement``  every unit moves once toward its goal (map bounds, pathing); the enemy
-                 then reacts at loop resolution on interpolated positions; separation;
-5. ``combat``    shots in game-loop order, ties in hashed random order; a unit killed
-                 earlier in the step does not fire; enemies re-acquire after a kill (combat.py);
-6. ``regen``     shields (2/s after 10 s unhurt), energy, zerg HP;
-7. ``reward``    outcome, truncation at the episode limit and the team reward (reward.py).
+One agent step is 0.5 normal game-seconds = 8 game loops (SMAC step_mul 8). ``step`` runs the named
+phases in this order, each writing only the fields its name promises (the rules: docs/simulator.md, "Step
+order"): ``validate``; ``movement``'s ally orders, so the enemy sees this step's attackers; ``enemy_ai`` at
+loop 0; ``movement`` (moves, the enemy's reaction inside the step, separation); ``combat`` (the shot queue);
+``regen`` (shields, energy, zerg HP); ``reward`` (outcome, truncation, the team reward).
 
 Battles that are already done ignore their actions, keep their state and return zero
-reward; the caller resets them (``reset(env_mask)``). Randomness (spawn jitter, same-loop
-ties) is a counter-based hash of (seed + i, episode, slot / step), so battle i of a batch
-equals the same battle run alone with seed + i.
+reward; the caller resets them (``reset(env_mask)``). Battle i of a batch equals the same
+battle run alone with seed + i (``rng.py``).
 """
 
 from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import sys
 import time
 
@@ -31,7 +23,6 @@ import numpy as np
 
 from coma_dist.envs.protocol import EnvInfo, StepResult
 from coma_dist.sim.combat import combat
-from coma_dist.sim.consts import DT as DT
 from coma_dist.sim.consts import (
     ENERGY_RATE,
     SHIELD_DELAY,
@@ -50,9 +41,8 @@ from coma_dist.sim.spawn import spawn_layout, spawn_positions
 from coma_dist.sim.state import SimState
 from coma_dist.sim.tables import build_tables
 
-_MALLOC_TUNED = False
 
-
+@functools.cache
 def tune_malloc() -> None:
     """Keep freed step temporaries in the heap instead of returning them to the OS.
 
@@ -60,10 +50,8 @@ def tune_malloc() -> None:
     temporary costs page faults; on 27m_vs_30m that tripled the pairwise phases. Raising
     the mmap and trim thresholds (process-wide, once, glibc only) removes that cost.
     """
-    global _MALLOC_TUNED
-    if _MALLOC_TUNED or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return
-    _MALLOC_TUNED = True
     try:
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD

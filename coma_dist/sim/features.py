@@ -6,45 +6,35 @@ and ``state_*_row()`` list the (name, width) features of one row, ``layout_obs()
 ``layout_state()`` list the blocks, and ``__init__`` turns those lists into flat
 gather indices. There are no literal offsets: every position comes from the tables.
 
-Speed: everything inside is batch-last ([K, Bp], B padded so rows do not alias in
-cache): the pairwise geometry is a set of [P, Bp] arrays over the P = n_agents x U
-(agent, unit) pairs, the per-pair features are written into one source table, ``obs``
-is a single row gather from it in layout order and one transpose back to [B, ...];
-``state`` works the same way over units. Large work arrays persist between calls
-(``_buf``); returned arrays are always new.
+Speed: everything inside is batch-last ([K, Bp]: elementwise ops run over long contiguous
+rows and the gathers into the layouts are row copies): the pairwise geometry is a set of
+[P, Bp] arrays over the P = n_agents x U (agent, unit) pairs, the per-pair features are
+written into one source table, ``obs`` is a single row gather from it in layout order and
+one transpose back to [B, ...]; ``state`` works the same way over units. Large work arrays
+persist between calls (``_buf``); returned arrays are always new.
 
 Pairwise geometry and the action mask depend only on positions and alive flags, so
 they are cached keyed on a copy of those two arrays (obs and avail of one step share
 a single computation; a changed state is always detected, also in-place edits).
 
-SMAC behaviours kept on purpose: an enemy row's first feature is ``avail[6 + e]``,
-which for a medivac is its *heal* availability of ally e (SMAC reads the mask); a
-move probe cell is (int(x + dx), int(y + dy)) truncated toward zero *then* bounds
-checked, so at x < 1 moving west stays available (the engine clamps); pathing-grid
-points out of bounds read 1. Terrain height is read like SMAC's height/255 from
-``tables.terrain_height`` (our maps are flat: one constant per map), out of bounds 1.
-``obs_timestep_number`` appends step/limit once (not SMAC's double append), also for
-a dead agent as SMAC does. Attack j is available for any living enemy within the
-shoot range (SMAC), also where i cannot damage j; ``attack_avail='can_damage'`` also
-requires ``tables.damage[i, j] > 0``. A last action of -1 (before the episode's
-first step) is an all-zero one-hot. State x / y are SMAC's (x - map_x / 2) /
-playable width (and the same for y).
+SMAC's behaviours kept on purpose (a medivac's enemy-row "available", attack availability, the last
+action before the first step, the timestep feature, terrain height, state x / y) are listed under "SMAC
+parity" in docs/simulator.md; the move probes and the surrounding points follow SMAC where they are built.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from coma_dist.sim.consts import LOOP_DT, MOVE_AMOUNT
 from coma_dist.sim.options import SimOptions
 from coma_dist.sim.state import SimState
 from coma_dist.sim.tables import UnitTables
 
 N_NO_ATTACK = 6  # no-op, stop, north, south, east, west
 MOVE_DIRS = np.array([[0, 1], [0, -1], [1, 0], [-1, 0]], dtype=np.float32)  # N, S, E, W
-MOVE_AMOUNT = 2.0
 # SMAC's surrounding points (x, y offsets in move amounts): pathing uses the first 8, terrain all 9
 SURROUND = np.array([[0, 2], [0, -2], [2, 0], [-2, 0], [1, 1], [-1, -1], [1, -1], [-1, 1], [0, 0]])
-LOOPS_PER_SECOND = 16.0
 GATHER_TILE = 256  # rows per gather-and-transpose tile
 
 Layout = list[tuple[str, int]]
@@ -261,10 +251,8 @@ class FeatureBuilder:
         return np.asarray(idx, dtype=np.intp)
 
     # ------------------------------------------------------------------ geometry + avail
-    # All internal arrays are batch-last [K, Bp]: every elementwise op runs over long
-    # contiguous rows, and the row gathers into the layouts are plain row copies. Bp pads B
-    # so that a row stride is no multiple of 512 bytes (otherwise the final transposes to
-    # [B, ...] thrash the cache: 8x slower at B = 1024).
+    # Bp pads B so that a row stride is no multiple of 512 bytes (otherwise the final
+    # transposes to [B, ...] thrash the cache: 8x slower at B = 1024).
     @staticmethod
     def _padded(b: int) -> int:
         bp = b + (-b % 16)
@@ -334,7 +322,7 @@ class FeatureBuilder:
         av[asrc["stop"]] = me
         px = x[self.probe_i] + self.probe_d[:, :1]
         py = y[self.probe_i] + self.probe_d[:, 1:]
-        # SMAC: the probe cell is (int(x), int(y)) (truncation toward zero), then the bounds check
+        # SMAC: the probe cell is (int(x), int(y)) truncated toward zero, then bounds checked (x < 1 may move west)
         gh, gw = self.grid.shape
         cx = (px * self.cell_scale[0]).astype(np.intp)
         cy = (py * self.cell_scale[1]).astype(np.intp)
@@ -418,7 +406,7 @@ class FeatureBuilder:
         width = sum(w for _, w in self._unit_feats())
         vals = self._buf("state_vals", (width, b, u))
         np.multiply(s.unit_health, self.inv_health, out=vals[rows["health"]])
-        cd = np.maximum(s.unit_cooldown, 0.0) * np.float32(LOOPS_PER_SECOND)
+        cd = np.maximum(s.unit_cooldown, 0.0) * np.float32(1 / LOOP_DT)  # SMAC: cooldown in game loops
         np.multiply(np.where(self.healer_units, s.unit_energy, cd), self.inv_cd, out=vals[rows["cooldown"]])
         np.multiply(s.unit_pos[..., 0] - np.float32(self.width / 2), self.inv_play[0], out=vals[rows["x"]])
         np.multiply(s.unit_pos[..., 1] - np.float32(self.height / 2), self.inv_play[1], out=vals[rows["y"]])

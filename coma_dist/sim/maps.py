@@ -1,10 +1,7 @@
 """Maps as data: ``data/maps/*.yaml`` loaded into frozen :class:`Scenario` records.
 
-Each map file names a roster, the unit groups of each side (type, count, spawn
-point), the episode limit, the enemy attack-move point, the unit-type one-hot
-layout, the walkable region and the observation ranges. ``MAPS`` is a registry of
-every built-in map; :func:`get_scenario` raises an error listing the valid names
-(with the closest match) for an unknown one.
+The fields of a map file are listed in docs/simulator.md ("Time, units, data"); every
+error names the file and the field. ``MAPS`` is the registry of the built-in maps.
 """
 
 from __future__ import annotations

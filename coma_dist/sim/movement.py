@@ -2,16 +2,9 @@
 
 Every unit ends the order phase with a goal point, a stop distance (0 for a point, the
 edge-to-edge weapon reach for a chased target) and a moving flag; ``move_units`` turns those
-into positions. Movement uses the pre-move positions of everyone (simultaneous); a ground
-unit that would enter an unpathable cell slides along the free axis or stays; overlapping
-units of the same plane are pushed apart once per step (ground among ground, flyers among
-flyers). Static units and units standing at their weapon reach to attack hold their ground:
-the others take the whole overlap.
-
-Inside the step a unit walks in a straight line at its full speed until it stops (``t_stop``
-seconds in), so its position at any game loop is an interpolation between the start and end
-of the step (``consts.at``); the enemy AI and combat read those positions to act at loop
-resolution without moving everyone eight times.
+into positions from everyone's pre-move positions (the rules: docs/simulator.md, "Movement").
+A unit walks straight at full speed until ``t_stop`` seconds into the step, so the enemy AI and
+combat read its position at any game loop by interpolation (``consts.at``).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from coma_dist.registry import closest
+from coma_dist.registry import unknown_name_message
 
 
 @dataclass(frozen=True)
@@ -57,10 +57,8 @@ def make_options(**kwargs) -> SimOptions:
     """SimOptions from keyword arguments, with a clear error for unknown names or values."""
     names = [f.name for f in fields(SimOptions)]
     for key in kwargs:
-        if key not in names:
-            hint = closest(key, names)
-            near = f" (did you mean {hint!r}?)" if hint else ""
-            raise ValueError(f"unknown simulator option {key!r}{near}; valid: {', '.join(names)}")
+        if key not in names:  # a ValueError, not the registries' KeyError: callers report bad options alike
+            raise ValueError(unknown_name_message("simulator option", key, names))
     opts = SimOptions(**kwargs)
     for key, valid in CHOICES.items():
         value = getattr(opts, key)

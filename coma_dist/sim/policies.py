@@ -29,10 +29,9 @@ import numpy as np
 
 from coma_dist.registry import Registry
 from coma_dist.sim.consts import DT
+from coma_dist.sim.features import MOVE_DIRS, N_NO_ATTACK
 
-N_NO_ATTACK = 6
-NORTH, SOUTH, EAST, WEST = 2, 3, 4, 5
-MOVES = np.array([[0, 1], [0, -1], [1, 0], [-1, 0]], np.float32)  # unit steps of actions NORTH..WEST
+NORTH, SOUTH, EAST, WEST = 2, 3, 4, 5  # MOVE_DIRS are their unit steps
 
 Policy = Callable[[object], np.ndarray]
 POLICIES: Registry[Callable[[object, int], Policy]] = Registry("policy")
@@ -245,7 +244,7 @@ class AlternatePolicy(FocusFirePolicy):
             return actions
         there = np.take_along_axis(pos[:, n:], np.maximum(focus, 0)[:, None, None].repeat(2, -1), 1)  # [B, 1, 2]
         there = np.where((focus >= 0)[:, None, None], there, centroid[:, None])  # nothing in range: the centroid
-        step = MOVES[None, None] * self.step_len[None, :, None, None]  # [1, n, 4, 2]
+        step = MOVE_DIRS[None, None] * self.step_len[None, :, None, None]  # [1, n, 4, 2]
         ends1 = pos[:, :n, None] + step  # [B, n, 4, 2]
         ends2 = ends1[:, :, :, None] + step[:, :, None]  # [B, n, 4, 4, 2]
         d1 = np.linalg.norm(ends1 - there[:, :, None], axis=-1)  # [B, n, 4]

@@ -174,7 +174,7 @@ class Replay:
         pos, died = self.positions[t], self._death_frame()
         order = np.argsort(self.alive[t], kind="stable")  # dead units underneath the living
         for i in order:
-            self._draw_unit(draw, t, int(i), pos[i], t - int(died[i]), view)
+            self._draw_unit(draw, int(i), pos[i], t - int(died[i]), view)
         for i in np.flatnonzero(self.shots[t] >= 0):
             j = int(self.shots[t, i])
             colour = _HEAL if self.healer[i] else _SHOT[int(self.team[i])]
@@ -188,7 +188,7 @@ class Replay:
         self._draw_caption(draw, t, font, view.size[1])
         return img
 
-    def _draw_unit(self, draw: Any, t: int, i: int, xy: np.ndarray, dead_for: int, view: _View) -> None:
+    def _draw_unit(self, draw: Any, i: int, xy: np.ndarray, dead_for: int, view: _View) -> None:
         """A circle sized by radius, a ring if flying, a cross if a healer; a fading X once dead."""
         cx, cy = view.px(xy)
         scale = view.scale
@@ -298,29 +298,22 @@ def _outcome(won: bool, terminated: bool, truncated: bool, allies_left: int, ene
     return "unfinished"
 
 
-def record_episode(
-    sim: BatchedSim, policy: Policy, battle: int = 0, max_steps: int | None = None, reset: bool = True
-) -> Replay:
-    """Step the whole batch with ``policy`` and copy battle ``battle``'s arrays after every step.
+def record_episode(sim: BatchedSim, policy: Policy, battle: int = 0, max_steps: int | None = None) -> Replay:
+    """Reset, step the whole batch with ``policy`` and copy battle ``battle``'s arrays after every step.
 
     The other battles of the batch run along (they are one array program) but only ``battle``
     is recorded; recording stops when it is done or after ``max_steps`` steps.
     """
     if not 0 <= battle < sim.n_envs:
         raise ValueError(f"battle must be in [0, {sim.n_envs}), got {battle}")
-    if reset:
-        sim.reset()
+    sim.reset()
     tables = sim.tables
     limit = max_steps if max_steps is not None else int(sim.episode_limit) + 1
     frames: dict[str, list[np.ndarray]] = {k: [] for k in ("pos", "health", "shield", "alive", "shot")}
 
     def grab() -> None:
-        s = sim.state
-        frames["pos"].append(s.unit_pos[battle].copy())
-        frames["health"].append(s.unit_health[battle].copy())
-        frames["shield"].append(s.unit_shield[battle].copy())
-        frames["alive"].append(s.unit_alive[battle].copy())
-        frames["shot"].append(s.unit_shot[battle].copy())
+        for key, rows in frames.items():
+            rows.append(getattr(sim.state, f"unit_{key}")[battle].copy())
 
     grab()
     frames["shot"][0][:] = -1  # nobody has shot before the first step

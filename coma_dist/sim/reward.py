@@ -1,21 +1,9 @@
 """Episode outcome (smac-reference §6) and the per-step team reward.
 
-Outcome, in SMAC's order: lost (no ally alive while an enemy lives, or on healer maps
-no non-healer ally alive), then won (an ally alive and no enemy, or on healer maps only
-enemy healers left), then draw (both sides dead). Reaching the episode limit is a
-truncation, kept apart from termination.
-
-Rewards, both computed from health + shield at the start and end of the step (dead
-units count 0, so a death yields its previous health + shield):
-
-* ``smac``: delta_enemy + 10 per kill; with reward_only_positive the absolute value
-  (SMAC's quirk: net shield regeneration pays), otherwise minus 0.5 x ally damage
-  (and 5 per ally death); +200 on a win, +reward_defeat on a loss; scaled by
-  max_reward / 20 so a perfect win returns 20. reward_sparse: +1 win / -1 loss (0 on a
-  draw), divided by max_reward / reward_scale_rate like SMAC (reward_scale=False: +-1).
-* ``coma`` (the COMA paper): damage dealt - 0.5 x damage taken + 10 per kill, plus
-  (remaining ally health + shield + 200) on a win; scaled by max_reward_coma / 20, where
-  max_reward_coma adds every ally's full health + shield, so a flawless win returns 20.
+The rules (SMAC's outcome order, truncation apart from termination, the ``smac`` and ``coma``
+rewards and their scaling) are in docs/simulator.md, "Outcome and reward". Both rewards come from
+health + shield at the start and end of the step; dead units count 0, so a death yields its
+previous health + shield.
 """
 
 from __future__ import annotations

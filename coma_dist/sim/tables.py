@@ -13,11 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from coma_dist.sim.units import SPLASH_KINDS
+
 if TYPE_CHECKING:
     from coma_dist.sim.maps import Scenario
-
-SPLASH_CODES = {"none": 0, "line": 1, "suicide": 2}
-
 
 def _empty(dtype=np.float32):
     return field(default_factory=lambda: np.zeros(0, dtype=dtype))
@@ -118,7 +117,7 @@ def build_tables(scenario: Scenario, death_value: float = 10.0, win: float = 200
         heal_mask=heal_mask,
         hp_regen=col("hp_regen"),
         scan_range=col("scan_range"),
-        splash_kind=np.array([SPLASH_CODES[t.splash] for t in types], dtype=np.int8),
+        splash_kind=np.array([SPLASH_KINDS.index(t.splash) for t in types], dtype=np.int8),
         splash_radius=col("splash_radius"),
         splash_length=col("splash_length"),
         splash_width=col("splash_width"),

@@ -1,9 +1,8 @@
 """Unit types as data: rosters loaded from ``data/units/<roster>.yaml``.
 
 A unit type is a frozen record of engine stats (normal-speed seconds, edge-to-edge
-ranges). The engine never reads these records in the step: :func:`build_tables`
-gathers them once into per-slot arrays. A malformed roster file raises an error
-naming the file and the field, so a typo in the data is found at load time.
+ranges), gathered once into per-slot arrays by :func:`build_tables`. A malformed roster
+file raises an error naming the file and the field, so a typo is found at load time.
 """
 
 from __future__ import annotations
@@ -18,7 +17,7 @@ import yaml
 from coma_dist.registry import unknown_name_message
 
 DATA_DIR = Path(__file__).parent / "data" / "units"
-SPLASH_KINDS = ("none", "line", "suicide")
+SPLASH_KINDS = ("none", "line", "suicide")  # a kind's index is its code in ``UnitTables.splash_kind``
 
 
 class DataError(ValueError):

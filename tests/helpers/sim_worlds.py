@@ -29,17 +29,15 @@ def step(sim: BatchedSim, *actions: int) -> None:
     sim.step(a)
 
 
-def splash_map(tmp_path, enemy: str) -> str:
-    """A map file with an ally colossus (beam splash) and baneling (burst, suicide) against three ``enemy``."""
-    text = f"""name: splash
+def map_text(name: str, allies: list, enemies: list, episode_limit: int, attack_point=None) -> str:
+    """A map file on the sc2 roster: open 32 x 32, no type ids, sight = shoot = 9; groups are (unit, count, (x, y))."""
+    groups = lambda side: "".join(f"  - {{unit: {u}, count: {c}, at: {list(at)}}}\n" for u, c, at in side)  # noqa: E731
+    return f"""name: {name}
 roster: sc2
 allies:
-  - {{unit: colossus, count: 1, at: [9, 16]}}
-  - {{unit: baneling, count: 1, at: [9, 12]}}
-enemies:
-  - {{unit: {enemy}, count: 3, at: [23, 16]}}
-episode_limit: 10
-attack_point: null
+{groups(allies)}enemies:
+{groups(enemies)}episode_limit: {episode_limit}
+attack_point: {"null" if attack_point is None else list(attack_point)}
 unit_type_bits: 0
 unit_type_order: [colossus]
 map_size: [32, 32]
@@ -47,6 +45,11 @@ walkable: [[0, 32, 0, 32]]
 sight_range: 9
 shoot_range: 9
 """
+
+
+def splash_map(tmp_path, enemy: str) -> str:
+    """A map file with an ally colossus (beam splash) and baneling (burst, suicide) against three ``enemy``."""
     path = tmp_path / "splash.yaml"
-    path.write_text(text)
+    allies = [("colossus", 1, (9, 16)), ("baneling", 1, (9, 12))]
+    path.write_text(map_text("splash", allies, [(enemy, 3, (23, 16))], episode_limit=10))
     return str(path)

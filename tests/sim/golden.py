@@ -25,48 +25,21 @@ import yaml
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import list_maps, load_map_file
 from coma_dist.sim.policies import make_policy
+from tests.helpers.sim_worlds import map_text
 
 DATA = Path(__file__).parent / "data" / "golden.json"
 
 # splash and suicide on both sides (no shipped map has a colossus or a baneling)
 SPLASH_MAPS = {
-    "splash_mixed": """name: splash_mixed
-roster: sc2
-allies:
-  - {unit: colossus, count: 1, at: [9, 16]}
-  - {unit: baneling, count: 2, at: [9, 12]}
-  - {unit: zealot, count: 2, at: [10, 18]}
-  - {unit: marine, count: 2, at: [9, 20]}
-enemies:
-  - {unit: zergling, count: 4, at: [23, 16]}
-  - {unit: baneling, count: 2, at: [22, 14]}
-  - {unit: colossus, count: 1, at: [24, 18]}
-  - {unit: stalker, count: 1, at: [23, 19]}
-episode_limit: 60
-attack_point: [9, 16]
-unit_type_bits: 0
-unit_type_order: [colossus]
-map_size: [32, 32]
-walkable: [[0, 32, 0, 32]]
-sight_range: 9
-shoot_range: 9
-""",
-    "splash_lings": """name: splash_lings
-roster: sc2
-allies:
-  - {unit: colossus, count: 1, at: [9, 16]}
-  - {unit: baneling, count: 1, at: [9, 12]}
-enemies:
-  - {unit: zergling, count: 3, at: [23, 16]}
-episode_limit: 40
-attack_point: null
-unit_type_bits: 0
-unit_type_order: [colossus]
-map_size: [32, 32]
-walkable: [[0, 32, 0, 32]]
-sight_range: 9
-shoot_range: 9
-""",
+    "splash_mixed": map_text(
+        "splash_mixed",
+        [("colossus", 1, (9, 16)), ("baneling", 2, (9, 12)), ("zealot", 2, (10, 18)), ("marine", 2, (9, 20))],
+        [("zergling", 4, (23, 16)), ("baneling", 2, (22, 14)), ("colossus", 1, (24, 18)), ("stalker", 1, (23, 19))],
+        60,
+        attack_point=(9, 16),
+    ),
+    "splash_lings": map_text("splash_lings", [("colossus", 1, (9, 16)), ("baneling", 1, (9, 12))],
+                             [("zergling", 3, (23, 16))], 40),
 }
 
 OPTION_VARIANTS = {

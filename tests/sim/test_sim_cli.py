@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from coma_dist.sim.cli import ENGINE_PHASES, FEATURE_PHASES, add_sim_commands, run_sim
+from coma_dist.sim.cli import FEATURE_PHASES, add_sim_commands, run_sim
+from coma_dist.sim.engine import BatchedSim
 from tests.helpers.optional import need
 
 
@@ -68,7 +69,7 @@ def test_bench_reports_rates_and_phases(capsys) -> None:
     assert r["n_envs"] == 4 and r["steps"] == 20
     assert r["env_steps_per_s"] > 0
     assert r["agent_steps_per_s"] == pytest.approx(3 * r["env_steps_per_s"])
-    assert set(ENGINE_PHASES) | set(FEATURE_PHASES) <= set(r["phases_s"])
+    assert set(BatchedSim.PHASES) | set(FEATURE_PHASES) <= set(r["phases_s"])
     assert all(v >= 0 for v in r["phases_s"].values())
     assert sum(r["phases_pct"].values()) == pytest.approx(100.0)
     assert r["policy_s"] > 0 and r["reset_s"] >= 0
