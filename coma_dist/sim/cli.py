@@ -219,7 +219,11 @@ def add_sim_commands(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 
     command("info", "sizes of a map: agents, actions, obs/state shapes, episode limit")
     p = command("play", "play episodes with a scripted policy; win rate, return, length")
-    p.add_argument("--policy", default="random", help="policy name (random, attack_nearest, focus_fire, alternate)")
+    p.add_argument(
+        "--policy", default="random",
+        help="policy name (random, attack_nearest, focus_fire, alternate), or rnn:PATH[?greedy=0|1&epsilon=E"
+             "&last_action=0|1&agent_id=0|1] to replay a pymarl / MARL-Algorithms RNN agent file",
+    )  # fmt: skip
     p.add_argument("--episodes", type=_positive_int, default=32)
     p.add_argument("--envs", type=_positive_int, default=32, help="battles per batch")
     p.add_argument("--seed", type=int, default=0)
@@ -273,8 +277,12 @@ def _make_sim(args: argparse.Namespace, n_envs: int = 1, seed: int = 0) -> Any:
 
 def _make_policy(args: argparse.Namespace, sim: Any) -> Callable[[Any], np.ndarray]:
     from coma_dist.sim.policies import make_policy
+    from coma_dist.sim.replay_agent import AgentFileError
 
-    return make_policy(args.policy, sim, args.seed)  # an unknown name raises UnknownNameError
+    try:
+        return make_policy(args.policy, sim, args.seed)  # an unknown name raises UnknownNameError
+    except AgentFileError as exc:  # rnn:PATH that does not fit the map or its input layout
+        raise _UsageError(str(exc)) from None
 
 
 def _cmd_info(args: argparse.Namespace) -> dict[str, Any]:
@@ -289,9 +297,11 @@ def _cmd_play(args: argparse.Namespace) -> dict[str, Any]:
     policy = _make_policy(args, sim)
     start = time.perf_counter()
     stats = play_episodes(sim, policy, args.episodes)
+    agent = {"agent": policy.describe()} if hasattr(policy, "describe") else {}  # rnn:PATH: the file's layout
     return {
         "map": args.map,
         "policy": args.policy,
+        **agent,
         "n_envs": sim.n_envs,
         "seed": args.seed,
         "options": _parse_options(args.options),

@@ -19,6 +19,8 @@ Generator and its sticky-target memory [B, n_agents], which it clears for battle
                       enemy is shooting at steps straight away from it once its health + shield
                       falls to a fifth of its maximum while a team-mate has more, so the enemy
                       switches to the team-mate; no longer targeted, it comes back and fires.
+* ``rnn:PATH[?opts]`` an RNN agent trained elsewhere (pymarl / MARL-Algorithms state dict), see
+                      ``replay_agent.py``; not in ``POLICIES``, ``make_policy`` reads the prefix.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coma_dist.registry import Registry
+from coma_dist.registry import Registry, UnknownNameError
 from coma_dist.sim.consts import DT
 from coma_dist.sim.features import MOVE_DIRS, N_NO_ATTACK
 
@@ -37,9 +39,23 @@ Policy = Callable[[object], np.ndarray]
 POLICIES: Registry[Callable[[object, int], Policy]] = Registry("policy")
 
 
+FILE_POLICY_HELP = "or rnn:PATH[?greedy=1&last_action=1&agent_id=1] to replay an agent file"
+
+
 def make_policy(name: str, sim, seed: int = 0) -> Policy:
-    """The registered policy ``name`` (or ``pkg.mod:attr``) for ``sim``; unknown names list the valid ones."""
-    return POLICIES.resolve(name)(sim, seed)
+    """The registered policy ``name`` (or ``pkg.mod:attr``, or ``rnn:PATH[?options]``) for ``sim``.
+
+    ``rnn:PATH`` replays an agent trained elsewhere (``coma_dist/sim/replay_agent.py``); unknown
+    names list the valid ones.
+    """
+    if name.startswith("rnn:"):
+        from coma_dist.sim.replay_agent import rnn_policy
+
+        return rnn_policy(name[len("rnn:") :], sim, seed)
+    try:
+        return POLICIES.resolve(name)(sim, seed)
+    except UnknownNameError as exc:
+        raise UnknownNameError(f"{exc}; {FILE_POLICY_HELP}") from None
 
 
 def _pick(avail: np.ndarray, action: np.ndarray) -> np.ndarray:
