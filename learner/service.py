@@ -50,34 +50,12 @@ from coma_dist.wire import messages as m
 from coma_dist.wire.base import PROTOCOL_VERSION, Limits, Message, WireError
 from coma_dist.wire.codec import decode, encode, encode_single
 from coma_dist.wire.episodes import make_spec, unpack_episodes
-from coma_dist.wire.handshakes import HandshakeWatch
-from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner
+from coma_dist.wire.handshakes import LEARNER_HINTS, HandshakeWatch
+from coma_dist.wire.sockets import Endpoints, LearnerSockets, bind_learner, check_exposure
 
 EVAL_SEED_STRIDE = 100_003  # evaluation k plays battles seeded base + k * stride
 MAX_EPISODES_PER_MESSAGE = 256
 DRAIN_PER_PUMP = 64
-AUTH_HINTS = {
-    "plaintext": "a peer without CURVE keys (a worker started without --keys-dir / --client-key?)",
-    "wrong_server_key": "the client encrypted for another server key (a stale server.key on that worker?)",
-    "other": "a malformed or unexpected handshake",
-}
-LOOPBACK_HOSTS = ("localhost", "::1")
-
-
-def is_loopback(host: str) -> bool:
-    """Only this machine can reach ``host`` (127.0.0.0/8, ::1, localhost)."""
-    return host in LOOPBACK_HOSTS or host.startswith("127.")
-
-
-def check_exposure(c) -> None:
-    """Refuse to listen beyond this machine in plaintext unless the operator said ``--insecure``."""
-    if not is_loopback(c.host) and not c.curve and not c.insecure:
-        raise ValueError(f"refusing to bind {c.host} without CURVE: anyone who can reach ports "
-                         f"{c.episode_port}-{c.control_port} could join, send episodes and read the policy. "
-                         "Give keys (--keys-dir DIR from `coma keys DIR`), bind 127.0.0.1, or say --insecure "
-                         "(cluster.insecure=true) on a network you trust")
-
-
 class LearnerService(RunLifecycle):
     def __init__(self, cfg: Config, quiet: bool = False, endpoints_file: str | None = None,
                  stop: StopFlag | None = None) -> None:
@@ -166,7 +144,7 @@ class LearnerService(RunLifecycle):
             if outcome in ("ok", "unknown_key"):  # unknown_key: counted above, with the key
                 continue
             self.metrics.auth_failures.labels(reason=outcome).inc()
-            self.log(f"auth:{outcome}", f"a CURVE handshake failed on the {socket} socket: {AUTH_HINTS[outcome]}")
+            self.log(f"auth:{outcome}", f"a CURVE handshake failed on the {socket} socket: {LEARNER_HINTS[outcome]}")
 
     def close(self) -> None:
         if self.metrics_port:

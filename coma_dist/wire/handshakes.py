@@ -23,6 +23,13 @@ from zmq.utils.monitor import parse_monitor_message
 WATCHED = zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_AUTH | \
     zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_SUCCEEDED
 FAILURE_REASONS = ("unknown_key", "plaintext", "wrong_server_key", "other")
+# the learner's log line for each failure it sees (an unknown key is named with the key itself)
+LEARNER_HINTS = {
+    "plaintext": "a peer without CURVE keys (a worker started without --keys-dir / --client-key?)",
+    "wrong_server_key": "the client encrypted for another server key (a stale server.key on that worker?)",
+    "other": "a malformed or unexpected handshake",
+}
+
 _CRYPTO = (zmq.PROTOCOL_ERROR_ZMTP_CRYPTOGRAPHIC, zmq.PROTOCOL_ERROR_ZMTP_KEY_EXCHANGE)
 
 

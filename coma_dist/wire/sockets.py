@@ -116,3 +116,20 @@ def connect_worker(ctx: zmq.Context, ends: Endpoints, identity: bytes, send_hwm:
     params.connect(ends.url(ends.param_port))
     control.connect(ends.url(ends.control_port))
     return WorkerSockets(episodes, params, control)
+
+
+LOOPBACK_HOSTS = ("localhost", "::1")
+
+
+def is_loopback(host: str) -> bool:
+    """Only this machine can reach ``host`` (127.0.0.0/8, ::1, localhost)."""
+    return host in LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def check_exposure(c) -> None:
+    """Refuse to listen beyond this machine in plaintext unless the operator said ``--insecure``."""
+    if not is_loopback(c.host) and not c.curve and not c.insecure:
+        raise ValueError(f"refusing to bind {c.host} without CURVE: anyone who can reach ports "
+                         f"{c.episode_port}-{c.control_port} could join, send episodes and read the policy. "
+                         "Give keys (--keys-dir DIR from `coma keys DIR`), bind 127.0.0.1, or say --insecure "
+                         "(cluster.insecure=true) on a network you trust")
