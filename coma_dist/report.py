@@ -384,15 +384,11 @@ def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text)
 
 
-def plot_map(map_name: str, curves: dict[str, dict], out_dir: Path, which: str) -> Path | None:
-    """One PNG per map and quantity; None (nothing drawn) without matplotlib."""
-    try:
-        import matplotlib
+def plot_map(map_name: str, curves: dict[str, dict], out_dir: Path, which: str) -> Path:
+    """One PNG per map and quantity."""
+    from coma_dist.train.plots import pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return None
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for algo, c in curves.items():
         x, ys = np.asarray(c["t_env"]), c[which]
@@ -620,7 +616,7 @@ def render_markdown(report: dict, pngs: list[Path]) -> str:
     lines += ["## Friedman average ranks (curve-mean win rate)", "", *rank_table(report), ""]
     lines += ["## Cost", "", *cost_table(report), ""]
     lines += ["## Learning curves", "", *([f"![{p.stem}]({p.name})" for p in pngs] or
-                                          ["No curves drawn (matplotlib missing or no evaluation points)."]), ""]
+                                          ["No curves drawn (no evaluation points)."]), ""]
     return "\n".join(lines)
 
 
@@ -632,9 +628,7 @@ def _draw_curves(report: dict, out_dir: Path) -> list[Path]:
     drawn = []
     for map_name, curves in by_map.items():
         for which in ("win", "return"):
-            path = plot_map(map_name, curves, out_dir, which)
-            if path is not None:
-                drawn.append(path)
+            drawn.append(plot_map(map_name, curves, out_dir, which))
     return drawn
 
 

@@ -27,7 +27,7 @@ RUN pip install --index-url "${TORCH_INDEX}" "torch==2.13.0"
 
 WORKDIR /opt/coma-dist
 COPY pyproject.toml /tmp/src/
-# The dependency list (and the viz extra: curves.png, replay GIFs) straight from pyproject.toml.
+# The dependency list (and the viz extra: replay GIFs) straight from pyproject.toml.
 RUN python -c "import tomllib; p = tomllib.load(open('/tmp/src/pyproject.toml', 'rb'))['project']; \
 print('\n'.join(p['dependencies'] + p['optional-dependencies']['viz']))" > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt \

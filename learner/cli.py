@@ -90,24 +90,25 @@ def serve(cfg, args: argparse.Namespace) -> int:
     from coma_dist.learner.service import LearnerService
 
     from coma_dist.service.process import StopFlag, cores, set_threads
-    from coma_dist.train.run_dir import claim_run_dir, default_run_dir
+    from coma_dist.train.run_dir import claim_run_dir, default_run_dir, discard_failed_start
     from coma_dist.train.summary import summary_line
 
     resume = claim_run_dir(default_run_dir(cfg), args.resume, args.force, say=None if args.quiet else print)
     set_threads(cfg.cluster.learner_threads or cores())
     stop = StopFlag().install()
-    service = LearnerService(cfg, quiet=args.quiet, endpoints_file=args.endpoints_file, stop=stop)
-    try:
-        if resume:
-            service.resume()
+    with discard_failed_start(default_run_dir(cfg), resume):
+        service = LearnerService(cfg, quiet=args.quiet, endpoints_file=args.endpoints_file, stop=stop)
         try:
-            service.bind()
-        except zmq.ZMQError as exc:
-            raise OSError(f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
-                          f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}") from None
-        summary = service.serve()
-    finally:
-        service.close()
+            if resume:
+                service.resume()
+            try:
+                service.bind()
+            except zmq.ZMQError as exc:
+                raise OSError(f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
+                              f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}") from None
+            summary = service.serve()
+        finally:
+            service.close()
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:

@@ -69,9 +69,9 @@ class LearnerService(RunLifecycle):
         self.endpoints_file = endpoints_file
         self.stop = stop if stop is not None else StopFlag()
         self.device = resolve_device(cfg.device)
-        self.run = RunDir(default_run_dir(cfg))
-        probe = make_env(cfg.env, seed=cfg.seed, n_envs=1)
+        probe = make_env(cfg.env, seed=cfg.seed, n_envs=1)  # before the run directory: a failed start leaves none
         self.info = probe.get_env_info()
+        self.run = RunDir(default_run_dir(cfg))
         if note := evaluation_cost_note(cfg, self.info["episode_limit"]):
             self._say(f"note: {note}")
         self.spec = make_spec(cfg.env.name, cfg.env.map, self.info)

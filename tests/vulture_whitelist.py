@@ -11,6 +11,7 @@ GymnasiumEnv  # envs/factory.py ENVS "gymnasium"
 MatrixGame  # envs/factory.py ENVS "matrix_game"
 PettingZooEnv  # envs/factory.py ENVS "pettingzoo"
 SmacApiEnv  # envs/factory.py ENVS "smac_api"
+SMACliteEnv  # envs/factory.py ENVS "smaclite"
 make_smac_sim  # envs/factory.py ENVS "smac_sim"
 ComaCritic  # registered with @CRITICS.register and built by name (nn/critics.py)
 CentralVCritic  # @CRITICS.register

@@ -25,6 +25,7 @@ import warnings
 
 import numpy as np
 
+from coma_dist.envs.context import EnvError
 from coma_dist.envs.protocol import EnvInfo, StepResult
 
 CHECK_MODES = ("first", "always", "off")
@@ -74,11 +75,12 @@ def check_env_info(env, cls: str) -> EnvInfo:
 class CheckedEnv:
     """Wraps a MultiAgentEnv; other attributes (label, n_envs, close, state_dict...) pass through."""
 
-    def __init__(self, env, mode: str = "first") -> None:
+    def __init__(self, env, mode: str = "first", name: str = "") -> None:
         if mode not in CHECK_MODES:
             raise ValueError(f"env.check must be one of {', '.join(CHECK_MODES)}, got {mode!r}")
-        self.env, self.mode, self.cls = env, mode, type(env).__name__
-        self.info = check_env_info(env, self.cls)
+        self.env, self.mode, self.name = env, mode, name or type(env).__name__
+        self.cls = f"env {self.name}: {type(env).__name__}"  # how every message names the env
+        self.info = self._call("get_env_info", lambda: check_env_info(env, self.cls))
         b, n, i = self.info["n_envs"], self.info["n_agents"], self.info
         self.expect = {  # method/field -> (dtype, shape, where the shape comes from)
             "get_obs": (np.float32, (b, n, i["obs_shape"]), "obs_shape from get_env_info"),
@@ -102,16 +104,16 @@ class CheckedEnv:
         return EnvInfo(**self.info)
 
     def reset(self, env_mask: np.ndarray | None = None) -> None:
-        self.env.reset(env_mask)
+        self._call("reset", self.env.reset, env_mask)
 
     def get_obs(self) -> np.ndarray:
-        return self._array("get_obs", "", self.env.get_obs())
+        return self._array("get_obs", "", self._call("get_obs", self.env.get_obs))
 
     def get_state(self) -> np.ndarray:
-        return self._array("get_state", "", self.env.get_state())
+        return self._array("get_state", "", self._call("get_state", self.env.get_state))
 
     def get_avail_actions(self) -> np.ndarray:
-        avail = self._array("get_avail_actions", "", self.env.get_avail_actions())
+        avail = self._array("get_avail_actions", "", self._call("get_avail_actions", self.env.get_avail_actions))
         if self.checking:
             none = ~avail.any(axis=-1)
             if none.any():
@@ -121,7 +123,7 @@ class CheckedEnv:
         return avail
 
     def step(self, actions: np.ndarray) -> StepResult:
-        result = self.env.step(actions)
+        result = self._call("step", self.env.step, actions)
         if not self.checking and not self.converting:
             return result
         if not all(hasattr(result, f.name) for f in dataclasses.fields(StepResult)):
@@ -137,6 +139,19 @@ class CheckedEnv:
             if self.mode == "first" and self.finished >= FIRST_EPISODES * self.info["n_envs"]:
                 self.checking = False
         return StepResult(**fields)
+
+    def _call(self, method: str, fn, *args):
+        """``fn(*args)``; while checking, an exception from the env becomes one line with its context."""
+        if method != "get_env_info" and not self.checking:
+            return fn(*args)
+        try:
+            return fn(*args)
+        except (EnvCheckError, EnvError):
+            raise
+        except Exception as exc:
+            message = " ".join(str(exc).split()) or "(no message)"
+            shown = ", ".join(f"ndarray {_shape(a.shape)}" if isinstance(a, np.ndarray) else repr(a) for a in args)
+            raise EnvError(f"{self.cls}.{method}({shown}) failed: {type(exc).__name__}: {message}") from exc
 
     # ------------------------------------------------------------ one array
     def _array(self, method: str, field: str, value) -> np.ndarray:

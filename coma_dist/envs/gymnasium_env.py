@@ -30,6 +30,7 @@ import difflib
 
 import numpy as np
 
+from coma_dist.envs.context import env_call
 from coma_dist.envs.vector import (
     EXTRA,
     REWARD_MODES,
@@ -199,7 +200,7 @@ class GymnasiumCopy:
                  action_mask: str = "auto") -> None:
         gym = import_optional("gymnasium", "env.name=gymnasium")
         resolve_id(gym, env_id)
-        self.env = gym.make(env_id, disable_env_checker=True, **kwargs)
+        self.env = env_call("gymnasium", gym.make, "", gym.make, env_id, disable_env_checker=True, **kwargs)
         obs_space, act_space = self.env.observation_space, self.env.action_space
         if not isinstance(obs_space, gym.spaces.Tuple) or not isinstance(act_space, gym.spaces.Tuple):
             raise ValueError(f"gymnasium env {env_id!r} must have Tuple observation and action spaces (one entry "
@@ -224,6 +225,8 @@ class GymnasiumCopy:
         self.use_masks = action_mask == "auto"
         self.avail_fn = mask_reader(raw, self.n_agents, self.n_actions) if self.use_masks else None
         self.state_fn = first_method(raw, ("get_state", "state"))
+        if self.state_fn is not None:  # an env's state exists only after a reset (SMAClite's, for one)
+            env_call("gymnasium", raw, "reset", self.env.reset, seed=0)
         self.state_size = self._state(np.zeros((self.n_agents, self.obs_size), np.float32)).size
         self.t = 0
 

@@ -22,6 +22,7 @@ import importlib
 
 import numpy as np
 
+from coma_dist.envs.context import env_call
 from coma_dist.envs.gymnasium_env import LIMIT_ATTRS
 from coma_dist.envs.vector import REWARD_MODES, BatchedCopies, check_choice, import_optional, outcome, team_reward
 from coma_dist.registry import import_object
@@ -55,7 +56,8 @@ class PettingZooCopy:
     """One Parallel API env as an :class:`~coma_dist.envs.vector.EnvCopy`."""
 
     def __init__(self, env_id: str, kwargs: dict, reward: str, time_limit: int) -> None:
-        self.env = resolve_factory(env_id)(**kwargs)
+        factory = resolve_factory(env_id)
+        self.env = env_call("pettingzoo", factory, "", factory, **kwargs)
         self.agents = list(self.env.possible_agents)
         self.n_agents = len(self.agents)
         spaces = [self.env.action_space(a) for a in self.agents]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from coma_dist.envs.context import EnvError, env_call
 from coma_dist.envs.vector import BatchedCopies, outcome
 from coma_dist.registry import import_object
 
@@ -36,14 +37,16 @@ class SmacApiCopy:
         if seed_kwarg:
             args[seed_kwarg] = copy_seed
         try:
-            self.env = cls(**args)
-        except TypeError as exc:
-            hint = " (set env.args.seed_kwarg='' if the class takes no seed)" if seed_kwarg in str(exc) else ""
-            raise ValueError(f"env.args: cannot build {cls_path} with {args}: {exc}{hint}") from exc
+            self.env = env_call("smac_api", cls, "__init__", cls, **args)
+        except EnvError as exc:
+            cause = exc.__cause__
+            if not (seed_kwarg and isinstance(cause, TypeError) and seed_kwarg in str(cause)):
+                raise
+            raise EnvError(f"{exc} (set env.args.seed_kwarg='' if the class takes no seed)") from cause
         missing = [m for m in METHODS if not callable(getattr(self.env, m, None))]
         if missing:
             raise ValueError(f"env.args.cls {cls_path}: {type(self.env).__name__} lacks SMAC's methods {missing}")
-        info = self.env.get_env_info()
+        info = env_call("smac_api", self.env, "get_env_info", self.env.get_env_info)
         absent = [k for k in INFO_KEYS if k not in info]
         if absent:
             raise ValueError(f"{type(self.env).__name__}.get_env_info() lacks the keys {absent} "

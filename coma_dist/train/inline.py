@@ -38,6 +38,7 @@ from coma_dist.train.run_dir import (
     check_resumable,
     claim_run_dir,
     default_run_dir,
+    discard_failed_start,
     env_label,
     load_checkpoint,
 )
@@ -84,11 +85,11 @@ class InlineTrainer(RunLifecycle):
         self.cfg, self.quiet = cfg, quiet
         torch.set_num_threads(cfg.torch_threads)
         self.device = resolve_device(cfg.device)
-        self.run = RunDir(default_run_dir(cfg))
-        self.env = make_env(cfg.env, seed=cfg.seed)
+        self.env = make_env(cfg.env, seed=cfg.seed)  # before the run directory: a failed start leaves none
         self.info = self.env.get_env_info()
         eval_envs = min(cfg.eval.episodes, 32)
         self.eval_env = make_env(cfg.env, seed=cfg.seed + EVAL_SEED_OFFSET, n_envs=eval_envs)
+        self.run = RunDir(default_run_dir(cfg))
         if note := evaluation_cost_note(cfg, self.info["episode_limit"]):
             self._say(f"note: {note}")
         with torch.random.fork_rng(devices=[]):
@@ -236,7 +237,8 @@ def train_inline(cfg: Config, resume: str | bool | None = False, quiet: bool = F
     ``resume``: True / ``"always"`` continues the latest checkpoint, ``"auto"`` does when there is one.
     """
     resume = claim_run_dir(default_run_dir(cfg), resume, force, say=None if quiet else print)
-    trainer = InlineTrainer(cfg, quiet=quiet)
-    if resume:
-        trainer.resume()
-    return trainer.train()
+    with discard_failed_start(default_run_dir(cfg), resume):
+        trainer = InlineTrainer(cfg, quiet=quiet)
+        if resume:
+            trainer.resume()
+        return trainer.train()

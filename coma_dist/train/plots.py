@@ -5,15 +5,19 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def plot_curves(records: list[dict], path: Path, title: str) -> bool:
-    """Draw the evaluation curves; returns False (and draws nothing) without matplotlib."""
-    try:
-        import matplotlib
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files only, no display); matplotlib is a core dependency."""
+    import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return False
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(records: list[dict], path: Path, title: str) -> bool:
+    """Draw the evaluation curves (test win rate and return) into ``path``."""
+    plt = pyplot()
     evals = sorted((r for r in records if r.get("kind") == "eval" and not r.get("final")), key=lambda r: r["t_env"])
     fig, (ax_win, ax_ret) = plt.subplots(1, 2, figsize=(11, 4))
     for mode, style in (("greedy", "-"), ("sampled", "--")):
@@ -42,18 +46,12 @@ def plot_action_frequencies(records: list[dict], path: Path, title: str, names: 
     """Stacked shares of each action per update over the first ``until_t`` env steps (DE-COMA paper, 5.3).
 
     A policy that has collapsed early shows one band swallowing the others; a diverse one keeps
-    several. Returns False when there is nothing to draw or no matplotlib.
+    several. Returns False when there is nothing to draw.
     """
     rows = [r for r in records if r.get("kind") == "train" and "action_freq" in r and r["t_env"] <= until_t]
     if not rows:
         return False
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return False
+    plt = pyplot()
     steps = [r["t_env"] for r in rows]
     shares = list(zip(*(r["action_freq"] for r in rows), strict=True))  # [A][updates]
     fig, ax = plt.subplots(figsize=(9, 4))

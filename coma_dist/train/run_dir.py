@@ -14,6 +14,7 @@ import json
 import math
 import os
 import re
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -37,10 +38,14 @@ def env_label(env_cfg) -> str:
     args = dict(env_cfg.args)
     if env_cfg.name == "smac_sim":
         label = env_cfg.map
+    elif env_cfg.name == "smaclite":  # a SMAClite map name, or the stem of its map file
+        label = f"smaclite_{Path(env_cfg.map).stem}"
     elif args.get("id"):
         label = f"{env_cfg.name}_{args['id']}"
-    elif args.get("cls") or ":" in env_cfg.name:
-        label = str(args.get("cls") or env_cfg.name).rsplit(":", 1)[-1]
+    elif env_cfg.name == "smac_api":  # its class, and its kwargs.map_name (the loader puts it in env.map)
+        label = "_".join(p for p in ("smac_api", str(args.get("cls", "")).rsplit(":", 1)[-1], env_cfg.map) if p)
+    elif ":" in env_cfg.name:
+        label = env_cfg.name.rsplit(":", 1)[-1]
     else:
         label = env_cfg.name
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", label).strip("-.") or "env"
@@ -80,6 +85,37 @@ def claim_fresh(root: str | Path, force: bool = False) -> Path | None:
         archive = root.with_name(f"{root.name}.archived-{stamp}-{n}")
     root.rename(archive)
     return archive
+
+
+@contextlib.contextmanager
+def discard_failed_start(root: str | Path, resume: bool):
+    """A fresh start that fails before its first update or checkpoint leaves no run directory behind.
+
+    A misspelt option, a missing map file or an env with the wrong shapes would otherwise leave an empty
+    ``runs/<name>/`` (or one holding only config.yaml) that the next start reads as a run. A directory that
+    existed before keeps what was in it; a resumed run, or one that has trained, is never touched.
+    """
+    root = Path(root)
+    existed = root.exists()
+    try:
+        yield
+    except BaseException:
+        if not resume and not _has_trained(root):
+            if existed:
+                for name in (*RUN_FILES, "curves.png", "actions.png"):
+                    (root / name).unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    (root / "checkpoints").rmdir()  # only when empty
+            else:
+                shutil.rmtree(root, ignore_errors=True)
+        raise
+
+
+def _has_trained(root: Path) -> bool:
+    if any((root / "checkpoints").glob(f"{CHECKPOINT_PREFIX}*.pt")):
+        return True
+    metrics = root / "metrics.jsonl"
+    return metrics.is_file() and '"kind": "train"' in metrics.read_text()
 
 
 def claim_run_dir(root: str | Path, resume: str | bool | None, force: bool = False, say=None) -> bool:

@@ -6,7 +6,8 @@ import pytest
 
 from coma_dist.config import EnvConfig
 from coma_dist.envs import MultiAgentEnv
-from coma_dist.envs.factory import ENVS, make_env
+from coma_dist.envs.context import EnvError
+from coma_dist.envs.factory import ENVS, check_env, make_env
 from coma_dist.registry import Registry, UnknownNameError
 
 
@@ -32,9 +33,24 @@ def test_class_missing_protocol_methods_is_rejected():
         make_env(EnvConfig(name=f"{__name__}:NotAnEnv"), seed=0)
 
 
-def test_bad_constructor_args_are_reported():
-    with pytest.raises(ValueError, match="cannot build env"):
-        make_env(EnvConfig(name="matrix_game", args={"no_such_arg": 1}), seed=0)
+def test_unknown_env_args_are_one_error_listing_the_valid_ones():
+    cfg = EnvConfig(name="matrix_game", args={"no_such_arg": 1})
+    expected = "'no_such_arg' is not an option of env 'matrix_game'; its options: n_agents, n_actions"
+    with pytest.raises(ValueError, match=expected):
+        make_env(cfg, seed=0)
+    assert check_env(cfg) and expected in check_env(cfg)[0]  # the loader's check says the same before any work
+
+
+class Exploding:
+    def __init__(self, n_envs: int, seed: int, size: int = 1) -> None:
+        raise KeyError("size 7 is not a board")
+
+
+def test_user_env_constructor_failure_is_one_line_with_its_context():
+    with pytest.raises(EnvError) as info:
+        make_env(EnvConfig(name=f"{__name__}:Exploding", args={"size": 7}), seed=3, n_envs=2)
+    assert str(info.value) == (f"env {__name__}:Exploding: {__name__}.Exploding.__init__(n_envs=2, seed=3, size=7) "
+                               "failed: KeyError: 'size 7 is not a board'")
 
 
 def test_unknown_names_list_the_valid_ones():

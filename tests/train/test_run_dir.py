@@ -9,11 +9,13 @@ import yaml
 
 from coma_dist.cli import main
 from coma_dist.config import EnvConfig, config_to_dict, save_config
+from coma_dist.envs.matrix_game import MatrixGame
 from coma_dist.loader import load_config
 from coma_dist.train.run_dir import (
     RunDirInUse,
     check_resumable,
     claim_fresh,
+    discard_failed_start,
     env_label,
     finished_summary,
     held_run,
@@ -29,7 +31,13 @@ def test_env_label_names_the_env_not_the_default_map():
         "gymnasium_Foraging-10x10-3p-3f-v3"
     assert env_label(EnvConfig(name="pettingzoo", args={"id": "mpe2.simple_spread_v3"})) == \
         "pettingzoo_mpe2.simple_spread_v3"
-    assert env_label(EnvConfig(name="smac_api", args={"cls": "smaclite.env:SMACliteEnv"})) == "SMACliteEnv"
+    assert env_label(EnvConfig(name="smac_api", map="", args={"cls": "smac.env:StarCraft2Env"})) == \
+        "smac_api_StarCraft2Env"
+    assert env_label(load_config(None, ["env.name=smac_api", "env.args.cls=json:JSONDecoder",
+                                        "env.args.kwargs.map_name=3m"]).env) == "smac_api_JSONDecoder_3m"
+    assert env_label(EnvConfig(name="smaclite", map="3m")) == "smaclite_3m"
+    assert load_config(None, ["env.name=matrix_game"]).env.map == ""  # not the simulator's default map
+    assert env_label(EnvConfig(name="smaclite", map="maps/my_5m.json")) == "smaclite_my_5m"
     assert env_label(EnvConfig(name="my_pkg.envs:GridWorld")) == "GridWorld"
     assert env_label(EnvConfig(name="gymnasium", args={"id": "a b/c"})) == "gymnasium_a-b-c"
 
@@ -140,3 +148,36 @@ def test_check_resumable_pins_the_population_size_for_de_coma_only():
     de = {"config": config_to_dict(load_config(None, ["algo=de_coma"])), "env_info": info}
     with pytest.raises(ValueError, match=r"de.np \(checkpoint 10, now 12\)"):
         check_resumable(de, config_to_dict(load_config(None, ["algo=de_coma", "de.np=12"])), info)
+
+
+class WrongObsEnv(MatrixGame):
+    """A user env whose observations lose the agent axis."""
+
+    def get_obs(self):
+        return super().get_obs()[:, 0]
+
+
+@pytest.mark.parametrize("existed", [False, True])
+def test_a_start_that_fails_on_the_env_leaves_no_run_directory(existed, tmp_path, capsys):
+    run = tmp_path / "run"
+    if existed:
+        run.mkdir()
+        (run / "notes.txt").write_text("mine")
+    code = main(["train", *TINY, f"env.name={__name__}:WrongObsEnv", f"run_dir={run}"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert f"env {__name__}:WrongObsEnv: WrongObsEnv.get_obs() returned float32 [4, " in err
+    assert sorted(p.name for p in run.iterdir()) == ["notes.txt"] if existed else not run.exists()
+
+
+def test_a_failure_after_training_started_keeps_the_run(tmp_path):
+    run = tmp_path / "run"
+    with pytest.raises(RuntimeError), discard_failed_start(run, resume=False):
+        run.mkdir()
+        (run / "metrics.jsonl").write_text(json.dumps({"kind": "train", "t_env": 8}) + "\n")
+        raise RuntimeError("a crash mid-run")
+    assert (run / "metrics.jsonl").is_file()
+    with pytest.raises(RuntimeError), discard_failed_start(run, resume=True):  # a resumed run: never touched
+        (run / "metrics.jsonl").write_text("")
+        raise RuntimeError("a crash at resume")
+    assert run.is_dir()
