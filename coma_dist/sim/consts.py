@@ -37,6 +37,7 @@ ONE, ZERO, HALF = F32(1.0), F32(0.0), F32(0.5)
 TINY = F32(1e-9)  # floor on t_stop in ``at``
 EPS6 = F32(1e-6)  # floor on distances that are divided by
 FAR = F32(1e3)  # distance stand-in for "attacking me but outside scan range"
+PASSIVE = F32(64)  # key offset for an ally not attacking the enemy (prefer_attackers; above any distance)
 BIG = F32(1e8)  # key offset for non-candidates
 
 
@@ -144,6 +145,7 @@ class EnemyAI(NamedTuple):
     react_slack: np.float32  # closing distance of two units in a step
     attack_point: np.ndarray  # [2]
     has_attack_point: bool
+    prefer_attackers: bool  # options.enemy_targeting == 'prefer_attackers'
 
 
 class Combat(NamedTuple):
@@ -202,8 +204,9 @@ class Consts:
     b_off: np.ndarray  # [B, 1] flat offset of each battle's units
 
 
-def make_consts(t: UnitTables, scenario: Scenario, n_envs: int) -> Consts:
-    """The map's ``Consts`` for a batch of ``n_envs`` battles (built from the tables: change those, then rebuild)."""
+def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, enemy_targeting: str) -> Consts:
+    """The map's ``Consts`` for a batch of ``n_envs`` battles (built from the tables: change those, then rebuild)
+    under the enemy's targeting rule (``SimOptions.enemy_targeting``)."""
     n, m, u = t.n_agents, t.n_enemies, t.n_agents + t.n_enemies
     f32 = np.float32
     ground = ~t.flying
@@ -248,7 +251,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int) -> Consts:
         scan_reach2_ee=np.square(scan_ee),
         react_slack=f32(step_len[n:].max(initial=0) + step_len[:n].max(initial=0) + 1e-3),
         attack_point=np.array(scenario.attack_point or (0.0, 0.0), dtype=f32),
-        has_attack_point=scenario.attack_point is not None)
+        has_attack_point=scenario.attack_point is not None, prefer_attackers=enemy_targeting == "prefer_attackers")
     combat = Combat(
         n=n, u=u, simple_hits=bool(not (t.shield_max > 0).any() and int(t.hits.max()) <= 1),
         max_hits=int(t.hits.max()), loop_t=loop_t, radius=t.radius, armor=t.armor, hits=t.hits,

@@ -1,10 +1,12 @@
-"""The built-in enemy: SMAClite's attack-move approximation of the SC2 AI (smac-reference §7), per battle.
+"""The built-in enemy: an attack-move approximation of the SC2 AI with its response to attackers, per battle.
 
 ``enemy_ai`` keeps or acquires each enemy's target at loop 0 on the pre-move positions (ranked by
-``acquisition_key``: healers first, then the closest, ties to the lowest slot) and sets its goal: the
-target (stop at weapon reach), else the attack-move point, else hold; ``enemy_midstep`` re-acquires
-after movement at the first loop where an ally is a candidate; ``retarget`` is that rule inside
-combat's shot queue, on the loop an ally died. The rules: docs/simulator.md, "Enemy AI".
+``acquisition_key``: healers first, then, under ``enemy_targeting='prefer_attackers'``, the allies attacking
+it, then the closest, ties to the lowest slot; a target that stopped attacking is dropped while an
+attacker is in reach) and sets its goal: the target (stop at weapon reach), else the attack-move point,
+else hold; ``enemy_midstep`` re-acquires after movement at the first loop where an ally is a candidate;
+``retarget`` is that rule inside combat's shot queue, on the loop an ally died. The rules:
+docs/simulator.md, "Enemy AI".
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from coma_dist.sim.consts import BIG, FAR, LOOP_DT, LOOPS, ONE, ZERO, at, jit
+from coma_dist.sim.consts import BIG, FAR, LOOP_DT, LOOPS, ONE, PASSIVE, ZERO, at, jit
 
 if TYPE_CHECKING:
     from coma_dist.sim.consts import Consts, Scratch
@@ -21,12 +23,15 @@ if TYPE_CHECKING:
 
 
 @jit
-def acquisition_key(dist, scan_reach, hittable, attacking_me, healer_key, ally_healers):
-    """(key, is-candidate) of one (enemy, ally) pair: the distance, +FAR outside scan range (attackers only),
-    +BIG for non-candidates, healers first (the same float32 sums, in order, wherever it is used)."""
+def acquisition_key(dist, scan_reach, hittable, attacking_me, healer_key, ally_healers, prefer_attackers):
+    """(key, is-candidate) of one (enemy, ally) pair: the distance, +PASSIVE for an ally not attacking this
+    enemy (``prefer_attackers``) or else +FAR outside scan range (attackers only), +BIG for non-candidates,
+    healers first (the same float32 sums, in order, wherever it is used)."""
     in_scan = dist < scan_reach
     cand = hittable and (in_scan or attacking_me)
-    key = dist if in_scan else FAR + dist
+    # prefer_attackers: attackers by distance, then the others; else those in scan range, then attackers outside
+    tier = (ZERO if attacking_me else PASSIVE) if prefer_attackers else (ZERO if in_scan else FAR)
+    key = tier + dist
     key = key + (ZERO if cand else BIG)
     if ally_healers:
         key = key + healer_key
@@ -61,6 +66,7 @@ def retarget(k, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop):
     """
     n, loop_t, all_hit, can_hit_em, scan_reach_em = k.n, k.loop_t, k.all_hit, k.can_hit_em, k.scan_reach_em
     healer_key, ally_healers, reach2_flat, u = k.healer_key, k.ally_healers, k.reach2_flat, k.u
+    prefer_attackers = k.prefer_attackers
     e = me - n
     lt = loop_t[loop]
     ox = at(x0[b, me], x[b, me], t_stop[b, me], lt)
@@ -72,7 +78,7 @@ def retarget(k, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop):
         dist = np.sqrt(dx * dx + dy * dy)
         hittable = alive[b, a] and (all_hit or can_hit_em[e, a])
         key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a],
-                                    ally_healers)
+                                    ally_healers, prefer_attackers)
         if a == 0 or key < best_key:
             best, best_key = a, key
         took = took or cand
@@ -91,7 +97,7 @@ def _enemy_ai(k, live, target, health, x, y, gx, gy, stop, moving, near):
     react_slack, reach_em, healer, all_armed = k.react_slack, k.reach_em, k.healer, k.all_armed
     enemy_armed, attack_point, reach_base, radius = k.enemy_armed, k.attack_point, k.reach_base, k.radius
     has_attack_point, enemy_healers, heal_mask_ee = k.has_attack_point, k.enemy_healers, k.heal_mask_ee
-    health_max, scan_reach2_ee = k.health_max, k.scan_reach2_ee
+    health_max, scan_reach2_ee, prefer_attackers = k.health_max, k.scan_reach2_ee, k.prefer_attackers
     mask = np.int32((1 << index_bits) - 1)
     key_buf = np.empty(1, np.float32)
     key_bits = key_buf.view(np.int32)
@@ -101,23 +107,29 @@ def _enemy_ai(k, live, target, health, x, y, gx, gy, stop, moving, near):
         for e in range(m):
             me = n + e
             cur = target[b, me]
-            best_packed, has_cand, reacts, keep = np.int32(0), False, False, False
+            best_packed, has_cand, reacts = np.int32(0), False, False
+            keep_attacks, keep_in_reach, attacker_in_reach = False, False, False
             for a in range(n):
                 dx, dy = x[b, me] - x[b, a], y[b, me] - y[b, a]
                 dist = np.sqrt(dx * dx + dy * dy)
                 attacking_me = target[b, a] == me
                 hittable = live[b, a] and (all_hit or can_hit_em[e, a])
                 key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, attacking_me, healer_key[a],
-                                            ally_healers)
+                                            ally_healers, prefer_attackers)
                 p = packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or p < best_packed:
                     best_packed = p
                 has_cand = has_cand or cand
                 # who could react inside the step: an ally attacks it or can come within scan range
                 reacts = reacts or attacking_me or (hittable and dist < scan_reach_em[e, a] + react_slack)
+                in_reach = hittable and dist <= reach_em[e, a]
+                attacker_in_reach = attacker_in_reach or (in_reach and attacking_me)
                 if a == cur:
-                    keep = hittable and (dist <= reach_em[e, a] or attacking_me)
+                    keep_attacks, keep_in_reach = hittable and attacking_me, in_reach
             near[b, e] = reacts
+            # keep a target that attacks this enemy, or one in reach unless it has stopped attacking while
+            # an attacker is in reach (prefer_attackers: SC2's response to attackers, docs/simulator.md)
+            keep = keep_attacks or (keep_in_reach and not (prefer_attackers and attacker_in_reach))
             if ally_healers:  # re-pick every step unless the kept target is a healer (or nothing else is near)
                 keep = keep and (healer[min(max(cur, 0), n - 1)] or not has_cand)
             tgt = cur if keep else ((best_packed & mask) if has_cand else np.int32(-1))
@@ -168,7 +180,7 @@ def _midstep(k, live, target, near, ready, x0, y0, x, y, t_stop, anchored, from_
     n, u, loop_t, index_bits, all_armed, enemy_armed = k.n, k.u, k.loop_t, k.index_bits, k.all_armed, k.enemy_armed
     enemy_healers, healer, reach2_flat, all_hit = k.enemy_healers, k.healer, k.reach2_flat, k.all_hit
     can_hit_em, scan_reach_em, healer_key, ally_healers = k.can_hit_em, k.scan_reach_em, k.healer_key, k.ally_healers
-    reach_flat = k.reach_flat
+    reach_flat, prefer_attackers = k.reach_flat, k.prefer_attackers
     mask = np.int32((1 << index_bits) - 1)
     key_buf = np.empty(1, np.float32)
     key_bits = key_buf.view(np.int32)
@@ -196,7 +208,7 @@ def _midstep(k, live, target, near, ready, x0, y0, x, y, t_stop, anchored, from_
                 dist = np.sqrt(dx * dx + dy * dy)
                 hittable = live[b, a] and (all_hit or can_hit_em[e, a])
                 key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a],
-                                    ally_healers)
+                                            ally_healers, prefer_attackers)
                 p = packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or p < best_packed:
                     best_packed = p

@@ -118,7 +118,7 @@ class BatchedSim:
         self.n_agents, self.n_enemies = self.scenario.n_agents, self.scenario.n_enemies
         self.n_actions = 6 + self.n_enemies
         self.episode_limit = self.scenario.episode_limit
-        self.k = make_consts(self.tables, self.scenario, self.n_envs)
+        self.k = make_consts(self.tables, self.scenario, self.n_envs, self.options.enemy_targeting)
         self.spawn = spawn_layout(self.scenario)
         self._avail_off = np.arange(self.n_envs * self.n_agents, dtype=np.int64).reshape(-1, self.n_agents)
         self._avail_off *= self.n_actions

@@ -42,6 +42,10 @@ class SimOptions:
     # SMAC rules that can be turned off (docs/simulator.md, "SMAC parity")
     attack_avail: str = "smac"  # 'smac': any living enemy within shoot range; 'can_damage': also damage > 0
     ally_order: str = "smac"  # 'smac': same-type ally slots sorted by (x, y) at reset; 'spawn': spawn-grid order
+    # the enemy's target rule (docs/simulator.md, "Enemy AI"): 'prefer_attackers' (SC2's response to attackers:
+    # attackers first, a target that stopped attacking is dropped while an attacker is in reach) or
+    # 'keep_in_reach' (the rule before: a target is kept while it is in reach or attacks; SMAClite's)
+    enemy_targeting: str = "prefer_attackers"
 
 
 # the valid values of each string option (the first is the default)
@@ -50,6 +54,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "invalid_action": ("error", "noop"),
     "attack_avail": ("smac", "can_damage"),
     "ally_order": ("smac", "spawn"),
+    "enemy_targeting": ("prefer_attackers", "keep_in_reach"),
 }
 
 

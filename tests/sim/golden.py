@@ -50,6 +50,7 @@ OPTION_VARIANTS = {
     "flags": {"obs_last_action": True, "obs_pathing_grid": True, "obs_terrain_height": True,
               "obs_timestep_number": True, "state_timestep_number": True, "reward_only_positive": False},
     "obs_state": {"obs_instead_of_state": True, "reward_scale": False},
+    "keep_in_reach": {"enemy_targeting": "keep_in_reach"},
 }
 
 

@@ -34,6 +34,32 @@ def test_keeps_target_while_in_range() -> None:
     assert st.unit_target[0, 3] == 1
 
 
+@pytest.mark.parametrize("rule, expected", [("prefer_attackers", 1), ("keep_in_reach", 0)])
+def test_acquires_an_attacker_before_a_closer_ally(rule: str, expected: int) -> None:
+    sim = world("3m", {0: (12, 16), 1: (10, 16), 3: (15, 16)}, enemy_targeting=rule)
+    step(sim, 1, 6)  # ally 0 (3 away) stops, ally 1 (5 away) attacks enemy 3
+    assert sim.state.unit_target[0, 3] == expected
+
+
+@pytest.mark.parametrize("rule, expected", [("prefer_attackers", 1), ("keep_in_reach", 0)])
+def test_drops_a_target_that_stopped_attacking_for_an_attacker_in_reach(rule: str, expected: int) -> None:
+    sim = world("3m", {0: (12, 16), 1: (10, 16), 3: (15, 16)}, enemy_targeting=rule)
+    st = sim.state
+    st.unit_target[0, 3] = 0  # fighting ally 0, which now stops while ally 1 attacks from within reach
+    step(sim, 1, 6)
+    assert st.unit_target[0, 3] == expected
+    assert st.unit_health[0, expected] == 45 - 6  # and fires at it in the same step
+
+
+def test_keeps_a_passive_target_while_the_attacker_is_out_of_reach() -> None:
+    # ally 1 attacks from 5.9 (its shoot range is 6) but the enemy's reach is 5 + 0.375 + 0.375 = 5.75
+    sim = world("3m", {0: (12, 16), 1: (9.1, 16), 3: (15, 16)})
+    st = sim.state
+    st.unit_target[0, 3] = 0
+    step(sim, 1, 6)
+    assert st.unit_target[0, 3] == 0
+
+
 def test_retaliates_from_outside_scan_range() -> None:
     # 5.6 apart: outside the scan radius (5 + 0.375) but inside the ally's reach (5.75)
     sim = world("3m", {0: (10, 16), 3: (15.6, 16)})

@@ -1,0 +1,155 @@
+"""The SC2 yardstick: agents trained in real StarCraft II, replayed here, beside their SC2 win rates.
+
+Reads a checkout of MARL-Algorithms (github.com/starry-sky6688/MARL-Algorithms; nothing of it ships with
+coma-dist): for every ``model/<algo>/<map>/`` whose map we ship and whose agent is the plain fc1 -> GRUCell ->
+fc2 network, it plays ``--episodes`` battles here (sampled from the softmax for the policy-gradient agents,
+greedy for the Q-learners, as that repository's evaluation did) and puts the win rate beside SC2's: per run the
+mean of the last ``--final`` evaluations in ``result/<algo>/<map>/win_rates_<run>.npy``, averaged over runs
+(with the lowest and highest run). Agents of other networks (MAVEN, CommNet, G2ANet) are listed as skipped.
+
+    .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms
+    .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --rules keep_in_reach,prefer_attackers
+    .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --write-doc docs/simulator.md
+
+One column per ``--rules`` value (the simulator option ``enemy_targeting``; the first is the default's).
+``--write-doc`` replaces the table between the ``sc2-agents`` markers of that file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+import numpy as np  # noqa: E402
+
+from coma_dist.sim.cli import play_episodes  # noqa: E402
+from coma_dist.sim.engine import BatchedSim  # noqa: E402
+from coma_dist.sim.maps import list_maps  # noqa: E402
+from coma_dist.sim.options import CHOICES  # noqa: E402
+from coma_dist.sim.replay_agent import AgentFileError, rnn_policy  # noqa: E402
+
+SAMPLED = ("coma", "central_v", "reinforce")  # policy-gradient agents: their evaluation sampled the softmax
+AGENT_FILES = ("rnn_net_params.pkl", "rnn_params.pkl")  # Q-learners' file name, then the actor-critics'
+BEGIN, END = "<!-- sc2-agents:begin -->", "<!-- sc2-agents:end -->"
+
+
+@dataclass(frozen=True)
+class Agent:
+    algo: str
+    map_name: str
+    path: Path
+    sampled: bool
+
+
+def find_agents(checkout: Path, maps: set[str]) -> tuple[list[Agent], list[str]]:
+    """The replayable agents of a checkout on maps we ship, and a line per model folder left out."""
+    agents, skipped = [], []
+    for folder in sorted((checkout / "model").glob("*/*")):
+        algo, map_name = folder.parent.name, folder.name
+        if map_name not in maps:
+            skipped.append(f"{algo}/{map_name}: map not shipped here")
+            continue
+        path = next((folder / f for f in AGENT_FILES if (folder / f).is_file()), None)
+        if path is None:
+            skipped.append(f"{algo}/{map_name}: no {' or '.join(AGENT_FILES)}")
+            continue
+        agents.append(Agent(algo, map_name, path, algo.split("+")[0] in SAMPLED))
+    return agents, skipped
+
+
+def sc2_win_rate(checkout: Path, agent: Agent, final: int) -> dict | None:
+    """Mean over runs of each run's last ``final`` SC2 evaluations (None when the repository has no curves)."""
+    runs = sorted((checkout / "result" / agent.algo / agent.map_name).glob("win_rates_*.npy"))
+    if not runs:
+        return None
+    per_run = [float(np.load(f, allow_pickle=False)[-final:].mean()) for f in runs]
+    return {"mean": float(np.mean(per_run)), "low": min(per_run), "high": max(per_run), "runs": len(per_run)}
+
+
+def replay(agent: Agent, rule: str, episodes: int, seed: int) -> dict:
+    """Win rate and mean return of ``episodes`` battles of ``agent`` under ``enemy_targeting=rule``."""
+    sim = BatchedSim(agent.map_name, n_envs=episodes, seed=seed, enemy_targeting=rule)
+    policy = rnn_policy(f"{agent.path}?greedy={0 if agent.sampled else 1}", sim, seed)
+    return play_episodes(sim, policy, episodes)
+
+
+def table(rows: list[dict], rules: list[str], episodes: int, final: int) -> str:
+    """The markdown table: one row per agent, SC2's figure then one column per rule."""
+    head = ["map", "agent", "actions", f"SC2 (last {final} evals, runs: low-high)",
+            *[f"here, `{r}`" for r in rules]]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for row in rows:
+        sc2 = row["sc2"]
+        sc2_text = f"{sc2['mean']:.0%} ({sc2['low']:.0%}-{sc2['high']:.0%}, {sc2['runs']})" if sc2 else "n/a"
+        cells = [f"{row['here'][r]['win_rate']:.0%} ({row['here'][r]['mean_return']:.1f})" for r in rules]
+        lines.append(f"| {row['map']} | {row['algo']} | {'sampled' if row['sampled'] else 'greedy'} | {sc2_text} | "
+                     + " | ".join(cells) + " |")
+    gaps = {r: [abs(row["here"][r]["win_rate"] - row["sc2"]["mean"]) for row in rows if row["sc2"]] for r in rules}
+    within = " ".join(f"`{r}`: {sum(g <= 0.10 for g in gaps[r])} of {len(gaps[r])}, mean gap "
+                      f"{np.mean(gaps[r]):.2f};" for r in rules)
+    return "\n".join(lines) + (f"\n\nWin rate here (mean return) over {episodes} battles, seed 0. Within 0.10 of "
+                               f"SC2: {within.rstrip(';')}.")
+
+
+def write_doc(doc: Path, text: str) -> None:
+    """Replace what stands between the markers of ``doc`` (both must be there)."""
+    body = doc.read_text()
+    start, end = body.find(BEGIN), body.find(END)
+    if start < 0 or end < start:
+        raise SystemExit(f"{doc}: no {BEGIN} ... {END} markers to write the table between")
+    doc.write_text(body[: start + len(BEGIN)] + "\n" + text + "\n" + body[end:])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its model/ and result/ folders)")
+    ap.add_argument("--episodes", type=int, default=128)
+    ap.add_argument("--final", type=int, default=10, help="SC2 evaluations per run averaged (the last ones)")
+    rules = CHOICES["enemy_targeting"]
+    ap.add_argument("--rules", default=rules[0],
+                    help=f"comma-separated enemy_targeting values, one column each ({', '.join(rules)})")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--write-doc", type=Path, help="write the table into this markdown file between the markers")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    for rule in args.rules.split(","):
+        if rule not in rules:
+            ap.error(f"--rules: {rule!r} is not one of {', '.join(rules)}")
+    rules = args.rules.split(",")
+    if not (args.checkout / "model").is_dir():
+        ap.error(f"{args.checkout}: no model/ folder (expected a checkout of MARL-Algorithms)")
+    agents, skipped = find_agents(args.checkout, set(list_maps()))
+    rows = []
+    for i, agent in enumerate(agents, 1):
+        start = time.perf_counter()
+        try:
+            here = {rule: replay(agent, rule, args.episodes, args.seed) for rule in rules}
+        except AgentFileError as exc:  # another network (MAVEN's, CommNet, G2ANet): not this agent layout
+            layers = sorted({key.split(".")[0] for key in str(exc).partition("found: ")[2].split(", ") if key})
+            skipped.append(f"{agent.algo}/{agent.map_name}: another network ({', '.join(layers) or exc})")
+            continue
+        rows.append({"map": agent.map_name, "algo": agent.algo, "sampled": agent.sampled, "here": here,
+                     "sc2": sc2_win_rate(args.checkout, agent, args.final)})
+        summary = " ".join(f"{r} {here[r]['win_rate']:.0%}" for r in rules)
+        print(f"[{i}/{len(agents)}] {agent.map_name} {agent.algo}: {summary} "
+              f"({time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+    rows.sort(key=lambda r: (r["map"], r["algo"]))
+    text = table(rows, rules, args.episodes, args.final)
+    if args.write_doc:
+        write_doc(args.write_doc, text)
+    if args.json:
+        print(json.dumps({"rows": rows, "skipped": skipped, "episodes": args.episodes, "rules": rules}))
+    else:
+        print(text)
+        print("\nskipped: " + "; ".join(skipped) if skipped else "")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""COMA learning here against COMA learning in StarCraft II: our curves beside MARL-Algorithms' SC2 runs.
+
+    python bench/sc2_curves.py ~/MARL-Algorithms [3m 8m 2s3z 2s_vs_1sc] --seeds 3 --steps 1000000
+    python bench/sc2_curves.py ~/MARL-Algorithms 2s_vs_1sc --first-seed 1 --seeds 1   # split over processes
+
+Trains COMA with our defaults on each map (inline, or ``--cluster``), evaluated as that repository's runs
+were: every 5,000 env steps, 32 battles, sampled from the policy (epsilon 0), and greedy as ours is. Then per
+map: the curve mean over the first ``--steps`` of each SC2 run (``result/coma/<map>/win_rates_<run>.npy``,
+one point per 5,000 steps; their band is the lowest and highest run), the DE-COMA paper's COMA (Table 3),
+ours sampled and greedy (mean over seeds, lowest-highest seed), and the first env step at which a training
+battle was won. Writes ``report.md``, ``report.json`` and one PNG per map (``curves_<map>.png``) to ``--out``;
+finished runs are reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from bench.common import (  # noqa: E402
+    add_experiment_args,
+    cluster_overrides,
+    experiment_seeds,
+    parse_experiment_args,
+    train_summary,
+)
+from coma_dist.loader import load_config  # noqa: E402
+from coma_dist.report import DE_COMA_PAPER  # noqa: E402
+from coma_dist.train.plots import pyplot  # noqa: E402
+
+MAPS = ("3m", "8m", "2s3z", "2s_vs_1sc")
+SC2_EVAL_INTERVAL = 5000  # MARL-Algorithms' evaluate_cycle (its arguments.py default)
+
+
+def sc2_curves(checkout: Path, map_name: str, steps: int) -> np.ndarray | None:
+    """[runs, points] SC2 test win rates of COMA over the first ``steps`` env steps (None without result files)."""
+    files = sorted((checkout / "result" / "coma" / map_name).glob("win_rates_*.npy"))
+    if not files:
+        return None
+    points = steps // SC2_EVAL_INTERVAL
+    runs = [np.load(f, allow_pickle=False)[:points] for f in files]
+    length = min(len(r) for r in runs)
+    return np.stack([r[:length] for r in runs]).astype(np.float64)
+
+
+def train_one(map_name: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
+    run_dir = Path(args.out) / f"{map_name}_coma_s{seed}"
+    cfg = load_config(None, [f"map={map_name}", "algo=coma", f"seed={seed}", f"t_max={args.steps}",
+                             f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", "eval.sampled=true",
+                             "eval.greedy=true", f"run_dir={run_dir}",
+                             *(cluster_overrides(args.workers) if args.cluster else []), *overrides])
+    started = time.monotonic()
+    summary = train_summary(cfg, cluster=args.cluster, force=args.force)
+    print(f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} "
+          f"({time.monotonic() - started:.0f}s)", file=sys.stderr, flush=True)
+    return run_dir
+
+
+def our_curves(run_dir: Path) -> dict:
+    """The sampled and greedy curves (periodic evaluations only) and the first training win of one run."""
+    records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
+    evals = [r for r in records if r.get("kind") == "eval" and not r.get("final")]
+    won = [r["t_env"] for r in records if r.get("kind") == "train" and r.get("train_win_rate", 0) > 0]
+    return {"t": np.array([r["t_env"] for r in evals]),
+            "sampled": np.array([r["sampled_win_rate"] for r in evals]),
+            "greedy": np.array([r["greedy_win_rate"] for r in evals]),
+            "first_train_win": won[0] if won else None}
+
+
+def spread(values: list[float]) -> str:
+    return f"{np.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})" if values else "n/a"
+
+
+def report(checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: int, out: Path) -> str:
+    """The markdown table (and report.json, the PNGs) of every map's SC2, paper and own curves."""
+    head = ("| map | SC2 COMA runs: curve mean (low-high run) | DE-COMA paper's COMA (Table 3) | here, sampled "
+            "(low-high seed) | here, greedy | first training win here (env steps, per seed) |")
+    lines = [head, "|" + " --- |" * 6]
+    data = {}
+    for map_name in maps:
+        sc2 = sc2_curves(checkout, map_name, steps)
+        ours = [our_curves(r) for r in runs[map_name]]
+        paper = DE_COMA_PAPER["win"].get(map_name, {}).get("coma", {}).get("mean")
+        sc2_means = [float(c.mean()) for c in sc2] if sc2 is not None else []
+        firsts = ", ".join(f"{c['first_train_win']:,}" if c["first_train_win"] is not None else "never" for c in ours)
+        lines.append(f"| {map_name} | {spread(sc2_means)} | {paper if paper is not None else 'n/a'} | "
+                     f"{spread([float(c['sampled'].mean()) for c in ours])} | "
+                     f"{spread([float(c['greedy'].mean()) for c in ours])} | {firsts} |")
+        data[map_name] = {"sc2_curve_means": sc2_means, "paper_coma_mean": paper,
+                          "sampled_curve_means": [float(c["sampled"].mean()) for c in ours],
+                          "greedy_curve_means": [float(c["greedy"].mean()) for c in ours],
+                          "first_train_win": [c["first_train_win"] for c in ours]}
+        plot(map_name, sc2, ours, out)
+    (out / "report.json").write_text(json.dumps(data, indent=2) + "\n")
+    text = "\n".join(lines) + (f"\n\nCurve mean: the test win rate averaged over the evaluations of the first "
+                               f"{steps:,} env steps (every {SC2_EVAL_INTERVAL:,}, 32 battles).\n")
+    (out / "report.md").write_text(text)
+    return text
+
+
+def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path) -> None:
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if sc2 is not None:
+        t = np.arange(1, sc2.shape[1] + 1) * SC2_EVAL_INTERVAL
+        ax.fill_between(t, sc2.min(0), sc2.max(0), color="grey", alpha=0.3, label="SC2 COMA runs (band)")
+        ax.plot(t, sc2.mean(0), color="black", label="SC2 COMA mean (sampled)")
+    for mode, colour in (("sampled", "tab:blue"), ("greedy", "tab:orange")):
+        length = min(len(c[mode]) for c in ours)
+        ax.plot(ours[0]["t"][:length], np.mean([c[mode][:length] for c in ours], 0), color=colour,
+                label=f"here, {mode} (mean of {len(ours)} seeds)")
+    ax.set(title=f"{map_name}: COMA test win rate", xlabel="env steps", ylabel="win rate", ylim=(-0.02, 1.02))
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / f"curves_{map_name}.png", dpi=100)
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its result/coma/ folder)")
+    ap.add_argument("maps", nargs="*", default=list(MAPS))
+    ap.add_argument("--report-only", action="store_true", help="tabulate the finished runs in --out, train nothing")
+    add_experiment_args(ap, "runs/sc2_curves")
+    args, maps, overrides = parse_experiment_args(ap)
+    maps = maps or list(MAPS)
+    if not (args.checkout / "result").is_dir():
+        ap.error(f"{args.checkout}: no result/ folder (expected a checkout of MARL-Algorithms)")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {}
+    for map_name in maps:
+        if args.report_only:
+            runs[map_name] = sorted(p for p in out.glob(f"{map_name}_coma_s*") if (p / "summary.json").is_file())
+        else:
+            runs[map_name] = [train_one(map_name, seed, args, overrides) for seed in experiment_seeds(args)]
+    print(report(args.checkout, maps, runs, args.steps, out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
