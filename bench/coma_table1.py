@@ -16,18 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import (  # noqa: E402
-    add_experiment_args,
-    cluster_overrides,
-    experiment_seeds,
-    parse_experiment_args,
-    train_summary,
-)
+from bench.common import add_experiment_args, experiment_run, experiment_seeds, parse_experiment_args  # noqa: E402
 from coma_dist.config import save_config  # noqa: E402
 from coma_dist.loader import load_config  # noqa: E402
 from coma_dist.report import write_report  # noqa: E402
@@ -60,15 +53,10 @@ def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
 
 
 def trained_run(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
-    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
-    cluster = cluster_overrides(args.workers)
-    cfg = load_config(None, [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
-                             "eval.interval=20000", "eval.final_episodes=128", "eval.sampled=false",
-                             f"run_dir={run_dir}", *(cluster if args.cluster else []), *overrides])
-    started = time.monotonic()
-    summary = train_summary(cfg, cluster=args.cluster, force=args.force)
-    print(f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} "
-          f"({time.monotonic() - started:.0f}s)", file=sys.stderr, flush=True)
+    settings = ["eval.interval=20000", "eval.final_episodes=128", "eval.sampled=false"]
+    run_dir, summary, took = experiment_run(args, map_name, algo, seed, settings, overrides)
+    print(f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} ({took:.0f}s)",
+          file=sys.stderr, flush=True)
     return run_dir
 
 

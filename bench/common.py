@@ -8,8 +8,11 @@ repository root on ``sys.path`` first.
 from __future__ import annotations
 
 import argparse
+import time
+from pathlib import Path
 
 from coma_dist.config import Config, config_to_dict
+from coma_dist.loader import load_config
 from coma_dist.service.local_cluster import ClusterError, train_cluster
 from coma_dist.train.run_dir import default_run_dir, finished_summary
 
@@ -34,6 +37,20 @@ def train_summary(cfg: Config, cluster: bool, quiet: bool = True, force: bool = 
     if rc != 0 or summary is None:
         raise ClusterError(f"{default_run_dir(cfg)}: the local cluster failed (status {rc})")
     return summary
+
+
+def experiment_run(args: argparse.Namespace, map_name: str, algo: str, seed: int, settings: list[str],
+                   overrides: list[str], config: str | None = None) -> tuple[Path, dict, float]:
+    """One (map, algo, seed) run of an experiment benchmark under ``--out``: inline or a local cluster (``--cluster``,
+    ``--workers``), ``--steps`` long, the bench's ``settings`` under the user's ``overrides``; a finished run of
+    the same config is reused. Returns (run directory, summary, seconds taken)."""
+    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
+    cluster = cluster_overrides(args.workers) if args.cluster else []
+    cfg = load_config(config, [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}", *settings,
+                               f"run_dir={run_dir}", *cluster, *overrides])
+    started = time.monotonic()
+    summary = train_summary(cfg, cluster=args.cluster, force=args.force)
+    return run_dir, summary, time.monotonic() - started
 
 
 def cluster_overrides(workers: int) -> list[str]:

@@ -16,35 +16,21 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import (  # noqa: E402
-    add_experiment_args,
-    cluster_overrides,
-    experiment_seeds,
-    parse_experiment_args,
-    train_summary,
-)
-from coma_dist.loader import load_config  # noqa: E402
+from bench.common import add_experiment_args, experiment_run, experiment_seeds, parse_experiment_args  # noqa: E402
 from coma_dist.report import write_report  # noqa: E402
 
 ALGOS = ("coma", "de_coma")
 
 
 def run_one(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
-    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
-    cluster = cluster_overrides(args.workers)
-    cfg = load_config(f"configs/{map_name}.yaml" if Path(f"configs/{map_name}.yaml").exists() else None,
-                      [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}",
-                       "eval.interval=5000", "eval.episodes=32", "eval.final_episodes=128", "eval.sampled=false",
-                       "de.count_in_budget=true", f"run_dir={run_dir}", *(cluster if args.cluster else []),
-                       *overrides])
-    started = time.monotonic()
-    summary = train_summary(cfg, cluster=args.cluster, force=args.force)
-    took = time.monotonic() - started
+    settings = ["eval.interval=5000", "eval.episodes=32", "eval.final_episodes=128", "eval.sampled=false",
+                "de.count_in_budget=true"]
+    config = f"configs/{map_name}.yaml" if Path(f"configs/{map_name}.yaml").exists() else None
+    run_dir, summary, took = experiment_run(args, map_name, algo, seed, settings, overrides, config)
     print(f"de_vs_coma: {map_name} {algo} seed {seed}: curve mean {summary['curve_mean_win_rate']:.3f}, final "
           f"{summary['final_win_rate']:.3f}, {summary['env_steps']:,} training + {summary.get('de_env_steps', 0):,} "
           f"fitness env steps in {took:.0f}s", file=sys.stderr, flush=True)

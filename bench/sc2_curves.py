@@ -17,21 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from bench.common import (  # noqa: E402
-    add_experiment_args,
-    cluster_overrides,
-    experiment_seeds,
-    parse_experiment_args,
-    train_summary,
-)
-from coma_dist.loader import load_config  # noqa: E402
+from bench.common import add_experiment_args, experiment_run, experiment_seeds, parse_experiment_args  # noqa: E402
 from coma_dist.report import DE_COMA_PAPER  # noqa: E402
 from coma_dist.train.plots import pyplot  # noqa: E402
 
@@ -51,15 +43,10 @@ def sc2_curves(checkout: Path, map_name: str, steps: int) -> np.ndarray | None:
 
 
 def train_one(map_name: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
-    run_dir = Path(args.out) / f"{map_name}_coma_s{seed}"
-    cfg = load_config(None, [f"map={map_name}", "algo=coma", f"seed={seed}", f"t_max={args.steps}",
-                             f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", "eval.sampled=true",
-                             "eval.greedy=true", f"run_dir={run_dir}",
-                             *(cluster_overrides(args.workers) if args.cluster else []), *overrides])
-    started = time.monotonic()
-    summary = train_summary(cfg, cluster=args.cluster, force=args.force)
-    print(f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} "
-          f"({time.monotonic() - started:.0f}s)", file=sys.stderr, flush=True)
+    settings = [f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", "eval.sampled=true", "eval.greedy=true"]
+    run_dir, summary, took = experiment_run(args, map_name, "coma", seed, settings, overrides)
+    print(f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} ({took:.0f}s)",
+          file=sys.stderr, flush=True)
     return run_dir
 
 

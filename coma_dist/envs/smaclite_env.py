@@ -126,8 +126,11 @@ class SMACliteEnv(BatchedCopies):
 
     def __init__(self, n_envs: int, seed: int, map_name: str = "3m", time_limit: int = 0, use_cpp_rvo2="auto",
                  vector: str = "sync", workers: int = 0) -> None:
+        if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 0:
+            raise EnvError(f"env smaclite: env.args.time_limit must be an integer >= 0 (0: SMAC's limit for the "
+                           f"map), got {time_limit!r}")
         map_kwargs, name = resolve_map(map_name)
-        limit = int(time_limit) or SMAC_LIMITS.get(name, 0)
+        limit = time_limit or SMAC_LIMITS.get(name, 0)
         if limit <= 0:
             raise EnvError(f"env smaclite: map {name!r} has no SMAC episode limit; set env.args.time_limit")
         cpp = use_cpp(use_cpp_rvo2)

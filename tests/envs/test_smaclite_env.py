@@ -117,6 +117,7 @@ def test_dead_agents_have_only_the_no_op_and_are_counted():
 @pytest.mark.parametrize("args, expected", [
     ({"map_name": "3m"}, "'map_name' is not an option of env 'smaclite'; its options: time_limit, use_cpp_rvo2"),
     ({"use_cpp_rvo2": "yes"}, "use_cpp_rvo2 must be auto, true or false, got 'yes'"),
+    ({"time_limit": "long"}, "env.args.time_limit must be an integer >= 0 (0: SMAC's limit for the map), got 'long'"),
 ])
 def test_options_are_checked_not_swallowed(args, expected):
     problems = check_env(EnvConfig(name="smaclite", map="3m", args=args))
