@@ -25,7 +25,7 @@ import warnings
 
 import numpy as np
 
-from coma_dist.envs.context import EnvError
+from coma_dist.envs.context import EnvError, failure
 from coma_dist.envs.protocol import EnvInfo, StepResult
 
 CHECK_MODES = ("first", "always", "off")
@@ -149,9 +149,8 @@ class CheckedEnv:
         except (EnvCheckError, EnvError):
             raise
         except Exception as exc:
-            message = " ".join(str(exc).split()) or "(no message)"
             shown = ", ".join(f"ndarray {_shape(a.shape)}" if isinstance(a, np.ndarray) else repr(a) for a in args)
-            raise EnvError(f"{self.cls}.{method}({shown}) failed: {type(exc).__name__}: {message}") from exc
+            raise failure(f"{self.cls}.{method}({shown})", exc) from exc
 
     # ------------------------------------------------------------ one array
     def _array(self, method: str, field: str, value) -> np.ndarray:

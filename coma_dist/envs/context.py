@@ -27,6 +27,12 @@ def _arguments(args: tuple, kwargs: dict) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
+def failure(call: str, exc: BaseException) -> EnvError:
+    """The one-line error for ``call`` (env, class, method and arguments) having raised ``exc``."""
+    message = " ".join(str(exc).split()) or "(no message)"
+    return EnvError(f"{call} failed: {type(exc).__name__}: {message}")
+
+
 def env_call(env_name: str, target: Any, method: str, fn: Callable, *args, **kwargs):
     """``fn(*args, **kwargs)``; any exception becomes one :class:`EnvError` line naming env, class, method,
     the arguments and the original message (the original stays chained as ``__cause__``)."""
@@ -35,6 +41,4 @@ def env_call(env_name: str, target: Any, method: str, fn: Callable, *args, **kwa
     except EnvError:
         raise
     except Exception as exc:
-        message = " ".join(str(exc).split()) or "(no message)"
-        raise EnvError(f"env {env_name}: {where(target, method)}({_arguments(args, kwargs)}) failed: "
-                       f"{type(exc).__name__}: {message}") from exc
+        raise failure(f"env {env_name}: {where(target, method)}({_arguments(args, kwargs)})", exc) from exc
