@@ -186,7 +186,7 @@ class Config:
     seed: int = 0
     run_dir: str = ""  # default: runs/<map>_<algo>_s<seed>
     device: str = "auto"  # 'auto' (cuda when present), 'cpu' or 'cuda'
-    torch_threads: int = 2  # intra-op threads for the inline trainer (the learner's matmuls use both cores)
+    torch_threads: int = 0  # inline trainer's intra-op threads; 0: OMP_NUM_THREADS when set, else every core
     env: EnvConfig = field(default_factory=EnvConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     critic: CriticConfig = field(default_factory=CriticConfig)
@@ -374,7 +374,7 @@ def validate(cfg: Config) -> Config:
         (cfg.actor.hidden_dim > 0 and cfg.critic.hidden_dim > 0, "hidden_dim must be > 0"),
         (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
          f"device must be auto, cpu or cuda[:N], got {cfg.device!r}"),
-        (cfg.torch_threads > 0, "torch_threads must be > 0"),
+        (cfg.torch_threads >= 0, "torch_threads must be >= 0 (0: OMP_NUM_THREADS when set, else every core)"),
         (cfg.eval.interval >= 0 and cfg.eval.episodes > 0 and cfg.eval.final_episodes > 0,
          "eval.interval must be >= 0, eval.episodes and eval.final_episodes > 0"),
     ]

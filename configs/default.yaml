@@ -6,7 +6,7 @@ t_max: 1000000          # env-step budget (agent-steps counted once per battle s
 seed: 0
 run_dir: ""             # default runs/<map>_<algo>_s<seed>
 device: auto            # auto (cuda when present) | cpu | cuda
-torch_threads: 2        # intra-op threads of the inline trainer (the learner uses both cores)
+torch_threads: 0        # inline trainer's intra-op threads; 0: OMP_NUM_THREADS when set, else every core
 
 env:
   name: smac_sim        # registered env, or package.module:Class implementing coma_dist/envs/protocol.py

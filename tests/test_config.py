@@ -39,6 +39,7 @@ def test_shortcut_and_float_parsing():
     ("learner.td_lambda=1.5", "td_lambda must be in [0, 1]"),
     ("learner.actor_lr=-0.001", "actor_lr must be > 0"),
     ("learner.batch_episodes=0", "batch_episodes must be > 0"),
+    ("torch_threads=-1", "torch_threads must be >= 0"),
     ("algo=comma", "did you mean 'coma'"),
     ("t_max=many", "t_max: expected int"),
     ("learner=3", "expected a section"),

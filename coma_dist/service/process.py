@@ -26,6 +26,13 @@ def cores() -> int:
         return os.cpu_count() or 1
 
 
+def default_threads() -> int:
+    """``OMP_NUM_THREADS`` when set to a positive integer (the usual cap a launcher or a test harness sets
+    for several processes sharing the cores), else every core this process may use."""
+    value = os.environ.get("OMP_NUM_THREADS", "").strip()
+    return int(value) if value.isdigit() and int(value) > 0 else cores()
+
+
 def set_threads(n: int) -> None:
     """torch intra-op threads = n, one inter-op thread; env vars for any child process too."""
     torch.set_num_threads(max(1, n))

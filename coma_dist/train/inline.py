@@ -21,6 +21,7 @@ from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import Config, config_to_dict, save_config
 from coma_dist.envs.factory import make_env
 from coma_dist.nn.actor import load_flat_parameters
+from coma_dist.service.process import default_threads
 from coma_dist.train.episodes import action_frequencies
 from coma_dist.train.evaluate import evaluate, evaluation_cost_note
 from coma_dist.train.lag import LagTally
@@ -83,7 +84,7 @@ class InlineTrainer(RunLifecycle):
     def __init__(self, cfg: Config, quiet: bool = False) -> None:
         super().__init__()
         self.cfg, self.quiet = cfg, quiet
-        torch.set_num_threads(cfg.torch_threads)
+        torch.set_num_threads(cfg.torch_threads or default_threads())
         self.device = resolve_device(cfg.device)
         self.env = make_env(cfg.env, seed=cfg.seed)  # before the run directory: a failed start leaves none
         self.info = self.env.get_env_info()

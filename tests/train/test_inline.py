@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from coma_dist.loader import load_config
+from coma_dist.service.process import cores
 from coma_dist.train.inline import InlineTrainer, train_inline
 from coma_dist.train.run_dir import load_checkpoint
 from tests.helpers.optional import need
@@ -37,6 +38,19 @@ def test_run_directory_is_complete(tmp_path):
     assert summary["env_steps"] >= 600 and summary["updates"] == len(train)
     assert json.loads((root / "summary.json").read_text())["env_steps"] == summary["env_steps"]
     assert load_config(root / "config.yaml").t_max == 600
+
+
+@pytest.mark.parametrize("omp, expected", [("1", 1), ("3", 3), ("", None), ("many", None)])
+def test_torch_threads_0_follows_omp_num_threads_else_every_core(tmp_path, monkeypatch, omp, expected):
+    monkeypatch.setenv("OMP_NUM_THREADS", omp)
+    before = torch.get_num_threads()
+    try:
+        InlineTrainer(tiny_cfg(tmp_path, "torch_threads=0"), quiet=True)
+        assert torch.get_num_threads() == (expected or cores())
+        InlineTrainer(tiny_cfg(tmp_path / "explicit", "torch_threads=2"), quiet=True)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_same_seed_same_run_and_resume_is_bit_exact(tmp_path):
