@@ -20,7 +20,7 @@ Generator and its sticky-target memory [B, n_agents], which it clears for battle
                       falls to a fifth of its maximum while a team-mate has more, so the enemy
                       switches to the team-mate; no longer targeted, it comes back and fires.
 * ``rnn:PATH[?opts]`` an RNN agent trained elsewhere (pymarl / MARL-Algorithms state dict), see
-                      ``replay_agent.py``; not in ``POLICIES``, ``make_policy`` reads the prefix.
+                      ``rnn_agent.py``; not in ``POLICIES``, ``make_policy`` reads the prefix.
 """
 
 from __future__ import annotations
@@ -45,11 +45,11 @@ FILE_POLICY_HELP = "or rnn:PATH[?greedy=1&last_action=1&agent_id=1] to replay an
 def make_policy(name: str, sim, seed: int = 0) -> Policy:
     """The registered policy ``name`` (or ``pkg.mod:attr``, or ``rnn:PATH[?options]``) for ``sim``.
 
-    ``rnn:PATH`` replays an agent trained elsewhere (``coma_dist/sim/replay_agent.py``); unknown
+    ``rnn:PATH`` replays an agent trained elsewhere (``coma_dist/policies/rnn_agent.py``); unknown
     names list the valid ones.
     """
     if name.startswith("rnn:"):
-        from coma_dist.sim.replay_agent import rnn_policy
+        from coma_dist.policies.rnn_agent import rnn_policy
 
         return rnn_policy(name[len("rnn:") :], sim, seed)
     try:

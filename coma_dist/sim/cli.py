@@ -276,8 +276,8 @@ def _make_sim(args: argparse.Namespace, n_envs: int = 1, seed: int = 0) -> Any:
 
 
 def _make_policy(args: argparse.Namespace, sim: Any) -> Callable[[Any], np.ndarray]:
-    from coma_dist.sim.policies import make_policy
-    from coma_dist.sim.replay_agent import AgentFileError
+    from coma_dist.policies.rnn_agent import AgentFileError
+    from coma_dist.policies.scripted import make_policy
 
     try:
         return make_policy(args.policy, sim, args.seed)  # an unknown name raises UnknownNameError

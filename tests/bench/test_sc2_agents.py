@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from bench import sc2_agents
+from coma_dist.policies.scripted import make_policy
 from coma_dist.sim.cli import play_episodes
 from coma_dist.sim.engine import BatchedSim
-from coma_dist.sim.policies import make_policy
-from tests.sim.test_replay_agent import A_3M, N_3M, OBS_3M, TorchAgent
+from tests.policies.test_rnn_agent import A_3M, N_3M, OBS_3M, TorchAgent
 
 
 def fake_checkout(root):

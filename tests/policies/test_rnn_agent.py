@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
+from coma_dist.policies.rnn_agent import AgentFileError, load_rnn_agent, parse_spec, weights_from_state_dict
+from coma_dist.policies.scripted import make_policy
 from coma_dist.sim.cli import play_episodes
 from coma_dist.sim.engine import BatchedSim
-from coma_dist.sim.policies import make_policy
-from coma_dist.sim.replay_agent import AgentFileError, load_rnn_agent, parse_spec, weights_from_state_dict
 from tests.sim.test_sim_cli import run, run_json
 
 OBS_3M, N_3M, A_3M = 30, 3, 9  # 3m: obs size, agents, actions

@@ -7,11 +7,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from coma_dist.policies.scripted import POLICIES, make_policy
 from coma_dist.registry import UnknownNameError
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.features import FeatureBuilder
 from coma_dist.sim.options import make_options
-from coma_dist.sim.policies import POLICIES, make_policy
 from tests.helpers.tiny_worlds import marines, mmm, random_state, scenario, stalkers_zealots
 
 

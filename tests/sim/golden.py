@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from coma_dist.policies.scripted import make_policy
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import list_maps, load_map_file
-from coma_dist.sim.policies import make_policy
 from tests.helpers.sim_worlds import map_text
 
 DATA = Path(__file__).parent / "data" / "golden.json"

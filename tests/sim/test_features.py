@@ -324,8 +324,8 @@ def test_avail_is_a_copy():
 
 @pytest.mark.parametrize("name", ["2s3z", "MMM", "2s_vs_1sc", "3s_vs_5z"])
 def test_matches_slow_reference_on_real_maps(name):
+    from coma_dist.policies.scripted import make_policy
     from coma_dist.sim import engine
-    from coma_dist.sim.policies import make_policy
 
     sim = engine.BatchedSim(name, n_envs=8, seed=1, spawn_jitter=1.0, obs_pathing_grid=True)
     policy = make_policy("attack_nearest", sim, seed=0)

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from coma_dist.policies.scripted import make_policy
 from coma_dist.sim import combat, enemy_ai, movement, spawn
 from coma_dist.sim.engine import BatchedSim
 from coma_dist.sim.maps import load_map_file
-from coma_dist.sim.policies import make_policy
 from tests.sim import oracles
 
 

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
+from coma_dist.policies.scripted import make_policy
 from coma_dist.sim.engine import BatchedSim
-from coma_dist.sim.policies import make_policy
 from coma_dist.sim.render import _CAPTION_H as CAPTION_H
 from coma_dist.sim.render import PillowMissingError, Replay, record_episode
 from tests.helpers.optional import need
