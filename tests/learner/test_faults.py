@@ -243,9 +243,10 @@ def test_reset_sends_rst_to_both_sides_and_new_connections_work(echo, proxy):
 
 def test_an_upstream_that_is_not_listening_refuses_the_client():
     port = free_port()
-    with FaultProxy([port]) as p, socket.create_connection(("127.0.0.1", p.ports[0]), timeout=3) as s, \
-            contextlib.suppress(ConnectionResetError):
-        assert s.recv(1) == b""  # (or the reset)
+    # the reset may come as the answer to connect() itself on a loaded machine, or to the first read
+    with FaultProxy([port]) as p, contextlib.suppress(ConnectionResetError), \
+            socket.create_connection(("127.0.0.1", p.ports[0]), timeout=3) as s:
+        assert s.recv(1) == b""  # the proxy closed it (a timeout here would mean a held connection)
 
 
 def test_close_stops_every_thread_within_a_second_and_frees_the_port(echo):
