@@ -26,8 +26,9 @@ import sys
 import threading
 from pathlib import Path
 
-PRELOAD = ("torch", "numpy", "zmq", "coma_dist.learner.service", "coma_dist.workers.worker", "coma_dist.cli",
-           "coma_dist.train.inline")
+# torch._dynamo: building the first optimizer imports it (torch's _disable_dynamo wrapper), 1.3 s per learner
+PRELOAD = ("torch", "torch._dynamo", "numpy", "zmq", "coma_dist.learner.service", "coma_dist.workers.worker",
+           "coma_dist.cli", "coma_dist.train.inline")
 
 
 def _status_code(status: int) -> int:
