@@ -17,6 +17,7 @@ with ``code`` as ``subprocess.Popen.returncode`` would be (``-N`` for a signal).
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import select
@@ -82,6 +83,9 @@ def serve() -> None:
     from coma_dist.sim.engine import BatchedSim
 
     BatchedSim("3m")  # numba's kernels loaded from its cache once, here, not in every daemon
+    # the ~290k objects imported so far: out of every child's garbage collections (a full one walked them all,
+    # 0.16 s, and copied the pages its bookkeeping wrote to) and so shared between the children for good
+    gc.freeze()
     out = os.fdopen(os.dup(1), "w", buffering=1)
     running: set[int] = set()
     stdin = sys.stdin.buffer
