@@ -27,7 +27,7 @@ import sys
 import threading
 from pathlib import Path
 
-# torch._dynamo: building the first optimizer imports it (torch's _disable_dynamo wrapper), 1.3 s per learner
+# torch._dynamo: building the first optimizer imports it (torch's _disable_dynamo wrapper), about 1 s per learner
 PRELOAD = ("torch", "torch._dynamo", "numpy", "zmq", "coma_dist.learner.service", "coma_dist.workers.worker",
            "coma_dist.cli", "coma_dist.train.inline")
 
