@@ -33,7 +33,7 @@ HEURISTIC_SEED = 2_000_003
 def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
     """Focus fire as a run directory the report reads like the trained ones (one evaluation point)."""
     from coma_dist.policies.scripted import make_policy
-    from coma_dist.sim.cli import play_episodes
+    from coma_dist.sim.bench import play_episodes
     from coma_dist.sim.engine import BatchedSim
 
     run_dir = out / f"{map_name}_heuristic_s{seed}"

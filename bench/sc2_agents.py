@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 import numpy as np  # noqa: E402
 
 from coma_dist.policies.rnn_agent import AgentFileError, rnn_policy  # noqa: E402
-from coma_dist.sim.cli import play_episodes  # noqa: E402
+from coma_dist.sim.bench import play_episodes  # noqa: E402
 from coma_dist.sim.engine import BatchedSim  # noqa: E402
 from coma_dist.sim.maps import list_maps  # noqa: E402
 from coma_dist.sim.options import CHOICES  # noqa: E402

@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 import numpy as np  # noqa: E402
 
-from coma_dist.sim.cli import FEATURE_PHASES, StepTiming, random_valid_chooser, time_steps  # noqa: E402
+from coma_dist.sim.bench import FEATURE_PHASES, StepTiming, random_valid_chooser, time_steps  # noqa: E402
 from coma_dist.sim.engine import BatchedSim  # noqa: E402
 
 DEFAULT_MAPS = ("3m", "2s3z", "MMM", "27m_vs_30m")

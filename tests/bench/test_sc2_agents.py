@@ -9,7 +9,7 @@ import torch
 
 from bench import sc2_agents
 from coma_dist.policies.scripted import make_policy
-from coma_dist.sim.cli import play_episodes
+from coma_dist.sim.bench import play_episodes
 from coma_dist.sim.engine import BatchedSim
 from tests.policies.test_rnn_agent import A_3M, N_3M, OBS_3M, TorchAgent
 

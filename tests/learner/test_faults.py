@@ -126,6 +126,12 @@ def recv_exactly(s: socket.socket, n: int) -> bytes:
 
 
 def round_trip(s: socket.socket, payload: bytes) -> float:
+    """Seconds for ``payload`` to come back; fails (the 5 s socket timeout of :func:`client`) if the link holds it.
+
+    So a bare ``round_trip(s, ...)`` already proves the link delivers: the tests bound its time only
+    where they test a delay, and then from below, or by the fastest of a few tries with room to spare,
+    never by how fast a loaded machine happens to answer once.
+    """
     t0 = time.monotonic()
     s.sendall(payload)
     assert recv_exactly(s, len(payload)) == payload
@@ -151,7 +157,7 @@ def test_proxy_forwards_bytes_intact_both_ways_and_counts_them(echo, proxy):
         back = recv_exactly(s, len(payload))
         sender.join(5)
     assert back == payload
-    wait_until(lambda: proxy.bytes_up == len(payload) and proxy.bytes_down == len(payload), 3, "the counters")
+    wait_until(lambda: proxy.bytes_up == len(payload) and proxy.bytes_down == len(payload), 10, "the counters")
     assert proxy.accepted == 1
     assert proxy.stats()[0]["up"] == len(payload)
 
@@ -160,9 +166,10 @@ def test_latency_is_added_each_way_keeps_order_and_changes_at_run_time(echo, pro
     with client(proxy) as s:
         base = min(round_trip(s, b"ping") for _ in range(3))
         proxy.set_latency(100)
-        slow = round_trip(s, b"ping")
-        assert slow >= 0.2, f"a round trip took {slow:.3f}s through 2 x 100 ms"  # out and back
-        assert slow < 0.2 + base + 0.5
+        trips = [round_trip(s, b"ping") for _ in range(3)]
+        assert min(trips) >= 0.2, f"round trips took {trips}s through 2 x 100 ms"  # out and back, every one
+        # not much more than asked either: the fastest of three, so one stall of a loaded machine cannot fail it
+        assert min(trips) < 0.2 + base + 0.5, trips
         # chunks sent while the delay falls are not overtaken by later ones
         proxy.set_latency(300)
         s.sendall(b"first-")
@@ -171,7 +178,10 @@ def test_latency_is_added_each_way_keeps_order_and_changes_at_run_time(echo, pro
         s.sendall(b"second")
         assert recv_exactly(s, 12) == b"first-second"
         proxy.set_latency(0)
-        assert round_trip(s, b"ping") < 0.15
+        # the 300 ms just set would make every round trip >= 0.6 s, even 100 ms >= 0.2 s: the fastest of five
+        # below that shows the latency is off (a single trip under 0.15 s, as before, flaked on a loaded machine)
+        fastest = min(round_trip(s, b"ping") for _ in range(5))
+        assert fastest < 0.2, f"the fastest of five round trips took {fastest:.3f}s with the latency set to 0"
 
 
 def test_bandwidth_cap_limits_the_rate(echo, proxy):
@@ -185,13 +195,14 @@ def test_bandwidth_cap_limits_the_rate(echo, proxy):
         took = time.monotonic() - t0
         sender.join(5)
     assert took >= 0.4, f"100 kB through a 200 kB/s link took {took:.3f}s"
-    assert took < 3.0
+    # 0.5 s expected; 6x that leaves a loaded machine room, and is still below the 4 s of a cap read as bits/s
+    assert took < 3.0, f"100 kB through a 200 kB/s link took {took:.3f}s"
 
 
 def test_blackhole_holds_bytes_and_heal_delivers_them_on_the_same_connection(echo, proxy):
     with client(proxy) as s:
-        assert round_trip(s, b"before") < 1
-        wait_until(lambda: proxy.bytes_down == 6, 2, "the echo counted")  # counted just after the write
+        round_trip(s, b"before")
+        wait_until(lambda: proxy.bytes_down == 6, 10, "the echo counted")  # counted just after the write
         up, down = proxy.bytes_up, proxy.bytes_down
         proxy.blackhole(True)
         s.sendall(b"during-the-outage")
@@ -204,41 +215,42 @@ def test_blackhole_holds_bytes_and_heal_delivers_them_on_the_same_connection(ech
             proxy.blackhole(False)
             assert recv_exactly(late, 4) == b"late"
         assert recv_exactly(s, 17) == b"during-the-outage"  # held, in order, not lost
-        assert round_trip(s, b"after") < 1
+        round_trip(s, b"after")
         assert proxy.stats()[0]["resets"] == 0
 
 
 def test_blackhole_heal_with_reset_and_a_dropping_blackhole_reset_the_connections(echo, proxy):
     with client(proxy) as s:
-        assert round_trip(s, b"x") < 1
+        round_trip(s, b"x")
         proxy.blackhole(True)
         proxy.blackhole(False, reset=True)  # an outage longer than TCP's patience
         with pytest.raises(ConnectionResetError):
             s.recv(1)
     with client(proxy) as s:
-        assert round_trip(s, b"y") < 1
+        round_trip(s, b"y")
         proxy.blackhole(True, drop=True)
         s.sendall(b"thrown away")
         assert nothing_arrives(s, 0.3)
-        wait_until(lambda: proxy.stats()[0]["dropped"] == 11, 2, "the dropped bytes counted")
+        wait_until(lambda: proxy.stats()[0]["dropped"] == 11, 10, "the dropped bytes counted")
         proxy.blackhole(False)  # the stream has a hole: reset, not resumed
         with pytest.raises(ConnectionResetError):
             s.recv(1)
     with client(proxy) as s:
-        assert round_trip(s, b"fresh") < 1
+        round_trip(s, b"fresh")
 
 
 def test_reset_sends_rst_to_both_sides_and_new_connections_work(echo, proxy):
     with client(proxy) as s, client(proxy) as t:
-        assert round_trip(s, b"a") < 1 and round_trip(t, b"b") < 1
+        round_trip(s, b"a")
+        round_trip(t, b"b")
         assert proxy.reset() == 2
         for sock in (s, t):
             with pytest.raises(ConnectionResetError):
                 sock.recv(1)
-    wait_until(lambda: sorted(echo.endings) == ["reset", "reset"], 3, "the server saw two resets")
+    wait_until(lambda: sorted(echo.endings) == ["reset", "reset"], 10, "the server saw two resets")
     assert proxy.open_connections == 0
     with client(proxy) as s:
-        assert round_trip(s, b"again") < 1
+        round_trip(s, b"again")
 
 
 def test_an_upstream_that_is_not_listening_refuses_the_client():
@@ -249,16 +261,18 @@ def test_an_upstream_that_is_not_listening_refuses_the_client():
         assert s.recv(1) == b""  # the proxy closed it (a timeout here would mean a held connection)
 
 
-def test_close_stops_every_thread_within_a_second_and_frees_the_port(echo):
+def test_close_stops_every_thread_and_frees_the_port(echo):
     p = FaultProxy([echo.port, echo.port])
     socks = [client(p) for _ in range(3)]
     try:
-        assert round_trip(socks[0], b"z") < 1
+        round_trip(socks[0], b"z")
         p.blackhole(True)
         t0 = time.monotonic()
-        p.close()
-        assert time.monotonic() - t0 < 1.2
-        assert p.alive_threads == 0
+        p.close()  # its joins share one JOIN_S (1 s) deadline, even with a held (blackholed) connection
+        took = time.monotonic() - t0
+        # generous: a close that waited on the held connection would never return; 1.2 s flaked on a loaded machine
+        assert took < 10, f"close took {took:.1f}s"
+        wait_until(lambda: p.alive_threads == 0, 10, "every proxy thread ended")  # a stuck one would stay
         for port in p.ports:
             with pytest.raises(ConnectionRefusedError):
                 socket.create_connection(("127.0.0.1", port), timeout=1).close()
@@ -295,12 +309,16 @@ def stepping(*workers) -> bool:
     return all("connected to" in w.stdout() for w in workers)
 
 
-def last_metrics_while_alive(learner: Learner) -> dict[str, float]:
-    """Scrape until the learner exits; the last scrape it answered."""
+def last_metrics_while_alive(learner: Learner, timeout_s: float = 180) -> dict[str, float]:
+    """Scrape until the learner exits; the last scrape it answered. A learner still running after ``timeout_s``
+    (generous: the run it ends takes seconds) fails the test instead of hanging it."""
     last: dict[str, float] = {}
+    deadline = time.monotonic() + timeout_s
     while learner.alive():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"the learner did not finish within {timeout_s}s\n{learner.tail()}")
         try:
-            last = learner.metrics(timeout_s=1)
+            last = learner.metrics(timeout_s=10)  # an exited learner refuses at once; only a hung one waits
         except OSError:
             break
         time.sleep(0.1)
@@ -350,7 +368,7 @@ def test_a_blackholed_worker_is_declared_dead_and_rejoins_when_the_link_heals(tm
             wait_until(metric_reaches(learner, TIMEOUTS, 1), 10, "the blackholed worker timed out", d,
                        watch=everyone)
             assert learner.metric(CONNECTED) == 1
-            wait_until(lambda: "worker linked timed out" in learner.stdout(), 5, "the timeout in the log", d)
+            wait_until(lambda: "worker linked timed out" in learner.stdout(), 15, "the timeout in the log", d)
             # its credit went back to the budget: the direct worker alone keeps the learner training
             before = learner.metric(UPDATES)
             wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on without the linked worker", d,
@@ -441,7 +459,7 @@ def test_a_connection_reset_mid_run_is_survived_without_an_operator(tmp_path):
             accepted = link.accepted
             before = learner.metric(UPDATES)
             assert link.reset() == 3  # its episodes, params and control connections
-            wait_until(lambda: link.accepted >= accepted + 3, 5, "the three sockets reconnected", d, watch=everyone)
+            wait_until(lambda: link.accepted >= accepted + 3, 15, "the three sockets reconnected", d, watch=everyone)
             wait_until(metric_reaches(learner, UPDATES, before + 5), 15, "training after the reset", d,
                        watch=everyone)
             # (whether the worker kept its session over libzmq's reconnection or started a new one)

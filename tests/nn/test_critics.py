@@ -67,17 +67,47 @@ def test_central_v_ignores_current_actions() -> None:
     assert not torch.allclose(a[:, 3], b[:, 3])  # row 3 sees it as u_{t-1}
 
 
+def assert_differs(changed: torch.Tensor, base: torch.Tensor) -> None:
+    """Every batch row of ``changed`` differs from ``base`` (not just one of them)."""
+    gap = (changed - base).abs().reshape(changed.shape[0], -1).amax(-1)
+    assert bool((gap > 1e-5).all()), f"output did not change where it must: max |diff| per row {gap.tolist()}"
+
+
 @pytest.mark.parametrize("name", ["iac_v", "iac_q"])
 def test_independent_critics_are_causal_and_local(name: str) -> None:
+    """Agent 1's output at t sees its own o_<=t and u_<t, and nothing of the future, the state or other agents.
+
+    Both halves are checked: what must not change (causal, local) and what must (so a critic that
+    ignores its inputs, e.g. returns zeros or only a bias, or forgets its history, fails).
+    """
+    torch.manual_seed(0)  # the critic's weights, so a dead-ReLU coincidence cannot come and go with test order
     critic = make_critic(name, ENV_INFO, Config())
     state, obs, actions = data()
-    base = run(critic, state, obs, actions)
-    later = obs.clone()
-    later[:, 2] += 1.0
-    changed = run(critic, state, later, actions)
     key = "q" if name == "iac_q" else "v"
-    torch.testing.assert_close(getattr(changed, key)[:, :2], getattr(base, key)[:, :2])
+
+    def out(s: torch.Tensor, o: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return getattr(run(critic, s, o, u), key)
+
+    base = out(state, obs, actions)
+    others = [0, 2]
+
+    later = obs.clone()
+    later[:, 2, 1] += 5.0  # agent 1's observation at t=2
+    changed = out(state, later, actions)
+    torch.testing.assert_close(changed[:, :2], base[:, :2])  # causal: rows t<2 do not see o_2
+    torch.testing.assert_close(changed[:, :, others], base[:, :, others])  # local: other agents do not see it
+    assert_differs(changed[:, 2, 1], base[:, 2, 1])  # agent 1 sees o_2 at t=2 ...
+    assert_differs(changed[:, 3, 1], base[:, 3, 1])  # ... and remembers it at t=3 (the GRU's history)
+
+    acted = actions.clone()
+    acted[:, 1, 1] = (acted[:, 1, 1] + 1) % A  # agent 1's action at t=1, its u_{t-1} at t=2
+    changed = out(state, obs, acted)
+    torch.testing.assert_close(changed[:, :2], base[:, :2])  # u_1 is not an input before t=2
+    torch.testing.assert_close(changed[:, :, others], base[:, :, others])
+    assert_differs(changed[:, 2, 1], base[:, 2, 1])
+
     other_agent = obs.clone()
-    other_agent[:, :, 1] += 1.0
-    local = run(critic, torch.randn_like(state), other_agent, actions)  # state and agent 1 changed
-    torch.testing.assert_close(getattr(local, key)[:, :, 0], getattr(base, key)[:, :, 0])
+    other_agent[:, :, 1] += 5.0
+    local = out(torch.randn_like(state), other_agent, actions)  # state and agent 1 changed
+    torch.testing.assert_close(local[:, :, 0], base[:, :, 0])
+    assert_differs(local[:, 0, 1], base[:, 0, 1])  # agent 1 itself sees its own change from t=0

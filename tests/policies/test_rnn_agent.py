@@ -13,7 +13,7 @@ import torch
 
 from coma_dist.policies.rnn_agent import AgentFileError, load_rnn_agent, parse_spec, weights_from_state_dict
 from coma_dist.policies.scripted import make_policy
-from coma_dist.sim.cli import play_episodes
+from coma_dist.sim.bench import play_episodes
 from coma_dist.sim.engine import BatchedSim
 from tests.sim.test_sim_cli import run, run_json
 

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from coma_dist.sim.cli import FEATURE_PHASES, add_sim_commands, run_sim
+from coma_dist.sim.bench import FEATURE_PHASES
+from coma_dist.sim.cli import add_sim_commands, run_sim
 from coma_dist.sim.engine import BatchedSim
 from tests.helpers.optional import need
 

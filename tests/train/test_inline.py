@@ -60,6 +60,11 @@ def test_same_seed_same_run_and_resume_is_bit_exact(tmp_path):
     first.train()
     resumed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=1200"), quiet=True)
     resumed.resume()
+    # resume continues the NEWEST checkpoint: replaying from an older one would reach the same end (every
+    # RNG state is in it), so only the step it resumed at shows which one was loaded
+    steps = [int(load_checkpoint(p)["counters"]["t_env"]) for p in first.run.list_checkpoints()]
+    assert len(steps) >= 2 and max(steps) == first.t_env  # an older checkpoint to pick wrongly, and the final one
+    assert (resumed.t_env, resumed.updates, resumed.episodes) == (first.t_env, first.updates, first.episodes)
     resumed.train()
     assert resumed.t_env == full.t_env and resumed.episodes == full.episodes
     for (name, p_full), (_, p_res) in zip(full.learner.actor.state_dict().items(),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 import yaml
@@ -12,6 +13,7 @@ from coma_dist.config import EnvConfig, config_to_dict, save_config
 from coma_dist.envs.matrix_game import MatrixGame
 from coma_dist.loader import load_config
 from coma_dist.train.run_dir import (
+    RunDir,
     RunDirInUse,
     check_resumable,
     claim_fresh,
@@ -19,6 +21,7 @@ from coma_dist.train.run_dir import (
     env_label,
     finished_summary,
     held_run,
+    load_checkpoint,
 )
 
 TINY = ["--inline", "--quiet", "--json", "t_max=200", "env.n_envs=4", "learner.batch_episodes=4",
@@ -181,3 +184,22 @@ def test_a_failure_after_training_started_keeps_the_run(tmp_path):
         (run / "metrics.jsonl").write_text("")
         raise RuntimeError("a crash at resume")
     assert run.is_dir()
+
+
+def test_the_latest_checkpoint_is_the_one_with_the_most_steps_not_the_newest_file(tmp_path):
+    """9,000 and 10,000 steps (whose unpadded names would sort the wrong way as strings), the older written last.
+
+    Resume loads ``load_checkpoint(run_dir)``: picking by file time, or the first of the list, would replay
+    from an older step and still reach the same end, so only the step loaded shows the choice.
+    """
+    run = RunDir(tmp_path / "run")
+    for step in (10_000, 9_000, 500):  # written out of order: the smallest step is the newest file
+        run.save_checkpoint({"t_env": step}, step, keep=0)
+    for age, step in enumerate((10_000, 9_000, 500)):  # and its mtime says so, whatever the file system's clock
+        os.utime(run.checkpoint_path(step), (1_000_000 + age, 1_000_000 + age))
+    assert [int(load_checkpoint(p)["t_env"]) for p in run.list_checkpoints()] == [500, 9_000, 10_000]
+    assert run.latest_checkpoint() == run.checkpoint_path(10_000)
+    assert load_checkpoint(run.root)["t_env"] == 10_000  # what resume loads
+    assert load_checkpoint(run.checkpoints)["t_env"] == 10_000  # the checkpoints folder itself
+    run.save_checkpoint({"t_env": 11_000}, 11_000, keep=2)  # pruning keeps the two with the most steps
+    assert [p.name for p in run.list_checkpoints()] == [run.checkpoint_path(s).name for s in (10_000, 11_000)]
