@@ -168,15 +168,14 @@ def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) ->
     import torch
 
     from coma_dist.envs.factory import make_env
-    from coma_dist.nn.actor import RNNActor
-    from coma_dist.nn.inputs import actor_input_dim
+    from coma_dist.nn.inputs import make_actor
     from coma_dist.train.streaming import StreamingCollector
     from coma_dist.wire.codec import encode
     from coma_dist.wire.episodes import pack_episodes
 
     env = make_env(cfg.env, seed=seed, n_envs=min(cfg.env.n_envs, 16))
     info = env.get_env_info()
-    actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+    actor = make_actor(info, cfg.actor)
     collector = StreamingCollector(env, actor, cfg.actor, info, torch.device("cpu"),
                                    torch.Generator().manual_seed(seed), batch_episodes=1)
     want = 8 * episodes_per_message

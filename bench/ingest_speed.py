@@ -8,7 +8,7 @@ epsilon 0.5, 32 battles) and pre-encoded as ``episodes`` messages (``pack_episod
 so they do not share the receiver's GIL) blast those frames through PUSH sockets at the
 episode PULL socket of a real ``LearnerService`` (``bind()`` on free ports). The receiver,
 this process with 1 torch thread, does what the learner's ``pump`` does: poll, drain with
-``recv_multipart(copy=False)``, ``service.on_episodes(frames)`` (decode with every check,
+``recv_multipart(copy=False)``, ``service.endpoint.on_episodes(frames)`` (decode with every check,
 session check, ``unpack_episodes`` against the spec, intake, counters) and empties the
 intake as it goes so it never fills. Counted from the service's own Prometheus counters over
 ``--seconds`` after a warm-up: messages, episodes, env steps and bytes accepted per second,
@@ -160,14 +160,14 @@ def in_process(service, messages: list[list[bytes]], seconds: float) -> dict:
     end = time.perf_counter() + WARMUP_S
     i = 0
     while time.perf_counter() < end:
-        service.on_episodes(messages[i % n])
+        service.endpoint.on_episodes(messages[i % n])
         queue.clear()
         i += 1
     before, sent = counts.read(), 0
     end = before["wall"] + seconds
     while time.perf_counter() < end:
         for _ in range(16):
-            service.on_episodes(messages[(i + sent) % n])
+            service.endpoint.on_episodes(messages[(i + sent) % n])
             queue.clear()
             sent += 1
     return rates(before, counts.read(), sent)
@@ -175,7 +175,7 @@ def in_process(service, messages: list[list[bytes]], seconds: float) -> dict:
 
 def drain(service, until: float) -> int:
     """The learner's pump for the episode socket only, until ``until``; returns the messages handled."""
-    sock, queue, handled = service.sockets.episodes, service.intake.queue, 0
+    sock, queue, handled = service.endpoint.sockets.episodes, service.intake.queue, 0
     poller = zmq.Poller()
     poller.register(sock, zmq.POLLIN)
     while True:
@@ -184,12 +184,12 @@ def drain(service, until: float) -> int:
             return handled
         if not poller.poll(min(100, max(1, int(left * 1000)))):
             continue
-        for _ in range(64):  # DRAIN_PER_PUMP in learner/service.py
+        for _ in range(64):  # DRAIN_PER_PUMP in learner/endpoint.py
             try:
                 frames = sock.recv_multipart(flags=zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 break
-            service.on_episodes(frames)
+            service.endpoint.on_episodes(frames)
             queue.clear()
             handled += 1
 
@@ -197,7 +197,7 @@ def drain(service, until: float) -> int:
 def over_sockets(service, messages: list[list[bytes]], m: int, seconds: float, hwm: int, pin: bool) -> dict:
     ctx = mp.get_context("spawn")
     ready, stop = ctx.Queue(), ctx.Event()
-    url = f"tcp://127.0.0.1:{service.sockets.endpoints.episode_port}"
+    url = f"tcp://127.0.0.1:{service.endpoint.sockets.endpoints.episode_port}"
     others = sorted(os.sched_getaffinity(0) - {0}) if pin else None
     procs = [ctx.Process(target=sender, args=(url, messages, hwm, others, ready, stop), daemon=True)
              for _ in range(m)]

@@ -33,8 +33,7 @@ import torch
 
 from coma_dist.config import Config
 from coma_dist.envs.factory import make_env
-from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.nn.inputs import make_actor
 from coma_dist.train.streaming import StreamingCollector
 from coma_dist.wire.codec import encode
 from coma_dist.wire.episodes import pack_episodes
@@ -81,7 +80,7 @@ def build(n_envs: int, seed: int) -> tuple[StreamingCollector, TimedEnv]:
     env = TimedEnv(make_env(cfg.env, seed=seed, n_envs=n_envs))
     info = env.get_env_info()
     torch.manual_seed(seed)
-    actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+    actor = make_actor(info, cfg.actor)
     actor.eval().requires_grad_(False)
     collector = StreamingCollector(env, actor, cfg.actor, info, torch.device("cpu"),
                                    torch.Generator().manual_seed(seed), batch_episodes=1)

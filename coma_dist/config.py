@@ -377,6 +377,9 @@ def validate(cfg: Config) -> Config:
         (cfg.torch_threads >= 0, "torch_threads must be >= 0 (0: OMP_NUM_THREADS when set, else every core)"),
         (cfg.eval.interval >= 0 and cfg.eval.episodes > 0 and cfg.eval.final_episodes > 0,
          "eval.interval must be >= 0, eval.episodes and eval.final_episodes > 0"),
+        (cfg.eval.greedy or cfg.eval.sampled,
+         "eval.greedy and eval.sampled are both false: the tests (and the final one) would play nothing; "
+         "turn one on (eval.interval=0 turns off the periodic tests, not the final one)"),
     ]
     ex = cfg.exploration
     checks += [

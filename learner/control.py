@@ -102,26 +102,26 @@ class ControlPlane:
 
     def on_hello(self, identity: bytes, msg: Message) -> None:
         body = msg.body
-        if body["spec"] is not None:
-            diff = spec_mismatch(self.spec, body["spec"])
+        if body.spec is not None:
+            diff = spec_mismatch(self.spec, body.spec)
             if diff:
-                self.refuse(identity, "spec", f"worker {body['worker']!r} env spec differs: " + "; ".join(diff))
+                self.refuse(identity, "spec", f"worker {body.worker!r} env spec differs: " + "; ".join(diff))
                 return
-        if not 0 <= body["envs"] <= 65536:  # 0: the learner's config decides
-            self.refuse(identity, "envs", f"worker {body['worker']!r} asks for {body['envs']} battles")
+        if not 0 <= body.envs <= 65536:  # 0: the learner's config decides
+            self.refuse(identity, "envs", f"worker {body.worker!r} asks for {body.envs} battles")
             return
         if identity not in self.roster.workers and len(self.roster) >= MAX_WORKERS:
             self.refuse(identity, "full", f"the learner already has {MAX_WORKERS} workers")
             return
         self.worker_gone(identity, timed_out=False, quiet=True)  # a hello again: start afresh
-        for twin in self.roster.same_process(body["worker"], body["host"], body["pid"]):
+        for twin in self.roster.same_process(body.worker, body.host, body.pid):
             # the same worker process on a new connection (it lost the old one): the old entry's credit,
             # perhaps lost in flight with that connection, goes back to the budget now, not at its timeout
             self.worker_gone(twin.identity, timed_out=False, quiet=True)
-        entry = self.roster.join(identity, body["worker"], body["envs"], body["host"], body["pid"])
+        entry = self.roster.join(identity, body.worker, body.envs, body.host, body.pid)
         entry.index, self.next_index = self.next_index, self.next_index + 1
-        entry.explicit_seed = body["seed"] is not None
-        entry.seed = body["seed"] if entry.explicit_seed else worker_seed(self.cfg.seed, self.session, entry.index)
+        entry.explicit_seed = body.seed is not None
+        entry.seed = body.seed if entry.explicit_seed else worker_seed(self.cfg.seed, self.session, entry.index)
         self._warn_same_seed(entry)
         self.metrics.workers_connected.set(len(self.roster))
         self.metrics.worker_seed.labels(worker=entry.name[:64], index=str(entry.index)).set(entry.seed)
@@ -146,7 +146,7 @@ class ControlPlane:
                      "their battles and sampling repeat each other's (leave --seed out to get distinct seeds)")
 
     def on_heartbeat(self, entry: WorkerEntry, msg: Message) -> None:
-        stats = msg.body["stats"]
+        stats = msg.body.stats
         if not stats:  # an old-style or idle heartbeat: liveness only
             return
         if set(stats) - set(WORKER_STATS) or not all(
@@ -158,7 +158,7 @@ class ControlPlane:
 
     def on_eval_result(self, identity: bytes, msg: Message) -> None:
         entry = self.roster.workers.get(identity)
-        task_id = msg.body["task"]
+        task_id = msg.body.task
         status, job = self.tasks.complete(task_id, identity, msg.arrays)
         if status != "ok":
             self.metrics.eval_tasks.labels(event="late").inc()
@@ -286,3 +286,12 @@ class ControlPlane:
             for k in WORKER_STATS:
                 totals[k] += w.stats.get(k, 0.0)
         return totals
+
+    def worker_figures(self) -> dict:
+        """The workers' own CPU figures (their heartbeats), for the summary: what one env step costs them."""
+        t = self.worker_totals()
+        steps = max(t["env_steps"], 1.0)
+        return {"worker_cpu_s": t["cpu_s"], "worker_env_cpu_s": t["env_cpu_s"], "worker_env_steps": int(t["env_steps"]),
+                "worker_cpu_us_per_step": 1e6 * t["cpu_s"] / steps,
+                "worker_cpu_us_per_step_outside_env": 1e6 * (t["cpu_s"] - t["env_cpu_s"]) / steps,
+                "worker_credit_wait_s": t["credit_wait_s"], "worker_send_wait_s": t["send_wait_s"]}

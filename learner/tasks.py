@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coma_dist.train.evaluate import summarise_battles
+
 
 @dataclass
 class Task:
@@ -111,14 +113,9 @@ class TaskBoard:
 
 
 def summarise_job(job: Job) -> dict[str, dict[str, float]]:
-    """Per mode: win rate, mean return, mean length and battles over all of the job's tasks."""
+    """Per mode: win rate, mean return, mean length, battles and env steps over all of the job's tasks."""
     out: dict[str, dict[str, float]] = {}
     for mode in sorted({r["mode"] for r in job.results.values()}):
         parts = [r for r in job.results.values() if r["mode"] == mode]
-        returns = np.concatenate([r["returns"] for r in parts]).astype(np.float64)
-        won = np.concatenate([r["won"] for r in parts])
-        lengths = np.concatenate([r["lengths"] for r in parts])
-        out[mode] = {"win_rate": float(won.mean()), "mean_return": float(returns.mean()),
-                     "mean_length": float(lengths.mean()), "episodes": int(len(won)),
-                     "env_steps": int(lengths.sum())}
+        out[mode] = summarise_battles(*(np.concatenate([r[k] for r in parts]) for k in ("returns", "won", "lengths")))
     return out

@@ -131,7 +131,7 @@ def test_the_scan_sees_the_package():
     assert "coma_dist.config" in GRAPH["coma_dist.loader"]
     assert "coma_dist.learner.control" in GRAPH["coma_dist.learner.service"]
     # a function-level import counts
-    assert "coma_dist.train.de_coordinator" in GRAPH["coma_dist.train.inline"]
+    assert "coma_dist.wire.auth" in GRAPH["coma_dist.learner.endpoint"]
 
 
 def test_circles_are_found():

@@ -390,7 +390,7 @@ def learner_service(tmp_path, *overrides: str):
 
 def train_on_fake_episodes(svc, k: int = 4) -> dict:
     svc.intake.add(fake_episodes(svc.info, k))
-    return svc.train_once(svc.intake.take(k, svc.version))
+    return svc.update(svc.next_batch())
 
 
 def sample(svc, name: str, labels: dict | None = None):
@@ -419,13 +419,13 @@ def test_non_finite_updates_are_counted_and_keep_the_last_finite_values(tmp_path
     bad = fake_episodes(svc.info, 4, seed=1)
     bad[0]["reward"][0] = np.inf  # non-finite TD targets: the whole update is skipped
     svc.intake.add(bad)
-    record = svc.train_once(svc.intake.take(4, svc.version))
+    record = svc.update(svc.next_batch())
     assert math.isnan(record["critic_loss"])
     assert sample(svc, "coma_learner_nonfinite_skips_total") == 1
     assert sample(svc, "coma_learner_critic_loss") == pytest.approx(first["critic_loss"])
     svc.intake.add(bad)
     with pytest.raises(NonFiniteError):  # the skip that stops training is counted too
-        svc.train_once(svc.intake.take(4, svc.version))
+        svc.update(svc.next_batch())
     assert sample(svc, "coma_learner_nonfinite_skips_total") == 2
 
 

@@ -55,9 +55,8 @@ from coma_dist.algo.off_policy import importance_ratios, truncated_importance_we
 from coma_dist.algo.returns import nstep_targets, td_lambda_targets
 from coma_dist.config import ALGOS, BASE_ALGO, Config
 from coma_dist.envs.protocol import EnvInfo
-from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.critics import CriticOutput, make_critic
-from coma_dist.nn.inputs import actor_input_dim, build_actor_inputs, shift_in_time
+from coma_dist.nn.inputs import build_actor_inputs, make_actor, shift_in_time
 from coma_dist.registry import Registry
 
 NAN = float("nan")
@@ -131,7 +130,7 @@ class ActorCriticLearner:
         self.cfg, self.lcfg, self.env_info = cfg, cfg.learner, env_info
         self.device = torch.device(device)
         self.n_agents, self.n_actions = env_info["n_agents"], env_info["n_actions"]
-        self.actor = RNNActor(actor_input_dim(env_info, cfg.actor), cfg.actor.hidden_dim, self.n_actions)
+        self.actor = make_actor(env_info, cfg.actor)
         self.actor.to(self.device)
         self.critic = make_critic(BASE_ALGO.get(cfg.algo, cfg.algo), env_info, cfg).to(self.device)
         self.target_critic = copy.deepcopy(self.critic)

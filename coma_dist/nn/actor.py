@@ -39,6 +39,10 @@ class RNNActor(nn.Module):
         self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
         self.fc2 = nn.Linear(hidden_dim, n_actions)
 
+    def blank_twin(self) -> RNNActor:
+        """A fresh actor of this one's sizes, on its device: a scratch copy to load parameter vectors into."""
+        return RNNActor(self.input_dim, self.hidden_dim, self.n_actions).to(self.fc1.weight.device)
+
     def init_hidden(self, batch: int) -> torch.Tensor:
         """Zero hidden state [batch, H] (a real tensor, not an expand: no shared memory)."""
         return torch.zeros(batch, self.hidden_dim, device=self.fc1.weight.device)

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from coma_dist.config import ActorConfig, CriticConfig
 from coma_dist.envs.protocol import EnvInfo
+from coma_dist.nn.actor import RNNActor
 
 
 def actions_onehot(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
@@ -101,3 +102,8 @@ def build_central_v_inputs(
 ) -> torch.Tensor:
     """Same blocks without u^{-a}: s || o^a? || u_{t-1}? || id -> [B,T1,N,in]."""
     return _critic_blocks(state, obs, actions_onehot, cfg, with_actions=False)
+
+
+def make_actor(env_info: EnvInfo, actor_cfg: ActorConfig) -> RNNActor:
+    """The shared actor for an env and an actor config: the one place its sizes are worked out."""
+    return RNNActor(actor_input_dim(env_info, actor_cfg), actor_cfg.hidden_dim, env_info["n_actions"])

@@ -15,8 +15,7 @@ import torch
 
 from coma_dist.config import Config, build_dataclass
 from coma_dist.envs.factory import make_env
-from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.nn.inputs import make_actor
 from coma_dist.train.evaluate import ActorPolicy, evaluate
 from coma_dist.train.rollout import RolloutCollector
 from coma_dist.train.run_dir import env_label, load_checkpoint
@@ -60,7 +59,7 @@ def evaluate_checkpoint(checkpoint: str, map_name: str | None, episodes: int, gr
         if info[key] != trained[key]:
             raise ValueError(f"map {cfg.env.map!r} has {key}={info[key]} but the checkpoint was trained "
                              f"with {key}={trained[key]}")
-    actor = RNNActor(actor_input_dim(info, cfg.actor), cfg.actor.hidden_dim, info["n_actions"])
+    actor = make_actor(info, cfg.actor)
     actor.load_state_dict(ckpt["learner"]["actor"])
     actor.eval()
     collector = RolloutCollector(env, actor, cfg.actor, info, torch.device("cpu"),

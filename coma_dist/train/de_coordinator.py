@@ -16,16 +16,13 @@ Every ``de.interval`` training env steps an *invocation* runs, while COMA keeps 
 
 A member's fitness is its average return over ``de.episodes`` battles, all seeded from
 one seed per invocation, so every comparison is on the same battles. Scoring goes
-through a *farm*: ``submit(params, episodes, seed, meta) -> job id``, answered later by
-``on_job_done(job)`` with per-battle returns. The learner daemon's farm is the task
-board (workers play the battles over the control socket, re-sent when a worker dies or
-times out); the inline trainer's plays them in process. Vectors are kept in the paper's
-order (``de.encode``) and sent in the wire's order (``flat_parameters``).
+through ``submit(params, episodes, seed, meta) -> job id``, answered later by
+``on_job_done(job_id, returns, t_env)`` with per-battle returns: the run driver
+(``train/driver.py``) hands the jobs to its farm (``train/farm.py``: in process for the
+inline trainer, the workers through the task board for the learner daemon). Vectors are
+kept in the paper's order (``de.encode``) and sent in the wire's order (``flat_parameters``).
 
-Library code beside the other trainer pieces: both trainers drive it (``train/inline.py`` with
-:class:`LocalFarm`, the learner daemon with its task board), the DE operators stay pure in
-``algo/de.py``, and the local farm needs the env factory and the rollout collector, which the
-``algo`` layer does not import.
+The DE operators stay pure in ``algo/de.py``; this module is their schedule.
 """
 
 from __future__ import annotations
@@ -33,7 +30,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-import torch
 
 from coma_dist.algo.de import (
     DEState,
@@ -46,7 +42,7 @@ from coma_dist.algo.de import (
     tensor_groups,
 )
 from coma_dist.config import Config
-from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters
+from coma_dist.nn.actor import RNNActor, flat_parameters
 
 DE_SEED_OFFSET = 2_000_029  # fitness battles never share seeds with training or test battles
 VALIDATE_SEED_OFFSET = 50_021  # the validation battles of an invocation differ from its selection battles
@@ -57,7 +53,7 @@ class DECoordinator:
         self.cfg, self.d, self.actor, self.submit = cfg, cfg.de, actor, submit
         self.rng = np.random.default_rng(cfg.seed + DE_SEED_OFFSET)
         self.groups = tensor_groups(actor) if self.d.crossover == "tensor" else None
-        self.scratch = RNNActor(actor.input_dim, actor.hidden_dim, actor.n_actions)
+        self.scratch = actor.blank_twin().cpu()
         self.state: DEState | None = None
         self.next_at = self.d.interval
         self.invocation = 0
@@ -194,39 +190,3 @@ class DECoordinator:
         self.replacements = int(sd["replacements"])
         self.rng.bit_generator.state = sd["rng"]
         self.phase, self.pending = "idle", {}
-
-
-
-class LocalFarm:
-    """The inline trainer's farm: fitness battles played in this process, in submission order."""
-
-    def __init__(self, cfg: Config, device: torch.device) -> None:
-        self.cfg, self.device = cfg, device
-        self.queue: list[tuple[str, np.ndarray, int, int]] = []
-        self.env_steps = 0
-        self._ids = 0
-        self.actor: RNNActor | None = None
-
-    def submit(self, params: np.ndarray, episodes: int, seed: int, meta: dict) -> str:
-        self._ids += 1
-        job_id = f"local-{self._ids}"
-        self.queue.append((job_id, params, episodes, seed))
-        return job_id
-
-    def run(self, coordinator: DECoordinator, t_env: int) -> None:
-        """Play every queued job (and the ones their results queue) and hand the returns back."""
-        from coma_dist.envs.factory import make_env
-        from coma_dist.train.rollout import RolloutCollector
-
-        while self.queue:
-            job_id, params, episodes, seed = self.queue.pop(0)
-            env = make_env(self.cfg.env, seed=seed, n_envs=episodes)
-            if self.actor is None:
-                a = coordinator.actor
-                self.actor = RNNActor(a.input_dim, a.hidden_dim, a.n_actions).to(self.device).eval()
-            load_flat_parameters(self.actor, torch.from_numpy(params))
-            collector = RolloutCollector(env, self.actor, self.cfg.actor, env.get_env_info(), self.device,
-                                         torch.Generator().manual_seed(seed))
-            _, stats = collector.collect(epsilon=0.0, record=False, greedy=self.cfg.de.greedy)
-            self.env_steps += int(stats.lengths.sum())
-            coordinator.on_job_done(job_id, stats.returns, t_env)

@@ -7,20 +7,49 @@ import math
 import numpy as np
 import torch
 
-from coma_dist.config import ActorConfig, Config
+from coma_dist.config import ActorConfig, Config, EnvConfig, EvalConfig
+from coma_dist.envs.factory import make_env
 from coma_dist.envs.protocol import MultiAgentEnv
-from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.actor import RNNActor, load_flat_parameters
 from coma_dist.train.acting import act
+from coma_dist.train.episodes import EpisodeStats
 from coma_dist.train.rollout import RolloutCollector
 
 
+def eval_modes(ev: EvalConfig) -> list[str]:
+    """The evaluation modes a run plays, greedy first: the one rule (``config.validate`` refuses none)."""
+    return [mode for mode, on in (("greedy", ev.greedy), ("sampled", ev.sampled)) if on]
+
+
 def _modes(cfg: Config) -> int:
-    return int(cfg.eval.greedy) + int(cfg.eval.sampled)
+    return len(eval_modes(cfg.eval))
 
 
 def evaluation_steps(cfg: Config, episode_limit: int) -> int:
     """The most env steps one scheduled evaluation can play: episodes per mode x modes x the limit."""
     return _modes(cfg) * cfg.eval.episodes * episode_limit
+
+
+def summarise_battles(returns: np.ndarray, won: np.ndarray, lengths: np.ndarray) -> dict[str, float]:
+    """Win rate, mean return and length, battles and env steps of a set of battles (one evaluation mode)."""
+    return {"win_rate": float(np.mean(won)), "mean_return": float(np.mean(np.asarray(returns, np.float64))),
+            "mean_length": float(np.mean(lengths)), "episodes": int(len(won)), "env_steps": int(np.sum(lengths))}
+
+
+def play_battles(env_cfg: EnvConfig, actor_cfg: ActorConfig, actor: RNNActor, params: np.ndarray, episodes: int,
+                 seed: int, greedy: bool, device: torch.device) -> EpisodeStats:
+    """``episodes`` battles seeded from ``seed`` played once with the parameter vector ``params`` (epsilon 0).
+
+    What an evaluation task on a worker and a DE fitness job in process both are: ``actor`` is a scratch
+    copy of the right shape that the vector is loaded into; the battles and the sampling are seeded with
+    ``seed``, so the same vector, seed and count always give the same battles.
+    """
+    load_flat_parameters(actor, torch.from_numpy(np.array(params)))
+    env = make_env(env_cfg, seed=seed, n_envs=episodes)
+    collector = RolloutCollector(env, actor, actor_cfg, env.get_env_info(), device,
+                                 torch.Generator().manual_seed(seed))
+    _, stats = collector.collect(epsilon=0.0, record=False, greedy=greedy)
+    return stats
 
 
 def evaluation_cost_note(cfg: Config, episode_limit: int) -> str | None:
@@ -49,8 +78,7 @@ def evaluate(collector: RolloutCollector, episodes: int, greedy: bool) -> dict[s
         lengths.append(stats.lengths)
         wins.append(stats.won)
     ret, length, won = (np.concatenate(x)[:episodes] for x in (returns, lengths, wins))
-    return {"win_rate": float(won.mean()), "mean_return": float(ret.mean()), "mean_length": float(length.mean()),
-            "episodes": int(len(won))}
+    return summarise_battles(ret, won, length)
 
 
 class ActorPolicy:

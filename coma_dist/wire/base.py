@@ -8,6 +8,7 @@ build on it, and the codec calls the schemas, never the other way round.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -41,8 +42,15 @@ class Limits:
 
 @dataclass
 class Message:
+    """One protocol message; ``body`` is its type's typed record once checked.
+
+    :func:`~coma_dist.wire.messages.make` and the codec's decode both set it to the record
+    (``messages.RECORDS``); it is typed ``Any`` here because the records are generated in
+    ``messages.py`` and this module stays a leaf.
+    """
+
     type: str
-    body: dict = field(default_factory=dict)
+    body: Any = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     sender: str = ""
     seq: int = 0

@@ -16,7 +16,8 @@ declared shape. Every failure raises :class:`WireError` with a short ``reason`` 
 as a metrics label; nothing is pickled and nothing is evaluated.
 
 The codec does the framing only: the message record, error type, limits and dtypes are
-``base.py``'s, the schemas ``messages.py``'s.
+``base.py``'s, the schemas ``messages.py``'s. A body goes out as its typed record's plain
+map (``Body.to_dict``) and comes back, once checked, as the type's record.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import msgpack
 import numpy as np
 
 from coma_dist.wire.base import CODES, DTYPES, PROTOCOL_VERSION, Limits, Message, WireError
-from coma_dist.wire.messages import check_message
+from coma_dist.wire.messages import Body, check_message
 
 _LEN = struct.Struct("<I")
 _DEFAULT_LIMITS = Limits()
@@ -41,7 +42,10 @@ def _header(msg: Message, arrays: list[tuple[str, np.ndarray]]) -> bytes:
         if code is None:
             raise TypeError(f"array {name!r}: dtype {arr.dtype} cannot go on the wire (allowed: {sorted(DTYPES)})")
         specs.append([name, code, list(arr.shape)])
-    head = {"p": PROTOCOL_VERSION, "t": msg.type, "s": msg.sender, "q": msg.seq, "b": msg.body, "a": specs}
+    if not isinstance(msg.body, Body):  # a map here was never checked: only make() or decode builds a body
+        raise TypeError(f"{msg.type!r} message: body must be a typed record (messages.make builds one), "
+                        f"got {type(msg.body).__name__}")
+    head = {"p": PROTOCOL_VERSION, "t": msg.type, "s": msg.sender, "q": msg.seq, "b": msg.body.to_dict(), "a": specs}
     return msgpack.packb(head, use_bin_type=True)
 
 

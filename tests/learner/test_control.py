@@ -36,7 +36,7 @@ class Plane:
         return [msg for who, msg in self.outbox if who == identity and msg.type == type_]
 
     def credit(self, identity: bytes) -> int:
-        return sum(msg.body["episodes"] for msg in self.sent(identity, m.CREDIT) if not msg.body["revoke"])
+        return sum(msg.body.episodes for msg in self.sent(identity, m.CREDIT) if not msg.body.revoke)
 
     def metric(self, name: str, **labels) -> float:
         return self.metrics.registry.get_sample_value(name, labels or None) or 0.0
@@ -45,25 +45,25 @@ class Plane:
 def test_workers_without_a_seed_get_distinct_derived_ones_and_each_hello_a_new_index():
     p = Plane()
     welcomes = [p.hello(f"w{i}".encode()) for i in range(64)]
-    indices = [w.body["worker_index"] for w in welcomes]
-    seeds = [w.body["seed"] for w in welcomes]
+    indices = [w.body.worker_index for w in welcomes]
+    seeds = [w.body.seed for w in welcomes]
     assert indices == list(range(64))
     assert len(set(seeds)) == 64 and all(0 <= s < SEED_SPACE for s in seeds)
     again = p.hello(b"w0")  # the same worker reconnecting: a new index, a new stream
-    assert again.body["worker_index"] == 64 and again.body["seed"] not in seeds
+    assert again.body.worker_index == 64 and again.body.seed not in seeds
     assert seeds[3] == worker_seed(p.cfg.seed, "s1", 3)
     other_session = Plane(session="s2").hello(b"w0")
-    assert other_session.body["seed"] != seeds[0]  # a restarted learner never replays the old session's battles
+    assert other_session.body.seed != seeds[0]  # a restarted learner never replays the old session's battles
     assert "index 5, seed" in p.said[5]
     assert p.metric("coma_learner_worker_seed", worker="w5", index="5") == seeds[5]
 
 
 def test_an_explicit_seed_is_kept_and_a_twin_is_warned_about():
     p = Plane()
-    assert p.hello(b"a", seed=7).body["seed"] == 7
-    assert p.hello(b"b", seed=8).body["seed"] == 8
+    assert p.hello(b"a", seed=7).body.seed == 7
+    assert p.hello(b"b", seed=8).body.seed == 8
     assert not any("warning" in line for line in p.said)
-    assert p.hello(b"c", seed=7).body["seed"] == 7
+    assert p.hello(b"c", seed=7).body.seed == 7
     assert any("warning: worker c uses --seed 7 like a" in line for line in p.said)
     assert p.metric("coma_learner_worker_seed_collisions_total") == 1
 
@@ -89,8 +89,8 @@ def test_idle_credit_is_revoked_and_the_worker_is_told():
     assert p.plane.accept_episodes("b", 4)  # b sends, a sits on its credit
     p.clock.t = 10.5
     p.plane.housekeeping(queued=4, version=1)
-    revokes = [msg for msg in p.sent(b"a", m.CREDIT) if msg.body["revoke"]]
-    assert len(revokes) == 1 and not [msg for msg in p.sent(b"b", m.CREDIT) if msg.body["revoke"]]
+    revokes = [msg for msg in p.sent(b"a", m.CREDIT) if msg.body.revoke]
+    assert len(revokes) == 1 and not [msg for msg in p.sent(b"b", m.CREDIT) if msg.body.revoke]
     assert p.metric("coma_learner_credit_revocations_total") == 1
     assert p.plane.roster.workers[b"a"].credit == p.cfg.cluster.episodes_per_message  # probation: one message
     assert any("revoked the credit of worker a" in line for line in p.logged)
@@ -137,7 +137,7 @@ def test_bad_heartbeat_stats_are_counted_and_ignored(stats):
 def test_an_unknown_worker_is_told_to_say_hello_and_learner_only_types_are_refused():
     p = Plane()
     p.plane.on_message(b"x", m.make(m.HEARTBEAT, sender="x", version=0, session="s1", stats={}))
-    assert p.sent(b"x", m.BYE)[0].body["reason"].startswith("unknown worker")
+    assert p.sent(b"x", m.BYE)[0].body.reason.startswith("unknown worker")
     p.hello(b"a")
     p.plane.on_message(b"a", m.make(m.CREDIT, sender="a", episodes=4, session="s1", revoke=False))
     assert p.metric("coma_learner_bad_messages_total", socket="control", reason="type") == 1

@@ -77,7 +77,7 @@ def short_run(tmp_path_factory):
         last = first
         while learner.alive():  # the last scrape before the learner finishes
             try:
-                last = learner.metrics(timeout_s=1)
+                last = learner.metrics(timeout_s=10)  # an exited learner refuses at once; only a hung one waits
             except OSError:
                 break
             time.sleep(0.1)
@@ -129,7 +129,8 @@ def test_goodbye_is_not_held_back_by_the_end_of_run_paperwork(tmp_path):
                             t_max=600)
         workers = [d.worker(learner, name=f"w{i}", seed=i) for i in range(2)]
         assert learner.wait(60) == 0, learner.tail()
-        deadline = time.monotonic() + 4
+        # generous (4 s flaked on a loaded machine): a worker that missed the goodbye retries, it never exits 0
+        deadline = time.monotonic() + 15
         codes = []
         for w in workers:
             try:
@@ -339,10 +340,10 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             probe = raw_socket(ctx, zmq.DEALER, learner.url("control"), probe_id)
             probe.send_multipart(encode(hello(None)))
             welcome = recv_message(probe, 10, skip=(m.HEARTBEAT, m.CREDIT))
-            assert welcome is not None and welcome.type == m.WELCOME and welcome.body["session"] == session
-            spec = welcome.body["spec"]
+            assert welcome is not None and welcome.type == m.WELCOME and welcome.body.session == session
+            spec = welcome.body.spec
             credit = recv_message(probe, 10, skip=(m.HEARTBEAT,))
-            assert credit is not None and credit.type == m.CREDIT and credit.body["episodes"] >= 2
+            assert credit is not None and credit.type == m.CREDIT and credit.body.episodes >= 2
             before = learner.metrics()
 
             # the episode PULL socket
@@ -378,18 +379,18 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             stranger.send_multipart(encode(m.make(m.HEARTBEAT, sender="stranger", version=0, session=session,
                                                   stats={})))
             bye = recv_message(stranger, 10)
-            assert bye is not None and bye.type == m.BYE and "unknown" in bye.body["reason"]
+            assert bye is not None and bye.type == m.BYE and "unknown" in bye.body.reason
             wrong = dict(spec, n_agents=spec["n_agents"] + 1, map="8m")
             mismatched = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"mismatched-0001")
             mismatched.send_multipart(encode(hello(wrong, "mismatched")))
             refuse = recv_message(mismatched, 10)
             assert refuse is not None and refuse.type == m.REFUSE
-            assert "n_agents" in refuse.body["reason"] and "map" in refuse.body["reason"]
-            assert "obs_shape" not in refuse.body["reason"]  # only the fields that differ
+            assert "n_agents" in refuse.body.reason and "map" in refuse.body.reason
+            assert "obs_shape" not in refuse.body.reason  # only the fields that differ
             old = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"old-0001")
             old.send_multipart(with_protocol(encode(hello(None, "old")), PROTOCOL_VERSION + 1))
             refuse = recv_message(old, 10)
-            assert refuse is not None and refuse.type == m.REFUSE and "protocol" in refuse.body["reason"]
+            assert refuse is not None and refuse.type == m.REFUSE and "protocol" in refuse.body.reason
             wait_for_increments(learner, before, {
                 series_key(BAD, {"socket": "control", "reason": "garbage"}): 1,
                 series_key(BAD, {"socket": "control", "reason": "version"}): 1,

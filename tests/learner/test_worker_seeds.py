@@ -24,14 +24,13 @@ def collect(svc: LearnerService, want: int, timeout_s: float) -> dict[str, list[
     got: dict[str, list[dict]] = {}
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not (len(got) == 2 and min(map(len, got.values())) >= want):
-        svc.pump_control_only(20)
-        svc.housekeeping()
+        svc.serve_control(20)
         while True:
             try:
-                frames = svc.sockets.episodes.recv_multipart(flags=zmq.NOBLOCK, copy=False)
+                frames = svc.endpoint.sockets.episodes.recv_multipart(flags=zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 break
-            msg = decode(frames, svc.limits)
+            msg = decode(frames, svc.endpoint.limits)
             assert msg.type == m.EPISODES
             assert svc.control.accept_episodes(msg.sender, len(msg.arrays["lengths"]))
             name = msg.sender.rsplit("-", 1)[0]
@@ -44,7 +43,7 @@ def test_two_workers_started_without_a_seed_play_different_battles(tmp_path):
                              "cluster.param_port=0", "cluster.control_port=0"])
     svc = LearnerService(cfg, quiet=True)
     svc.bind()
-    ends = svc.sockets.endpoints
+    ends = svc.endpoint.sockets.endpoints
     try:
         with Daemons(tmp_path) as d:
             for name in ("w0", "w1"):

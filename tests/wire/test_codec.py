@@ -161,7 +161,7 @@ def test_empty_arrays_and_non_contiguous_input_round_trip():
 
 def test_big_endian_input_is_byte_swapped_not_relabelled():
     arrays = {"params": np.arange(4, dtype=">f4")}
-    msg = Message(m.PARAMS, body_for(m.PARAMS), arrays)
+    msg = Message(m.PARAMS, m.check_body(m.PARAMS, body_for(m.PARAMS)), arrays)
     for got in (decode(encode(msg)), decode_single(encode_single(msg))):
         assert got.arrays["params"].dtype == np.dtype("<f4")
         assert got.arrays["params"].tolist() == [0.0, 1.0, 2.0, 3.0]
@@ -176,7 +176,7 @@ def test_decoded_arrays_cannot_be_written():
 
 @pytest.mark.parametrize("arrays", [{"params": np.zeros(3)}, {"params": np.array([object()] * 3)}])
 def test_encode_refuses_float64_and_object_arrays(arrays):
-    msg = Message(m.PARAMS, body_for(m.PARAMS), arrays)
+    msg = Message(m.PARAMS, m.check_body(m.PARAMS, body_for(m.PARAMS)), arrays)
     with pytest.raises(TypeError):
         encode(msg)
     with pytest.raises(TypeError):
@@ -358,12 +358,12 @@ def test_bad_body_fields(type_, edit):
 
 
 def test_body_boundaries_that_are_accepted():
-    assert decode(tamper(valid(m.REFUSE), lambda h: h["b"].update(reason="r" * 256))).body["reason"] == "r" * 256
-    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(seed=2**62 - 1))).body["seed"] == 2**62 - 1
+    assert decode(tamper(valid(m.REFUSE), lambda h: h["b"].update(reason="r" * 256))).body.reason == "r" * 256
+    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(seed=2**62 - 1))).body.seed == 2**62 - 1
     got = decode(tamper(valid(m.PARAMS), lambda h: h["b"].update(epsilon=1)))
-    assert got.body["epsilon"] == 1.0 and isinstance(got.body["epsilon"], float)
-    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(spec=None))).body["spec"] is None
-    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(seed=None))).body["seed"] is None  # learner picks
+    assert got.body.epsilon == 1.0 and isinstance(got.body.epsilon, float)
+    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(spec=None))).body.spec is None
+    assert decode(tamper(valid(m.HELLO), lambda h: h["b"].update(seed=None))).body.seed is None  # learner picks
 
 
 def _nested_header(depth: int) -> bytes:

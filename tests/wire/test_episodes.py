@@ -65,7 +65,7 @@ def corrupted(msg: Message, edit: Edit) -> Message:
     """Copy the (read-only) arrays, edit them, and send them through the codec again."""
     arrays = {k: np.array(v) for k, v in msg.arrays.items()}
     edit(arrays)
-    return decode(encode(m.make(m.EPISODES, arrays=arrays, session=msg.body["session"])))
+    return decode(encode(m.make(m.EPISODES, arrays=arrays, session=msg.body.session)))
 
 
 def rejected(msg: Message, collected, **kw) -> WireError:
@@ -82,7 +82,8 @@ def test_packing_puts_rows_and_steps_end_to_end(collected, received):
     lengths = [e["length"] for e in episodes]
     steps, rows = sum(lengths), sum(lengths) + K
     a = received.arrays
-    assert (received.type, received.sender, received.seq, received.body) == ("episodes", "w1", 5, {"session": SESSION})
+    assert (received.type, received.sender, received.seq) == ("episodes", "w1", 5)
+    assert received.body.to_dict() == {"session": SESSION}
     assert a["lengths"].tolist() == lengths and a["lengths"].dtype == np.int32
     assert a["obs"].shape == (rows, spec["n_agents"], spec["obs_shape"])
     assert a["avail"].shape == (rows, spec["n_agents"], spec["n_actions"])
