@@ -1,6 +1,7 @@
 """Inline trainer vs the local cluster with 1, 2 and 4 workers: same map, same budget, one run after another.
 
-    .venv/bin/python bench/cluster_speed.py 3m [--steps 100000] [--workers 1,2,4] [--seed 0] [--json] [key=value ...]
+    .venv/bin/python bench/cluster_speed.py 3m [--steps 100000] [--workers 1,2,4] [--repeat 1] [--no-inline]
+                                             [--seed 0] [--json] [key=value ...]
     .venv/bin/python bench/cluster_speed.py 3m --threads-check [--steps 20000]
 
 Never two trainings at once: each run gets the whole machine. Every run has its own
@@ -24,7 +25,17 @@ win rate. Figures per run:
   ``coma_learner_env_steps_received_total``), scraped from its /metrics endpoint while it
   runs. Also printed once: the same figure estimated from a real ``episodes`` message
   (``encode(pack_episodes(...))`` of collector episodes, ``cluster.episodes_per_message`` per message);
-* final greedy win rate.
+* final greedy win rate;
+* CPU, the figures the neighbours of a shared machine disturb least: worker CPU per env step
+  (``worker_cpu_us_per_step`` of the summary: the workers' own process CPU over the env steps
+  they made, from their heartbeats) and learner CPU per update (``learner_cpu_s / updates``
+  of the summary), each with its ratio to the workers=1 run of the same repetition;
+* ``x w=1``: env steps/s over that of the workers=1 run of the same repetition (when
+  ``--workers`` holds 1); with ``--repeat N`` the sizes run interleaved (1,2,4,1,2,4,...) and a
+  last table gives the median of each paired ratio;
+* from ``/proc`` while a run trains (its processes are this one's children): threads per
+  process, threads that used over 5% of a core, and involuntary context switches per second
+  (the learner preempted: processes outnumbering the cores show here first).
 
 ``--threads-check`` reproduces the oversubscription pitfall (``coma_dist/service/process.py``):
 the inline trainer alone and beside a second CPU-heavy torch process (an MLP training loop),
@@ -36,6 +47,7 @@ steps/s for each and the ratio "beside / alone".
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -163,6 +175,103 @@ class Scraper:
             self.last = values
 
 
+class ProcSampler:
+    """Reads ``/proc`` of this process's daemon children (learner, workers) every second while a run trains.
+
+    Per process: threads, CPU per thread and context switches, from the first sample that sees
+    every process (+1 s) to the last; summarised per role in ``figures()``.
+    """
+
+    ROLES = (("coma_dist.learner.cli", "learner"), ("coma_dist.workers.cli", "worker"))
+
+    def __init__(self, expected: int) -> None:
+        self.expected = expected
+        self.first: dict[int, tuple[float, dict]] = {}
+        self.last: dict[int, tuple[float, dict]] = {}
+        self.roles: dict[int, str] = {}
+        self.most: dict[int, int] = {}  # most threads seen (a daemon stopping ends some before the last sample)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> ProcSampler:
+        if Path("/proc/self/task").is_dir():
+            self.thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.stop.set()
+        if self.thread.is_alive():
+            self.thread.join()
+
+    def _loop(self) -> None:
+        ready_at = None
+        while not self.stop.wait(SCRAPE_INTERVAL_S):
+            now = time.monotonic()
+            for pid, role in self._children():
+                snap = _proc_snapshot(pid)
+                if snap is None:
+                    continue
+                self.roles[pid] = role
+                if ready_at is not None and now >= ready_at:
+                    self.first.setdefault(pid, (now, snap))
+                    self.last[pid] = (now, snap)
+                    self.most[pid] = max(self.most.get(pid, 0), len(snap["threads"]))
+            if ready_at is None and len(self.roles) >= self.expected:
+                ready_at = now + 1.0
+
+    def _children(self) -> list[tuple[int, str]]:
+        me, out = os.getpid(), []
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+                if int(stat.rsplit(")", 1)[1].split()[1]) != me:
+                    continue
+                argv = Path(f"/proc/{entry}/cmdline").read_text()
+            except (OSError, ValueError, IndexError):
+                continue
+            role = next((r for key, r in self.ROLES if key in argv), None)
+            if role is not None:
+                out.append((int(entry), role))
+        return out
+
+    def figures(self) -> dict:
+        out: dict[str, float | int | None] = {}
+        for role in ("learner", "worker"):
+            per = []
+            for pid, r in self.roles.items():
+                if r != role or pid not in self.first or self.last[pid][0] <= self.first[pid][0]:
+                    continue
+                (t0, a), (t1, b) = self.first[pid], self.last[pid]
+                dt = t1 - t0
+                busy = [tid for tid, cpu in b["threads"].items() if (cpu - a["threads"].get(tid, 0.0)) / dt > 0.05]
+                per.append({"threads_n": self.most[pid], "busy_threads": len(busy), "cpu": (b["cpu"] - a["cpu"]) / dt,
+                            "nvcsw_s": (b["nvcsw"] - a["nvcsw"]) / dt, "vcsw_s": (b["vcsw"] - a["vcsw"]) / dt})
+            for key in ("threads_n", "busy_threads", "cpu", "nvcsw_s", "vcsw_s"):
+                out[f"{role}_{key}"] = float(np.mean([p[key] for p in per])) if per else None
+        return out
+
+
+def _proc_snapshot(pid: int) -> dict | None:
+    """CPU seconds per thread and the context-switch counters of one process, or None when it is gone."""
+    tick = os.sysconf("SC_CLK_TCK")
+    threads = {}
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with contextlib.suppress(OSError):
+                fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+                threads[tid] = (int(fields[11]) + int(fields[12])) / tick
+        status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                      if ":" in line)
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return {"threads": threads, "cpu": (int(fields[11]) + int(fields[12])) / tick,
+            "nvcsw": int(status.get("nonvoluntary_ctxt_switches", 0)),
+            "vcsw": int(status.get("voluntary_ctxt_switches", 0))}
+
+
 def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) -> dict:
     """Bytes on the wire per env step of a real ``episodes`` message (collector episodes, untrained actor)."""
     import torch
@@ -222,7 +331,9 @@ def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
 
     trainer.learner.train, trainer.collector.pop_finished = timed_train, tagged_pop
     with Ticker(label, cfg.t_max, lambda: trainer.t_env, progress_s):
+        cpu0 = time.process_time()
         summary = trainer.train()
+        cpu = time.process_time() - cpu0
     wall = summary["wall_s"]
     if "policy_lag_p50" in summary:
         lag = {"lag_p50": summary["policy_lag_p50"], "lag_p95": summary["policy_lag_p95"],
@@ -238,26 +349,32 @@ def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
             "send_lag_p50": summary.get("send_lag_p50"), "send_lag_max": summary.get("send_lag_max"),
             "dropped_stale": 0, "bytes_per_step": None, "bytes_source": "n/a (no wire)",
             "final_win_rate": summary.get("final_greedy_win_rate"), "updates": summary["updates"],
-            "episodes": summary["episodes"], "run_dir": summary["run_dir"]}
+            "episodes": summary["episodes"], "run_dir": summary["run_dir"],
+            "cpu_us_per_step": 1e6 * cpu / max(1, summary["env_steps"]), "worker_cpu_us_per_step": None,
+            "learner_cpu_ms_per_update": None, "update_wall_ms": None}
 
 
 def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> dict:
-    from coma_dist.service.local_cluster import plan_threads, train_cluster
+    from coma_dist.service.local_cluster import plan_cluster, train_cluster
 
     run_dir = Path(cfg.run_dir)
-    workers, worker_threads, learner_threads = plan_threads(cfg, cores())
+    plan = plan_cluster(cfg, cores())
+    workers, worker_threads, learner_threads = plan.workers, plan.worker_threads, plan.learner_threads
     started = time.monotonic()
-    with Scraper(run_dir) as scraper, Ticker(label, cfg.t_max, lambda: _trained(scraper), progress_s):
+    with Scraper(run_dir) as scraper, ProcSampler(workers + 1) as procs, \
+            Ticker(label, cfg.t_max, lambda: _trained(scraper), progress_s):
         rc, summary = train_cluster(cfg, quiet=True)
     total = time.monotonic() - started
     row = {"run": label, "workers": workers, "worker_threads": worker_threads, "learner_threads": learner_threads,
-           "rc": rc, "total_s": total, "run_dir": str(run_dir)}
+           "worker_envs": plan.worker_envs, "oversubscribed": plan.oversubscribed, "rc": rc, "total_s": total,
+           "run_dir": str(run_dir), **procs.figures()}
     if summary is None:
         say(f"{label}: exit status {rc} and no summary.json; see {run_dir}")
         return {**row, "env_steps": 0, "wall_s": None, "env_steps_per_s": None, "steady_steps_per_s": None,
                 "learner_busy": None,
                 "lag_p50": None, "lag_p95": None, "lag_max": None, "dropped_stale": None, "bytes_per_step": None,
-                "bytes_source": "n/a", "final_win_rate": None}
+                "bytes_source": "n/a", "final_win_rate": None, "worker_cpu_us_per_step": None,
+                "learner_cpu_ms_per_update": None, "update_wall_ms": None}
     wall = summary["wall_s"]
     records = _read_jsonl(run_dir / "metrics.jsonl")
     busy = sum(r.get("update_s", 0.0) for r in records if r.get("kind") == "train")
@@ -269,14 +386,21 @@ def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> d
     row.update({"env_steps": summary["env_steps"], "wall_s": wall,
                 "env_steps_per_s": summary["env_steps"] / wall if wall > 0 else 0.0,
                 "steady_steps_per_s": steady_rate(records), "learner_busy": busy / wall if wall > 0 else None,
-                "learner_cpu_s": s.get("learner_cpu_s"),
+                "learner_cpu_s": summary.get("learner_cpu_s", s.get("learner_cpu_s")),
+                "learner_cpu_ms_per_update": (1e3 * summary["learner_cpu_s"] / summary["updates"]
+                                              if summary.get("learner_cpu_s") and summary.get("updates") else None),
+                "update_wall_ms": (1e3 * float(np.median([r["update_s"] for r in records if "update_s" in r]))
+                                   if any("update_s" in r for r in records) else None),
+                "worker_cpu_us_per_step": summary.get("worker_cpu_us_per_step"),
                 "lag_p50": summary.get("policy_lag_p50"), "lag_p95": summary.get("policy_lag_p95"),
                 "lag_max": summary.get("policy_lag_max"), "lag_counts": summary.get("lag_counts"),
                 "lag_source": "learner summary", "send_lag_p50": summary.get("send_lag_p50"),
                 "send_lag_max": summary.get("send_lag_max"), "dropped_stale": summary.get("episodes_dropped_stale"),
                 "bytes_per_step": per_step, "bytes_source": source,
                 "final_win_rate": summary.get("final_greedy_win_rate"), "updates": summary.get("updates"),
-                "episodes": summary.get("episodes"), "eval_env_steps": summary.get("eval_env_steps")})
+                "episodes": summary.get("episodes"), "eval_env_steps": summary.get("eval_env_steps"),
+                "cpu_us_per_step": (1e6 * (summary["learner_cpu_s"] + summary["worker_cpu_s"]) / summary["env_steps"]
+                                    if summary.get("env_steps") and "worker_cpu_s" in summary else None)})
     return row
 
 
@@ -343,6 +467,10 @@ def print_table(args, rows: list[dict], estimate: dict) -> None:
           "win: final greedy win rate.")
 
 
+RATIOS = (("env_steps_per_s", "x_w1"), ("worker_cpu_us_per_step", "worker_cpu_x_w1"),
+          ("learner_cpu_ms_per_update", "learner_cpu_x_w1"), ("cpu_us_per_step", "cpu_x_w1"))
+
+
 def speed(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     root = Path(args.run_root or tempfile.mkdtemp(prefix="bench_cluster_")) / f"{args.map}_s{args.seed}_{stamp}"
@@ -351,26 +479,84 @@ def speed(args) -> int:
     estimate = encoded_bytes_per_step(first, first.cluster.episodes_per_message, args.seed)
     say(f"run dirs under {root}")
     rows = []
-    cfg = load_config(None, base_overrides(args, root / "inline"))
-    rows.append(run_inline(cfg, "inline", args.progress_s))
-    for n in workers:
-        extra = [f"workers={n}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
-        cfg = load_config(None, [*base_overrides(args, root / f"cluster_w{n}"), *extra])
-        rows.append(run_cluster(cfg, f"cluster w={n}", args.progress_s, estimate))
-    for key, ratio in (("env_steps_per_s", "x_inline"), ("steady_steps_per_s", "x_inline_steady")):
-        base = rows[0][key]
-        for r in rows:
-            r[ratio] = r[key] / base if base and r[key] is not None else None
-    for r in rows:
-        seen = (r.get("episodes") or 0) + (r["dropped_stale"] or 0)
-        r["stale_share"] = r["dropped_stale"] / seen if seen and r["dropped_stale"] is not None else None
+    for rep in range(args.repeat):  # interleaved: a neighbour's burst spreads over every size, not one
+        tag = f"_r{rep}" if args.repeat > 1 else ""
+        if not args.no_inline:
+            cfg = load_config(None, base_overrides(args, root / f"inline{tag}"))
+            rows.append({**run_inline(cfg, f"inline{tag}", args.progress_s), "rep": rep})
+        for n in workers:
+            extra = [f"workers={n}", "cluster.metrics_port=0", "cluster.worker_metrics_port=0"]
+            cfg = load_config(None, [*base_overrides(args, root / f"cluster_w{n}{tag}"), *extra])
+            rows.append({**run_cluster(cfg, f"w={n}{tag}", args.progress_s, estimate), "rep": rep, "asked": n})
+    add_ratios(rows)
+    medians = median_ratios(rows, workers)
     if args.json:
         print(json.dumps(_clean({"map": args.map, "steps": args.steps, "seed": args.seed, "cores": cores(),
                                  "overrides": args.overrides, "encoded_estimate": estimate, "run_root": str(root),
-                                 "results": rows})))
+                                 "repeat": args.repeat, "results": rows, "median_ratios": medians})))
     else:
         print_table(args, rows, estimate)
+        print_cpu_table(rows, medians)
     return 0 if all(r["rc"] == 0 for r in rows) else 1
+
+
+def add_ratios(rows: list[dict]) -> None:
+    """Each run against the inline run and the workers=1 run of its own repetition (paired: same minute)."""
+    for rep in {r["rep"] for r in rows}:
+        mine = [r for r in rows if r["rep"] == rep]
+        inline = next((r for r in mine if r["workers"] == 0), None)
+        one = next((r for r in mine if r.get("asked") == 1), None)
+        for r in mine:
+            for key, ratio in (("env_steps_per_s", "x_inline"), ("steady_steps_per_s", "x_inline_steady")):
+                base = inline[key] if inline else None
+                r[ratio] = r[key] / base if base and r[key] is not None else None
+            for key, ratio in RATIOS:  # cluster runs only: the inline row has its own "x inline"
+                base = one.get(key) if one and "asked" in r else None
+                r[ratio] = r[key] / base if base and r.get(key) is not None else None
+            seen = (r.get("episodes") or 0) + (r["dropped_stale"] or 0)
+            r["stale_share"] = r["dropped_stale"] / seen if seen and r["dropped_stale"] is not None else None
+
+
+def median_ratios(rows: list[dict], workers: list[int]) -> dict:
+    """Per cluster size: the median over the repetitions of each ratio to workers=1, and of the raw figures."""
+    out = {}
+    for n in workers:
+        mine = [r for r in rows if r.get("asked") == n]
+        fig = {}
+        for key in ("env_steps_per_s", "worker_cpu_us_per_step", "learner_cpu_ms_per_update", "cpu_us_per_step",
+                    "dropped_stale", *(ratio for _, ratio in RATIOS)):
+            values = [r[key] for r in mine if r.get(key) is not None]
+            fig[key] = float(np.median(values)) if values else None
+        out[f"w={n}"] = {"runs": len(mine), **fig}
+    return out
+
+
+def print_cpu_table(rows: list[dict], medians: dict) -> None:
+    print()
+    print(f"{'run':<12}{'steps/s':>9}{'x w=1':>7}{'worker us/step':>15}{'x w=1':>7}{'learner ms/upd':>15}"
+          f"{'x w=1':>7}{'all us/step':>12}{'x w=1':>7}{'upd wall ms':>12}{'L nvcsw/s':>10}{'W nvcsw/s':>10}"
+          f"{'threads L/W':>12}{'busy L/W':>9}")
+    for r in rows:
+        threads = f"{_fmt(r.get('learner_threads_n'), '.0f')}/{_fmt(r.get('worker_threads_n'), '.0f')}"
+        busy = f"{_fmt(r.get('learner_busy_threads'), '.0f')}/{_fmt(r.get('worker_busy_threads'), '.1f')}"
+        print(f"{r['run']:<12}{_fmt(r['env_steps_per_s'], ',.0f'):>9}{_fmt(r.get('x_w1'), '.2f'):>7}"
+              f"{_fmt(r.get('worker_cpu_us_per_step'), '.1f'):>15}{_fmt(r.get('worker_cpu_x_w1'), '.2f'):>7}"
+              f"{_fmt(r.get('learner_cpu_ms_per_update'), '.1f'):>15}{_fmt(r.get('learner_cpu_x_w1'), '.2f'):>7}"
+              f"{_fmt(r.get('cpu_us_per_step'), '.1f'):>12}{_fmt(r.get('cpu_x_w1'), '.2f'):>7}"
+              f"{_fmt(r.get('update_wall_ms'), '.1f'):>12}{_fmt(r.get('learner_nvcsw_s'), '.0f'):>10}"
+              f"{_fmt(r.get('worker_nvcsw_s'), '.0f'):>10}{threads:>12}{busy:>9}"
+              + ("  (more busy processes than cores)" if r.get("oversubscribed") else ""))
+    print("worker us/step: the workers' process CPU per env step they made; learner ms/upd: learner process CPU per "
+          "update; all us/step: learner + workers CPU (inline: the trainer's) per trained env step. x w=1: over the "
+          "workers=1 run of the same repetition. upd wall ms: median wall time of an update. nvcsw/s: involuntary "
+          "context switches per second (mean per process); threads / busy (>5% of a core): from /proc.")
+    if len({r["rep"] for r in rows}) > 1:
+        print(f"{'median of':<12}{'runs':>5}{'steps/s':>9}{'x w=1':>7}{'worker x w=1':>13}{'learner x w=1':>14}"
+              f"{'all x w=1':>10}{'stale':>7}")
+        for label, m in medians.items():
+            print(f"{label:<12}{m['runs']:>5}{_fmt(m['env_steps_per_s'], ',.0f'):>9}{_fmt(m['x_w1'], '.2f'):>7}"
+                  f"{_fmt(m['worker_cpu_x_w1'], '.2f'):>13}{_fmt(m['learner_cpu_x_w1'], '.2f'):>14}"
+                  f"{_fmt(m['cpu_x_w1'], '.2f'):>10}{_fmt(m['dropped_stale'], '.0f'):>7}")
 
 
 # ---------------------------------------------------------------- --threads-check
@@ -452,6 +638,8 @@ def main() -> int:
     ap.add_argument("map", nargs="?", default="3m")
     ap.add_argument("--steps", type=int, default=100_000, help="env-step budget of every run")
     ap.add_argument("--workers", default="1,2,4", help="cluster sizes to run, comma-separated")
+    ap.add_argument("--repeat", type=int, default=1, help="run the sizes this many times, interleaved")
+    ap.add_argument("--no-inline", action="store_true", help="cluster runs only (no inline reference run)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--run-root", default="runs/bench_cluster", help="parent of the run directories ('': a temp dir)")
     ap.add_argument("--progress-s", type=float, default=10.0, help="seconds between progress lines (stderr)")

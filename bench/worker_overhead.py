@@ -4,7 +4,7 @@
     .venv/bin/python bench/worker_overhead.py --compare /tmp/base   # also another tree, alternating rounds
 
 In one process with one torch thread: the 3m simulator (``make_env``, the config's env with
-``n_envs=B``) behind a thin timing proxy, the worker's inference actor (``workers/worker.py::_build``)
+``n_envs=B``) behind a thin timing proxy, the worker's inference actor (``workers/rollout.py::Rollout.build``)
 and a ``StreamingCollector(batch_episodes=1)`` stepped with epsilon 0.5; finished episodes go through
 ``pack_episodes`` + ``encode`` in messages of 4 as the worker sends them. The CPU time
 (``time.process_time``) of every env call (step, get_obs, get_state, get_avail_actions, reset) is the
@@ -75,7 +75,7 @@ class TimedEnv:
 
 
 def build(n_envs: int, seed: int) -> tuple[StreamingCollector, TimedEnv]:
-    """The worker's collector (``workers/worker.py::_build``) over a timed env of ``n_envs`` battles."""
+    """The worker's collector (``workers/rollout.py::Rollout.build``) over a timed env of ``n_envs`` battles."""
     cfg = Config()
     env = TimedEnv(make_env(cfg.env, seed=seed, n_envs=n_envs))
     info = env.get_env_info()

@@ -6,7 +6,12 @@ A subprocess launcher: it starts the daemons as ``python -m coma_dist.learner.cl
 The supervisor writes the resolved config once, starts ``coma-learner`` on free ports
 (it reports them in ``<run_dir>/endpoints.json``), then N ``coma-worker`` processes with
 thread counts that add up to the cores (the learner gets what the workers leave) and
-``env.n_envs`` battles split between them. The
+``env.n_envs`` battles split between them. Every process gets its pools set on purpose
+(``coma_dist/service/process.py``: torch intra-op ``--threads`` and one inter-op thread,
+``OMP``/``MKL``/``OPENBLAS``/``NUMBA``/... variables), and a plan that asks for more busy
+threads than there are cores (``workers=2`` on 2 cores: learner + 2 workers) is said in one
+line at start: the processes then time-share the cores and such a cluster is slower than
+the default one (``docs/training.md``, "Local cluster on few cores"). The
 learner's progress line is the cluster's. A worker that dies is restarted with back-off
 (``cluster.restart_workers`` times; the learner carries on with the others meanwhile).
 Ctrl-C or SIGTERM stops the learner first (it checkpoints), then the workers. The exit
@@ -33,12 +38,51 @@ START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 30.0
 
 
-def plan_threads(cfg: Config, n_cores: int) -> tuple[int, int, int]:
-    """(workers, threads per worker, learner threads): never more threads than cores in total."""
+@dataclass(frozen=True)
+class ClusterPlan:
+    """How a local cluster uses the cores: processes, their threads, each worker's battles."""
+
+    workers: int
+    worker_threads: int
+    learner_threads: int
+    worker_envs: int
+    cores: int
+
+    @property
+    def busy_threads(self) -> int:
+        """Threads that compute: the learner's and every worker's torch threads (one process each at 1)."""
+        return self.learner_threads + self.workers * self.worker_threads
+
+    @property
+    def oversubscribed(self) -> bool:
+        return self.busy_threads > self.cores
+
+    def warning(self, n_envs: int) -> str | None:
+        """One line when the plan asks for more busy threads than cores, else None."""
+        if not self.oversubscribed:
+            return None
+        fits = max(1, (self.cores - 1) // max(1, self.worker_threads))
+        split = (f"; each worker steps {self.worker_envs} of the {n_envs} battles, which costs more CPU per env "
+                 f"step than {n_envs} in one (cluster.worker_envs={n_envs} keeps {n_envs} each, with larger batches)"
+                 if self.workers > 1 and self.worker_envs < n_envs else "")
+        advice = (f"expect fewer env steps/s than workers={fits}, the default here (bench/cluster_speed.py "
+                  f"--workers {fits},{self.workers} measures both)" if self.workers > fits else
+                  "lower cluster.learner_threads or cluster.worker_threads to fit them")
+        return (f"coma: note: workers={self.workers} asks for {self.busy_threads} busy threads (the learner's "
+                f"{self.learner_threads} + {self.workers} x {self.worker_threads}) on {_count(self.cores, 'core')}: "
+                f"the processes time-share the cores{split}; {advice}")
+
+
+def plan_cluster(cfg: Config, n_cores: int) -> ClusterPlan:
+    """Workers (``cluster.workers``, default one per core but one), threads that add up to the cores where they
+    can (the learner gets what the workers leave, at least one), and the battles each worker steps."""
     c = cfg.cluster
     workers = c.workers or max(1, n_cores - 1)
     learner = c.learner_threads or max(1, n_cores - workers * c.worker_threads)
-    return workers, c.worker_threads, learner
+    # the battles of env.n_envs are split over the workers, so the cluster has as many in flight as inline
+    # (and the same policy-lag structure); cluster.worker_envs sets a per-worker count instead
+    envs = c.worker_envs or max(1, -(-cfg.env.n_envs // workers))
+    return ClusterPlan(workers, c.worker_threads, learner, envs, n_cores)
 
 
 @dataclass
@@ -62,10 +106,9 @@ class LocalCluster:
     def __init__(self, cfg: Config, resume: bool = False, quiet: bool = False) -> None:
         self.cfg, self.resume, self.quiet = cfg, resume, quiet
         self.run_dir = Path(default_run_dir(cfg))
-        self.n_workers, self.worker_threads, self.learner_threads = plan_threads(cfg, cores())
-        # the battles of env.n_envs are split over the workers, so the cluster has as many in flight as inline
-        # (and the same policy-lag structure); cluster.worker_envs sets a per-worker count instead
-        self.worker_envs = cfg.cluster.worker_envs or max(1, -(-cfg.env.n_envs // self.n_workers))
+        self.plan = plan_cluster(cfg, cores())
+        self.n_workers, self.worker_threads = self.plan.workers, self.plan.worker_threads
+        self.learner_threads, self.worker_envs = self.plan.learner_threads, self.plan.worker_envs
         self.interrupted = False
         self.learner: Child | None = None
         self.workers: list[Child] = []
@@ -118,6 +161,8 @@ class LocalCluster:
     def run(self) -> int:
         previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
+            if note := self.plan.warning(self.cfg.env.n_envs):  # said even with --quiet: it explains the speed
+                print(note, file=sys.stderr, flush=True)
             ends = self._start_learner()
             if not self.quiet:
                 print(f"coma: local cluster: learner ({_count(self.learner_threads, 'thread')}) + "

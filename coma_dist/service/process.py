@@ -16,7 +16,10 @@ import signal
 
 import torch
 
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+# every pool a daemon may start: torch's OpenMP (and MKL's) intra-op pool, OpenBLAS (numpy), numba's threading
+# layer (a prange kernel; the simulator's kernels are serial today), numexpr and Apple Accelerate
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS",
+               "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
 
 
 def cores() -> int:
@@ -34,12 +37,18 @@ def default_threads() -> int:
 
 
 def set_threads(n: int) -> None:
-    """torch intra-op threads = n, one inter-op thread; env vars for any child process too."""
+    """torch intra-op threads = n, one inter-op thread; env vars for any child process too.
+
+    OpenBLAS and numba read theirs at import, so for this process's own pools it is the launcher's
+    ``thread_env`` that counts. ``NUMBA_NUM_THREADS`` is left as it is here: numba refuses a changed value
+    once its threads run (at its next config reload), and tests build several daemons in one process.
+    """
     torch.set_num_threads(max(1, n))
     with contextlib.suppress(RuntimeError):  # already set once in this process (tests build several daemons)
         torch.set_num_interop_threads(1)
     for var in THREAD_VARS:
-        os.environ[var] = str(max(1, n))
+        if var != "NUMBA_NUM_THREADS":
+            os.environ[var] = str(max(1, n))
 
 
 def thread_env(n: int) -> dict[str, str]:
