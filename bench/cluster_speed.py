@@ -130,11 +130,13 @@ class Ticker:
 class Scraper:
     """Reads the learner's /metrics (its port is in ``endpoints.json``) every second while it runs."""
 
-    WANTED = {("coma_learner_wire_received_bytes_total", "episodes"): "episode_bytes",
-              ("coma_learner_env_steps_received_total", None): "env_steps_received",
-              ("coma_learner_env_steps_trained_total", None): "env_steps_trained",
-              ("coma_learner_episodes_dropped_total", "stale"): "dropped_stale",
-              ("process_cpu_seconds_total", None): "learner_cpu_s"}
+    WANTED = {
+        ("coma_learner_wire_received_bytes_total", "episodes"): "episode_bytes",
+        ("coma_learner_env_steps_received_total", None): "env_steps_received",
+        ("coma_learner_env_steps_trained_total", None): "env_steps_trained",
+        ("coma_learner_episodes_dropped_total", "stale"): "dropped_stale",
+        ("process_cpu_seconds_total", None): "learner_cpu_s",
+    }
 
     def __init__(self, run_dir: Path) -> None:
         self.ends_file = run_dir / "endpoints.json"
@@ -246,8 +248,15 @@ class ProcSampler:
                 (t0, a), (t1, b) = self.first[pid], self.last[pid]
                 dt = t1 - t0
                 busy = [tid for tid, cpu in b["threads"].items() if (cpu - a["threads"].get(tid, 0.0)) / dt > 0.05]
-                per.append({"threads_n": self.most[pid], "busy_threads": len(busy), "cpu": (b["cpu"] - a["cpu"]) / dt,
-                            "nvcsw_s": (b["nvcsw"] - a["nvcsw"]) / dt, "vcsw_s": (b["vcsw"] - a["vcsw"]) / dt})
+                per.append(
+                    {
+                        "threads_n": self.most[pid],
+                        "busy_threads": len(busy),
+                        "cpu": (b["cpu"] - a["cpu"]) / dt,
+                        "nvcsw_s": (b["nvcsw"] - a["nvcsw"]) / dt,
+                        "vcsw_s": (b["vcsw"] - a["vcsw"]) / dt,
+                    }
+                )
             for key in ("threads_n", "busy_threads", "cpu", "nvcsw_s", "vcsw_s"):
                 out[f"{role}_{key}"] = float(np.mean([p[key] for p in per])) if per else None
         return out
@@ -262,14 +271,18 @@ def _proc_snapshot(pid: int) -> dict | None:
             with contextlib.suppress(OSError):
                 fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
                 threads[tid] = (int(fields[11]) + int(fields[12])) / tick
-        status = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-                      if ":" in line)
+        status = dict(
+            line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line
+        )
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
-    return {"threads": threads, "cpu": (int(fields[11]) + int(fields[12])) / tick,
-            "nvcsw": int(status.get("nonvoluntary_ctxt_switches", 0)),
-            "vcsw": int(status.get("voluntary_ctxt_switches", 0))}
+    return {
+        "threads": threads,
+        "cpu": (int(fields[11]) + int(fields[12])) / tick,
+        "nvcsw": int(status.get("nonvoluntary_ctxt_switches", 0)),
+        "vcsw": int(status.get("voluntary_ctxt_switches", 0)),
+    }
 
 
 def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) -> dict:
@@ -285,8 +298,9 @@ def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) ->
     env = make_env(cfg.env, seed=seed, n_envs=min(cfg.env.n_envs, 16))
     info = env.get_env_info()
     actor = make_actor(info, cfg.actor)
-    collector = StreamingCollector(env, actor, cfg.actor, info, torch.device("cpu"),
-                                   torch.Generator().manual_seed(seed), batch_episodes=1)
+    collector = StreamingCollector(
+        env, actor, cfg.actor, info, torch.device("cpu"), torch.Generator().manual_seed(seed), batch_episodes=1
+    )
     want = 8 * episodes_per_message
     while len(collector.finished) < want:
         collector.step(0.5)
@@ -296,14 +310,27 @@ def encoded_bytes_per_step(cfg: Config, episodes_per_message: int, seed: int) ->
         chunk = episodes[i : i + episodes_per_message]
         nbytes += sum(len(f) for f in encode(pack_episodes(chunk, session="0" * 16, sender="w0", seq=i)))
         steps += sum(e["length"] for e in chunk)
-    return {"bytes_per_step": nbytes / steps, "bytes_per_message": nbytes / (want // episodes_per_message),
-            "mean_episode_length": steps / want, "episodes_per_message": episodes_per_message}
+    return {
+        "bytes_per_step": nbytes / steps,
+        "bytes_per_message": nbytes / (want // episodes_per_message),
+        "mean_episode_length": steps / want,
+        "episodes_per_message": episodes_per_message,
+    }
 
 
 # ---------------------------------------------------------------- the runs
 def base_overrides(args, run_dir: Path) -> list[str]:
-    return [f"map={args.map}", f"t_max={args.steps}", f"seed={args.seed}", "eval.interval=0", "eval.greedy=true",
-            "eval.sampled=false", "logging.checkpoint_interval=0", f"run_dir={run_dir}", *args.overrides]
+    return [
+        f"map={args.map}",
+        f"t_max={args.steps}",
+        f"seed={args.seed}",
+        "eval.interval=0",
+        "eval.greedy=true",
+        "eval.sampled=false",
+        "logging.checkpoint_interval=0",
+        f"run_dir={run_dir}",
+        *args.overrides,
+    ]
 
 
 def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
@@ -325,8 +352,9 @@ def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
     def tagged_pop(max_episodes=None):
         episodes = pop(max_episodes)  # trained on right after, at version == trainer.updates
         for e in episodes:  # rows 0..L-1 (the bootstrap row L is never acted on)
-            lag_counts[:] += np.bincount(np.minimum(trainer.updates - e["version"][:-1], LAG_BINS - 1),
-                                         minlength=LAG_BINS)
+            lag_counts[:] += np.bincount(
+                np.minimum(trainer.updates - e["version"][:-1], LAG_BINS - 1), minlength=LAG_BINS
+            )
         return episodes
 
     trainer.learner.train, trainer.collector.pop_finished = timed_train, tagged_pop
@@ -336,22 +364,44 @@ def run_inline(cfg: Config, label: str, progress_s: float) -> dict:
         cpu = time.process_time() - cpu0
     wall = summary["wall_s"]
     if "policy_lag_p50" in summary:
-        lag = {"lag_p50": summary["policy_lag_p50"], "lag_p95": summary["policy_lag_p95"],
-               "lag_max": summary["policy_lag_max"], "lag_source": "inline summary"}
+        lag = {
+            "lag_p50": summary["policy_lag_p50"],
+            "lag_p95": summary["policy_lag_p95"],
+            "lag_max": summary["policy_lag_max"],
+            "lag_source": "inline summary",
+        }
     else:
-        lag = {"lag_p50": lag_quantile(lag_counts, 0.5), "lag_p95": lag_quantile(lag_counts, 0.95),
-               "lag_max": lag_quantile(lag_counts, 1.0), "lag_source": "row tags (counted here)"}
-    return {"run": label, "workers": 0, "rc": 0 if not summary.get("error") else 1,
-            "env_steps": summary["env_steps"], "wall_s": wall, "total_s": time.monotonic() - started,
-            "env_steps_per_s": summary["env_steps"] / wall if wall > 0 else 0.0,
-            "steady_steps_per_s": steady_rate(_read_jsonl(Path(summary["run_dir"]) / "metrics.jsonl")),
-            "learner_busy": busy[0] / wall if wall > 0 else None, **lag,
-            "send_lag_p50": summary.get("send_lag_p50"), "send_lag_max": summary.get("send_lag_max"),
-            "dropped_stale": 0, "bytes_per_step": None, "bytes_source": "n/a (no wire)",
-            "final_win_rate": summary.get("final_greedy_win_rate"), "updates": summary["updates"],
-            "episodes": summary["episodes"], "run_dir": summary["run_dir"],
-            "cpu_us_per_step": 1e6 * cpu / max(1, summary["env_steps"]), "worker_cpu_us_per_step": None,
-            "learner_cpu_ms_per_update": None, "update_wall_ms": None}
+        lag = {
+            "lag_p50": lag_quantile(lag_counts, 0.5),
+            "lag_p95": lag_quantile(lag_counts, 0.95),
+            "lag_max": lag_quantile(lag_counts, 1.0),
+            "lag_source": "row tags (counted here)",
+        }
+    return {
+        "run": label,
+        "workers": 0,
+        "rc": 0 if not summary.get("error") else 1,
+        "env_steps": summary["env_steps"],
+        "wall_s": wall,
+        "total_s": time.monotonic() - started,
+        "env_steps_per_s": summary["env_steps"] / wall if wall > 0 else 0.0,
+        "steady_steps_per_s": steady_rate(_read_jsonl(Path(summary["run_dir"]) / "metrics.jsonl")),
+        "learner_busy": busy[0] / wall if wall > 0 else None,
+        **lag,
+        "send_lag_p50": summary.get("send_lag_p50"),
+        "send_lag_max": summary.get("send_lag_max"),
+        "dropped_stale": 0,
+        "bytes_per_step": None,
+        "bytes_source": "n/a (no wire)",
+        "final_win_rate": summary.get("final_greedy_win_rate"),
+        "updates": summary["updates"],
+        "episodes": summary["episodes"],
+        "run_dir": summary["run_dir"],
+        "cpu_us_per_step": 1e6 * cpu / max(1, summary["env_steps"]),
+        "worker_cpu_us_per_step": None,
+        "learner_cpu_ms_per_update": None,
+        "update_wall_ms": None,
+    }
 
 
 def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> dict:
@@ -361,20 +411,45 @@ def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> d
     plan = plan_cluster(cfg, cores())
     workers, worker_threads, learner_threads = plan.workers, plan.worker_threads, plan.learner_threads
     started = time.monotonic()
-    with Scraper(run_dir) as scraper, ProcSampler(workers + 1) as procs, \
-            Ticker(label, cfg.t_max, lambda: _trained(scraper), progress_s):
+    with (
+        Scraper(run_dir) as scraper,
+        ProcSampler(workers + 1) as procs,
+        Ticker(label, cfg.t_max, lambda: _trained(scraper), progress_s),
+    ):
         rc, summary = train_cluster(cfg, quiet=True)
     total = time.monotonic() - started
-    row = {"run": label, "workers": workers, "worker_threads": worker_threads, "learner_threads": learner_threads,
-           "worker_envs": plan.worker_envs, "oversubscribed": plan.oversubscribed, "rc": rc, "total_s": total,
-           "run_dir": str(run_dir), **procs.figures()}
+    row = {
+        "run": label,
+        "workers": workers,
+        "worker_threads": worker_threads,
+        "learner_threads": learner_threads,
+        "worker_envs": plan.worker_envs,
+        "oversubscribed": plan.oversubscribed,
+        "rc": rc,
+        "total_s": total,
+        "run_dir": str(run_dir),
+        **procs.figures(),
+    }
     if summary is None:
         say(f"{label}: exit status {rc} and no summary.json; see {run_dir}")
-        return {**row, "env_steps": 0, "wall_s": None, "env_steps_per_s": None, "steady_steps_per_s": None,
-                "learner_busy": None,
-                "lag_p50": None, "lag_p95": None, "lag_max": None, "dropped_stale": None, "bytes_per_step": None,
-                "bytes_source": "n/a", "final_win_rate": None, "worker_cpu_us_per_step": None,
-                "learner_cpu_ms_per_update": None, "update_wall_ms": None}
+        return {
+            **row,
+            "env_steps": 0,
+            "wall_s": None,
+            "env_steps_per_s": None,
+            "steady_steps_per_s": None,
+            "learner_busy": None,
+            "lag_p50": None,
+            "lag_p95": None,
+            "lag_max": None,
+            "dropped_stale": None,
+            "bytes_per_step": None,
+            "bytes_source": "n/a",
+            "final_win_rate": None,
+            "worker_cpu_us_per_step": None,
+            "learner_cpu_ms_per_update": None,
+            "update_wall_ms": None,
+        }
     wall = summary["wall_s"]
     records = _read_jsonl(run_dir / "metrics.jsonl")
     busy = sum(r.get("update_s", 0.0) for r in records if r.get("kind") == "train")
@@ -383,24 +458,46 @@ def run_cluster(cfg: Config, label: str, progress_s: float, estimate: dict) -> d
         per_step, source = s["episode_bytes"] / s["env_steps_received"], "learner /metrics"
     else:
         per_step, source = estimate["bytes_per_step"], "estimate (encoded message)"
-    row.update({"env_steps": summary["env_steps"], "wall_s": wall,
-                "env_steps_per_s": summary["env_steps"] / wall if wall > 0 else 0.0,
-                "steady_steps_per_s": steady_rate(records), "learner_busy": busy / wall if wall > 0 else None,
-                "learner_cpu_s": summary.get("learner_cpu_s", s.get("learner_cpu_s")),
-                "learner_cpu_ms_per_update": (1e3 * summary["learner_cpu_s"] / summary["updates"]
-                                              if summary.get("learner_cpu_s") and summary.get("updates") else None),
-                "update_wall_ms": (1e3 * float(np.median([r["update_s"] for r in records if "update_s" in r]))
-                                   if any("update_s" in r for r in records) else None),
-                "worker_cpu_us_per_step": summary.get("worker_cpu_us_per_step"),
-                "lag_p50": summary.get("policy_lag_p50"), "lag_p95": summary.get("policy_lag_p95"),
-                "lag_max": summary.get("policy_lag_max"), "lag_counts": summary.get("lag_counts"),
-                "lag_source": "learner summary", "send_lag_p50": summary.get("send_lag_p50"),
-                "send_lag_max": summary.get("send_lag_max"), "dropped_stale": summary.get("episodes_dropped_stale"),
-                "bytes_per_step": per_step, "bytes_source": source,
-                "final_win_rate": summary.get("final_greedy_win_rate"), "updates": summary.get("updates"),
-                "episodes": summary.get("episodes"), "eval_env_steps": summary.get("eval_env_steps"),
-                "cpu_us_per_step": (1e6 * (summary["learner_cpu_s"] + summary["worker_cpu_s"]) / summary["env_steps"]
-                                    if summary.get("env_steps") and "worker_cpu_s" in summary else None)})
+    row.update(
+        {
+            "env_steps": summary["env_steps"],
+            "wall_s": wall,
+            "env_steps_per_s": summary["env_steps"] / wall if wall > 0 else 0.0,
+            "steady_steps_per_s": steady_rate(records),
+            "learner_busy": busy / wall if wall > 0 else None,
+            "learner_cpu_s": summary.get("learner_cpu_s", s.get("learner_cpu_s")),
+            "learner_cpu_ms_per_update": (
+                1e3 * summary["learner_cpu_s"] / summary["updates"]
+                if summary.get("learner_cpu_s") and summary.get("updates")
+                else None
+            ),
+            "update_wall_ms": (
+                1e3 * float(np.median([r["update_s"] for r in records if "update_s" in r]))
+                if any("update_s" in r for r in records)
+                else None
+            ),
+            "worker_cpu_us_per_step": summary.get("worker_cpu_us_per_step"),
+            "lag_p50": summary.get("policy_lag_p50"),
+            "lag_p95": summary.get("policy_lag_p95"),
+            "lag_max": summary.get("policy_lag_max"),
+            "lag_counts": summary.get("lag_counts"),
+            "lag_source": "learner summary",
+            "send_lag_p50": summary.get("send_lag_p50"),
+            "send_lag_max": summary.get("send_lag_max"),
+            "dropped_stale": summary.get("episodes_dropped_stale"),
+            "bytes_per_step": per_step,
+            "bytes_source": source,
+            "final_win_rate": summary.get("final_greedy_win_rate"),
+            "updates": summary.get("updates"),
+            "episodes": summary.get("episodes"),
+            "eval_env_steps": summary.get("eval_env_steps"),
+            "cpu_us_per_step": (
+                1e6 * (summary["learner_cpu_s"] + summary["worker_cpu_s"]) / summary["env_steps"]
+                if summary.get("env_steps") and "worker_cpu_s" in summary
+                else None
+            ),
+        }
+    )
     return row
 
 
@@ -442,33 +539,49 @@ def _fmt(value, spec: str, none: str = "n/a") -> str:
 
 
 def print_table(args, rows: list[dict], estimate: dict) -> None:
-    print(f"cluster_speed  map={args.map}  steps={args.steps:,}  seed={args.seed}  cores={cores()}  "
-          f"overrides={' '.join(args.overrides) or '-'}")
-    print(f"encoded episodes message ({estimate['episodes_per_message']} episodes, mean length "
-          f"{estimate['mean_episode_length']:.1f}): {estimate['bytes_per_message']:,.0f} bytes, "
-          f"{estimate['bytes_per_step']:.0f} bytes/env step")
-    head = (f"{'run':<12}{'steps/s':>9}{'x inline':>9}{'steady/s':>10}{'x inline':>9}{'busy':>6}"
-            f"{'lag p50/p95/max':>16}{'stale (share)':>15}{'B/step':>7}{'win':>6}{'wall_s':>8}{'total_s':>8}")
+    print(
+        f"cluster_speed  map={args.map}  steps={args.steps:,}  seed={args.seed}  cores={cores()}  "
+        f"overrides={' '.join(args.overrides) or '-'}"
+    )
+    print(
+        f"encoded episodes message ({estimate['episodes_per_message']} episodes, mean length "
+        f"{estimate['mean_episode_length']:.1f}): {estimate['bytes_per_message']:,.0f} bytes, "
+        f"{estimate['bytes_per_step']:.0f} bytes/env step"
+    )
+    head = (
+        f"{'run':<12}{'steps/s':>9}{'x inline':>9}{'steady/s':>10}{'x inline':>9}{'busy':>6}"
+        f"{'lag p50/p95/max':>16}{'stale (share)':>15}{'B/step':>7}{'win':>6}{'wall_s':>8}{'total_s':>8}"
+    )
     print(head)
     for r in rows:
         lag = "/".join(_fmt(r.get(k), ".0f") for k in ("lag_p50", "lag_p95", "lag_max"))
         stale = "n/a" if r["dropped_stale"] is None else f"{r['dropped_stale']} ({_fmt(r.get('stale_share'), '.0%')})"
-        print(f"{r['run']:<12}{_fmt(r['env_steps_per_s'], ',.0f'):>9}{_fmt(r.get('x_inline'), '.2f'):>9}"
-              f"{_fmt(r['steady_steps_per_s'], ',.0f'):>10}{_fmt(r.get('x_inline_steady'), '.2f'):>9}"
-              f"{_fmt(r['learner_busy'], '.0%'):>6}{lag:>16}{stale:>15}"
-              f"{_fmt(r['bytes_per_step'], '.0f'):>7}{_fmt(r['final_win_rate'], '.2f'):>6}"
-              f"{_fmt(r['wall_s'], '.1f'):>8}{_fmt(r['total_s'], '.1f'):>8}"
-              + ("" if r["rc"] == 0 else f"  (exit status {r['rc']})"))
+        print(
+            f"{r['run']:<12}{_fmt(r['env_steps_per_s'], ',.0f'):>9}{_fmt(r.get('x_inline'), '.2f'):>9}"
+            f"{_fmt(r['steady_steps_per_s'], ',.0f'):>10}{_fmt(r.get('x_inline_steady'), '.2f'):>9}"
+            f"{_fmt(r['learner_busy'], '.0%'):>6}{lag:>16}{stale:>15}"
+            f"{_fmt(r['bytes_per_step'], '.0f'):>7}{_fmt(r['final_win_rate'], '.2f'):>6}"
+            f"{_fmt(r['wall_s'], '.1f'):>8}{_fmt(r['total_s'], '.1f'):>8}"
+            + ("" if r["rc"] == 0 else f"  (exit status {r['rc']})")
+        )
     sources = sorted({r["bytes_source"] for r in rows if r["workers"]})
-    print("steps/s: trained env steps / wall_s; steady/s: first to last update (start-up excluded). "
-          "busy: learner update time / wall_s (inline: time in learner.train, in a process that also simulates).")
-    print("lag: row lag in policy versions. stale: episodes dropped for lag > cluster.max_policy_lag (share of all "
-          f"episodes received). B/step: episode-socket bytes per env step, from {', '.join(sources) or 'n/a'}. "
-          "win: final greedy win rate.")
+    print(
+        "steps/s: trained env steps / wall_s; steady/s: first to last update (start-up excluded). "
+        "busy: learner update time / wall_s (inline: time in learner.train, in a process that also simulates)."
+    )
+    print(
+        "lag: row lag in policy versions. stale: episodes dropped for lag > cluster.max_policy_lag (share of all "
+        f"episodes received). B/step: episode-socket bytes per env step, from {', '.join(sources) or 'n/a'}. "
+        "win: final greedy win rate."
+    )
 
 
-RATIOS = (("env_steps_per_s", "x_w1"), ("worker_cpu_us_per_step", "worker_cpu_x_w1"),
-          ("learner_cpu_ms_per_update", "learner_cpu_x_w1"), ("cpu_us_per_step", "cpu_x_w1"))
+RATIOS = (
+    ("env_steps_per_s", "x_w1"),
+    ("worker_cpu_us_per_step", "worker_cpu_x_w1"),
+    ("learner_cpu_ms_per_update", "learner_cpu_x_w1"),
+    ("cpu_us_per_step", "cpu_x_w1"),
+)
 
 
 def speed(args) -> int:
@@ -491,9 +604,24 @@ def speed(args) -> int:
     add_ratios(rows)
     medians = median_ratios(rows, workers)
     if args.json:
-        print(json.dumps(_clean({"map": args.map, "steps": args.steps, "seed": args.seed, "cores": cores(),
-                                 "overrides": args.overrides, "encoded_estimate": estimate, "run_root": str(root),
-                                 "repeat": args.repeat, "results": rows, "median_ratios": medians})))
+        print(
+            json.dumps(
+                _clean(
+                    {
+                        "map": args.map,
+                        "steps": args.steps,
+                        "seed": args.seed,
+                        "cores": cores(),
+                        "overrides": args.overrides,
+                        "encoded_estimate": estimate,
+                        "run_root": str(root),
+                        "repeat": args.repeat,
+                        "results": rows,
+                        "median_ratios": medians,
+                    }
+                )
+            )
+        )
     else:
         print_table(args, rows, estimate)
         print_cpu_table(rows, medians)
@@ -523,8 +651,14 @@ def median_ratios(rows: list[dict], workers: list[int]) -> dict:
     for n in workers:
         mine = [r for r in rows if r.get("asked") == n]
         fig = {}
-        for key in ("env_steps_per_s", "worker_cpu_us_per_step", "learner_cpu_ms_per_update", "cpu_us_per_step",
-                    "dropped_stale", *(ratio for _, ratio in RATIOS)):
+        for key in (
+            "env_steps_per_s",
+            "worker_cpu_us_per_step",
+            "learner_cpu_ms_per_update",
+            "cpu_us_per_step",
+            "dropped_stale",
+            *(ratio for _, ratio in RATIOS),
+        ):
             values = [r[key] for r in mine if r.get(key) is not None]
             fig[key] = float(np.median(values)) if values else None
         out[f"w={n}"] = {"runs": len(mine), **fig}
@@ -533,30 +667,40 @@ def median_ratios(rows: list[dict], workers: list[int]) -> dict:
 
 def print_cpu_table(rows: list[dict], medians: dict) -> None:
     print()
-    print(f"{'run':<12}{'steps/s':>9}{'x w=1':>7}{'worker us/step':>15}{'x w=1':>7}{'learner ms/upd':>15}"
-          f"{'x w=1':>7}{'all us/step':>12}{'x w=1':>7}{'upd wall ms':>12}{'L nvcsw/s':>10}{'W nvcsw/s':>10}"
-          f"{'threads L/W':>12}{'busy L/W':>9}")
+    print(
+        f"{'run':<12}{'steps/s':>9}{'x w=1':>7}{'worker us/step':>15}{'x w=1':>7}{'learner ms/upd':>15}"
+        f"{'x w=1':>7}{'all us/step':>12}{'x w=1':>7}{'upd wall ms':>12}{'L nvcsw/s':>10}{'W nvcsw/s':>10}"
+        f"{'threads L/W':>12}{'busy L/W':>9}"
+    )
     for r in rows:
         threads = f"{_fmt(r.get('learner_threads_n'), '.0f')}/{_fmt(r.get('worker_threads_n'), '.0f')}"
         busy = f"{_fmt(r.get('learner_busy_threads'), '.0f')}/{_fmt(r.get('worker_busy_threads'), '.1f')}"
-        print(f"{r['run']:<12}{_fmt(r['env_steps_per_s'], ',.0f'):>9}{_fmt(r.get('x_w1'), '.2f'):>7}"
-              f"{_fmt(r.get('worker_cpu_us_per_step'), '.1f'):>15}{_fmt(r.get('worker_cpu_x_w1'), '.2f'):>7}"
-              f"{_fmt(r.get('learner_cpu_ms_per_update'), '.1f'):>15}{_fmt(r.get('learner_cpu_x_w1'), '.2f'):>7}"
-              f"{_fmt(r.get('cpu_us_per_step'), '.1f'):>12}{_fmt(r.get('cpu_x_w1'), '.2f'):>7}"
-              f"{_fmt(r.get('update_wall_ms'), '.1f'):>12}{_fmt(r.get('learner_nvcsw_s'), '.0f'):>10}"
-              f"{_fmt(r.get('worker_nvcsw_s'), '.0f'):>10}{threads:>12}{busy:>9}"
-              + ("  (more busy processes than cores)" if r.get("oversubscribed") else ""))
-    print("worker us/step: the workers' process CPU per env step they made; learner ms/upd: learner process CPU per "
-          "update; all us/step: learner + workers CPU (inline: the trainer's) per trained env step. x w=1: over the "
-          "workers=1 run of the same repetition. upd wall ms: median wall time of an update. nvcsw/s: involuntary "
-          "context switches per second (mean per process); threads / busy (>5% of a core): from /proc.")
+        print(
+            f"{r['run']:<12}{_fmt(r['env_steps_per_s'], ',.0f'):>9}{_fmt(r.get('x_w1'), '.2f'):>7}"
+            f"{_fmt(r.get('worker_cpu_us_per_step'), '.1f'):>15}{_fmt(r.get('worker_cpu_x_w1'), '.2f'):>7}"
+            f"{_fmt(r.get('learner_cpu_ms_per_update'), '.1f'):>15}{_fmt(r.get('learner_cpu_x_w1'), '.2f'):>7}"
+            f"{_fmt(r.get('cpu_us_per_step'), '.1f'):>12}{_fmt(r.get('cpu_x_w1'), '.2f'):>7}"
+            f"{_fmt(r.get('update_wall_ms'), '.1f'):>12}{_fmt(r.get('learner_nvcsw_s'), '.0f'):>10}"
+            f"{_fmt(r.get('worker_nvcsw_s'), '.0f'):>10}{threads:>12}{busy:>9}"
+            + ("  (more busy processes than cores)" if r.get("oversubscribed") else "")
+        )
+    print(
+        "worker us/step: the workers' process CPU per env step they made; learner ms/upd: learner process CPU per "
+        "update; all us/step: learner + workers CPU (inline: the trainer's) per trained env step. x w=1: over the "
+        "workers=1 run of the same repetition. upd wall ms: median wall time of an update. nvcsw/s: involuntary "
+        "context switches per second (mean per process); threads / busy (>5% of a core): from /proc."
+    )
     if len({r["rep"] for r in rows}) > 1:
-        print(f"{'median of':<12}{'runs':>5}{'steps/s':>9}{'x w=1':>7}{'worker x w=1':>13}{'learner x w=1':>14}"
-              f"{'all x w=1':>10}{'stale':>7}")
+        print(
+            f"{'median of':<12}{'runs':>5}{'steps/s':>9}{'x w=1':>7}{'worker x w=1':>13}{'learner x w=1':>14}"
+            f"{'all x w=1':>10}{'stale':>7}"
+        )
         for label, m in medians.items():
-            print(f"{label:<12}{m['runs']:>5}{_fmt(m['env_steps_per_s'], ',.0f'):>9}{_fmt(m['x_w1'], '.2f'):>7}"
-                  f"{_fmt(m['worker_cpu_x_w1'], '.2f'):>13}{_fmt(m['learner_cpu_x_w1'], '.2f'):>14}"
-                  f"{_fmt(m['cpu_x_w1'], '.2f'):>10}{_fmt(m['dropped_stale'], '.0f'):>7}")
+            print(
+                f"{label:<12}{m['runs']:>5}{_fmt(m['env_steps_per_s'], ',.0f'):>9}{_fmt(m['x_w1'], '.2f'):>7}"
+                f"{_fmt(m['worker_cpu_x_w1'], '.2f'):>13}{_fmt(m['learner_cpu_x_w1'], '.2f'):>14}"
+                f"{_fmt(m['cpu_x_w1'], '.2f'):>10}{_fmt(m['dropped_stale'], '.0f'):>7}"
+            )
 
 
 # ---------------------------------------------------------------- --threads-check
@@ -575,11 +719,20 @@ def inline_child(args) -> int:
     from coma_dist.train.inline import train_inline
 
     threads = args.child_threads or torch.get_num_threads()  # 0: whatever torch picked by default
-    cfg = load_config(None, [*base_overrides(args, Path(args.run_root)), f"torch_threads={threads}",
-                             "eval.final_episodes=8"])
+    cfg = load_config(
+        None, [*base_overrides(args, Path(args.run_root)), f"torch_threads={threads}", "eval.final_episodes=8"]
+    )
     summary = train_inline(cfg, quiet=True)
-    print(json.dumps({"env_steps": summary["env_steps"], "wall_s": summary["wall_s"], "torch_threads": threads,
-                      "env_steps_per_s": summary["env_steps"] / summary["wall_s"]}))
+    print(
+        json.dumps(
+            {
+                "env_steps": summary["env_steps"],
+                "wall_s": summary["wall_s"],
+                "torch_threads": threads,
+                "env_steps_per_s": summary["env_steps"] / summary["wall_s"],
+            }
+        )
+    )
     return 0
 
 
@@ -587,8 +740,12 @@ def threads_check(args) -> int:
     pinned = max(1, cores() // 2)  # trainer + neighbour add up to the cores
     root = Path(args.run_root or tempfile.mkdtemp(prefix="bench_threads_")) / time.strftime("%Y%m%d-%H%M%S")
     say(f"threads check on {cores()} cores, {args.steps:,} steps per run; run dirs under {root}")
-    cases = [("alone, default threads", None, False), ("alone, pinned", pinned, False),
-             ("beside hog, default threads", None, True), ("beside hog, pinned", pinned, True)]
+    cases = [
+        ("alone, default threads", None, False),
+        ("alone, pinned", pinned, False),
+        ("beside hog, default threads", None, True),
+        ("beside hog, pinned", pinned, True),
+    ]
     rows = []
     for i, (label, threads, hog) in enumerate(cases):
         hog_proc = None
@@ -596,9 +753,21 @@ def threads_check(args) -> int:
             hog_argv = [sys.executable, "-c", HOG_CODE] + ([str(threads)] if threads else [])
             hog_proc = subprocess.Popen(hog_argv, env=_child_env(threads), stdout=subprocess.PIPE, text=True)
             time.sleep(1.0)  # let it reach its loop
-        argv = [sys.executable, str(Path(__file__).resolve()), args.map, "--inline-child", "--steps", str(args.steps),
-                "--seed", str(args.seed), "--run-root", str(root / f"case{i}"),
-                "--child-threads", str(threads or 0), *args.overrides]
+        argv = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            args.map,
+            "--inline-child",
+            "--steps",
+            str(args.steps),
+            "--seed",
+            str(args.seed),
+            "--run-root",
+            str(root / f"case{i}"),
+            "--child-threads",
+            str(threads or 0),
+            *args.overrides,
+        ]
         started = time.monotonic()
         with Ticker(label, args.steps, None, args.progress_s):
             child = subprocess.run(argv, env=_child_env(threads), stdout=subprocess.PIPE, text=True)
@@ -612,23 +781,38 @@ def threads_check(args) -> int:
             say(f"{label}: the trainer exited with status {child.returncode}")
             return 1
         res = json.loads(child.stdout.strip().splitlines()[-1])
-        rows.append({"case": label, "threads": threads or "default", "torch_threads": res["torch_threads"],
-                     "env_steps_per_s": res["env_steps_per_s"], "wall_s": res["wall_s"],
-                     "total_s": time.monotonic() - started, "hog_iters_per_s": hog_rate, "hog_threads": hog_threads})
+        rows.append(
+            {
+                "case": label,
+                "threads": threads or "default",
+                "torch_threads": res["torch_threads"],
+                "env_steps_per_s": res["env_steps_per_s"],
+                "wall_s": res["wall_s"],
+                "total_s": time.monotonic() - started,
+                "hog_iters_per_s": hog_rate,
+                "hog_threads": hog_threads,
+            }
+        )
     rows[2]["x_alone"] = rows[2]["env_steps_per_s"] / rows[0]["env_steps_per_s"]
     rows[3]["x_alone"] = rows[3]["env_steps_per_s"] / rows[1]["env_steps_per_s"]
     if args.json:
         print(json.dumps({"map": args.map, "steps": args.steps, "cores": cores(), "results": rows}))
         return 0
-    print(f"threads check  map={args.map}  steps={args.steps:,}  cores={cores()}  "
-          f"hog: an MLP training loop on 2880x160 inputs in a second process")
+    print(
+        f"threads check  map={args.map}  steps={args.steps:,}  cores={cores()}  "
+        f"hog: an MLP training loop on 2880x160 inputs in a second process"
+    )
     print(f"{'case':<30}{'torch threads':>14}{'steps/s':>9}{'x alone':>9}{'hog it/s':>10}{'hog threads':>12}")
     for r in rows:
-        print(f"{r['case']:<30}{r['torch_threads']:>14}{r['env_steps_per_s']:>9,.0f}{_fmt(r.get('x_alone'), '.2f'):>9}"
-              f"{_fmt(r['hog_iters_per_s'], '.1f', '-'):>10}{_fmt(r['hog_threads'], 'd', '-'):>12}")
-    print("default threads: no OMP_NUM_THREADS/MKL_NUM_THREADS, torch's own default (one per core) in both "
-          f"processes; pinned: {pinned} thread each (torch.set_num_threads and the env vars). "
-          "x alone: beside the hog / alone with the same thread setting.")
+        print(
+            f"{r['case']:<30}{r['torch_threads']:>14}{r['env_steps_per_s']:>9,.0f}{_fmt(r.get('x_alone'), '.2f'):>9}"
+            f"{_fmt(r['hog_iters_per_s'], '.1f', '-'):>10}{_fmt(r['hog_threads'], 'd', '-'):>12}"
+        )
+    print(
+        "default threads: no OMP_NUM_THREADS/MKL_NUM_THREADS, torch's own default (one per core) in both "
+        f"processes; pinned: {pinned} thread each (torch.set_num_threads and the env vars). "
+        "x alone: beside the hog / alone with the same thread setting."
+    )
     return 0
 
 

@@ -42,12 +42,26 @@ def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
     stats = play_episodes(sim, make_policy("focus_fire", sim, seed), episodes)
     cfg = load_config(None, [f"map={map_name}", f"seed={seed}", f"run_dir={run_dir}"])
     save_config(cfg, run_dir / "config.yaml")
-    point = {"kind": "eval", "t_env": 0, "episodes": 0, "greedy_win_rate": stats["win_rate"],
-             "greedy_return": stats["mean_return"], "greedy_length": stats["mean_length"]}
+    point = {
+        "kind": "eval",
+        "t_env": 0,
+        "episodes": 0,
+        "greedy_win_rate": stats["win_rate"],
+        "greedy_return": stats["mean_return"],
+        "greedy_length": stats["mean_length"],
+    }
     lines = [point, {**point, "final": True, "greedy_episodes": episodes}]
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
-    summary = {"map": map_name, "algo": "heuristic", "policy": "focus_fire", "seed": seed, "env_steps": 0,
-               "wall_s": 0.0, "final_win_rate": stats["win_rate"], "final_greedy_win_rate": stats["win_rate"]}
+    summary = {
+        "map": map_name,
+        "algo": "heuristic",
+        "policy": "focus_fire",
+        "seed": seed,
+        "env_steps": 0,
+        "wall_s": 0.0,
+        "final_win_rate": stats["win_rate"],
+        "final_greedy_win_rate": stats["win_rate"],
+    }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return run_dir
 
@@ -55,8 +69,11 @@ def heuristic_run(map_name: str, seed: int, episodes: int, out: Path) -> Path:
 def trained_run(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
     settings = ["eval.interval=20000", "eval.final_episodes=128", "eval.sampled=false"]
     run_dir, summary, took = experiment_run(args, map_name, algo, seed, settings, overrides)
-    print(f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} ({took:.0f}s)",
-          file=sys.stderr, flush=True)
+    print(
+        f"coma_table1: {map_name} {algo} seed {seed}: final win {summary['final_win_rate']:.3f} ({took:.0f}s)",
+        file=sys.stderr,
+        flush=True,
+    )
     return run_dir
 
 
@@ -72,8 +89,11 @@ def main() -> int:
     runs = []
     for map_name in maps:
         runs += [heuristic_run(map_name, seed, args.heuristic_episodes, out) for seed in experiment_seeds(args)]
-        runs += [trained_run(map_name, algo, seed, args, overrides)
-                 for algo in args.algos.split(",") for seed in experiment_seeds(args)]
+        runs += [
+            trained_run(map_name, algo, seed, args, overrides)
+            for algo in args.algos.split(",")
+            for seed in experiment_seeds(args)
+        ]
     report = write_report(runs, out / "report", mode="greedy", paper="coma_table1")
     print(report.read_text())
     print(f"coma_table1: report in {report}", file=sys.stderr)

@@ -39,15 +39,33 @@ def train_summary(cfg: Config, cluster: bool, quiet: bool = True, force: bool = 
     return summary
 
 
-def experiment_run(args: argparse.Namespace, map_name: str, algo: str, seed: int, settings: list[str],
-                   overrides: list[str], config: str | None = None) -> tuple[Path, dict, float]:
+def experiment_run(
+    args: argparse.Namespace,
+    map_name: str,
+    algo: str,
+    seed: int,
+    settings: list[str],
+    overrides: list[str],
+    config: str | None = None,
+) -> tuple[Path, dict, float]:
     """One (map, algo, seed) run of an experiment benchmark under ``--out``: inline or a local cluster (``--cluster``,
     ``--workers``), ``--steps`` long, the bench's ``settings`` under the user's ``overrides``; a finished run of
     the same config is reused. Returns (run directory, summary, seconds taken)."""
     run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
     cluster = cluster_overrides(args.workers) if args.cluster else []
-    cfg = load_config(config, [f"map={map_name}", f"algo={algo}", f"seed={seed}", f"t_max={args.steps}", *settings,
-                               f"run_dir={run_dir}", *cluster, *overrides])
+    cfg = load_config(
+        config,
+        [
+            f"map={map_name}",
+            f"algo={algo}",
+            f"seed={seed}",
+            f"t_max={args.steps}",
+            *settings,
+            f"run_dir={run_dir}",
+            *cluster,
+            *overrides,
+        ],
+    )
     started = time.monotonic()
     summary = train_summary(cfg, cluster=args.cluster, force=args.force)
     return run_dir, summary, time.monotonic() - started
@@ -61,12 +79,19 @@ def cluster_overrides(workers: int) -> list[str]:
 def add_experiment_args(ap: argparse.ArgumentParser, out: str) -> None:
     """The options every many-run experiment benchmark shares (bench/de_vs_coma.py, bench/coma_table1.py)."""
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--first-seed", type=int, default=0,
-                    help="seeds first-seed .. first-seed + seeds - 1 (split one experiment over processes)")
+    ap.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="seeds first-seed .. first-seed + seeds - 1 (split one experiment over processes)",
+    )
     ap.add_argument("--steps", type=int, default=1_000_000)
     ap.add_argument("--out", default=out)
-    ap.add_argument("--force", action="store_true",
-                    help="train every run again (old run directories are archived; default: reuse finished ones)")
+    ap.add_argument(
+        "--force",
+        action="store_true",
+        help="train every run again (old run directories are archived; default: reuse finished ones)",
+    )
     ap.add_argument("--cluster", action="store_true", help="train each run as a local cluster (default: inline)")
     ap.add_argument("--workers", type=int, default=1)
 

@@ -27,13 +27,22 @@ ALGOS = ("coma", "de_coma")
 
 
 def run_one(map_name: str, algo: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
-    settings = ["eval.interval=5000", "eval.episodes=32", "eval.final_episodes=128", "eval.sampled=false",
-                "de.count_in_budget=true"]
+    settings = [
+        "eval.interval=5000",
+        "eval.episodes=32",
+        "eval.final_episodes=128",
+        "eval.sampled=false",
+        "de.count_in_budget=true",
+    ]
     config = f"configs/{map_name}.yaml" if Path(f"configs/{map_name}.yaml").exists() else None
     run_dir, summary, took = experiment_run(args, map_name, algo, seed, settings, overrides, config)
-    print(f"de_vs_coma: {map_name} {algo} seed {seed}: curve mean {summary['curve_mean_win_rate']:.3f}, final "
-          f"{summary['final_win_rate']:.3f}, {summary['env_steps']:,} training + {summary.get('de_env_steps', 0):,} "
-          f"fitness env steps in {took:.0f}s", file=sys.stderr, flush=True)
+    print(
+        f"de_vs_coma: {map_name} {algo} seed {seed}: curve mean {summary['curve_mean_win_rate']:.3f}, final "
+        f"{summary['final_win_rate']:.3f}, {summary['env_steps']:,} training + {summary.get('de_env_steps', 0):,} "
+        f"fitness env steps in {took:.0f}s",
+        file=sys.stderr,
+        flush=True,
+    )
     return run_dir
 
 

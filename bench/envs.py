@@ -116,14 +116,19 @@ def overhead(env_id: str, n_copies: int, seconds: float) -> dict:
     raw = raw_gym_rate(env_id, n_copies, seconds)
     sync = adapter_rate(env_id, n_copies, seconds)
     sub = {w: adapter_rate(env_id, n_copies, seconds, "subprocess", w) for w in (1, 2)}
-    return {"raw_steps_per_s": raw, "adapter_steps_per_s": sync, "adapter_vs_raw": sync / raw,
-            **{f"subprocess_{w}w_steps_per_s": r for w, r in sub.items()},
-            **{f"subprocess_{w}w_vs_sync": r / sync for w, r in sub.items()}}
+    return {
+        "raw_steps_per_s": raw,
+        "adapter_steps_per_s": sync,
+        "adapter_vs_raw": sync / raw,
+        **{f"subprocess_{w}w_steps_per_s": r for w, r in sub.items()},
+        **{f"subprocess_{w}w_vs_sync": r / sync for w, r in sub.items()},
+    }
 
 
 @contextlib.contextmanager
 def wall_budget(seconds: float):
     """Raise KeyboardInterrupt after ``seconds``: the trainer saves a checkpoint and stops cleanly."""
+
     def stop(signum, frame):
         raise KeyboardInterrupt
 
@@ -157,22 +162,41 @@ def train_task(task: str, args: argparse.Namespace) -> dict:
     from coma_dist.train.inline import InlineTrainer
 
     base = [f"{k}={v}" for k, v in TASKS[task].items()]
-    base += ["t_max=1000000000", f"eval.episodes={args.eval_episodes}", "logging.checkpoint_interval=0",
-             "torch_threads=1", f"run_dir={args.out}/{task}_{int(time.time())}"]
+    base += [
+        "t_max=1000000000",
+        f"eval.episodes={args.eval_episodes}",
+        "logging.checkpoint_interval=0",
+        "torch_threads=1",
+        f"run_dir={args.out}/{task}_{int(time.time())}",
+    ]
     interval = args.eval_interval or eval_interval(load_config(None, [*base, *args.overrides]))
     cfg = load_config(None, [*base, f"eval.interval={interval}", *args.overrides])  # the user's overrides win
     trainer = InlineTrainer(cfg, quiet=True)
     with wall_budget(args.budget_s):
         summary = trainer.train()
-    final = {mode: evaluate(trainer.eval_collector, args.final_episodes, greedy=mode == "greedy")["mean_return"]
-             for mode in ("greedy", "sampled")}
-    curve = [(r["t_env"], r.get("greedy_return"), r.get("sampled_return"))
-             for r in trainer.run.read_metrics() if r.get("kind") == "eval"]
+    final = {
+        mode: evaluate(trainer.eval_collector, args.final_episodes, greedy=mode == "greedy")["mean_return"]
+        for mode in ("greedy", "sampled")
+    }
+    curve = [
+        (r["t_env"], r.get("greedy_return"), r.get("sampled_return"))
+        for r in trainer.run.read_metrics()
+        if r.get("kind") == "eval"
+    ]
     rand = random_return(cfg.env, args.final_episodes, cfg.seed + 1)
-    return {"task": task, "env": TASKS[task]["env.args.id"], "env_steps": summary["env_steps"],
-            "wall_s": summary["wall_s"], "env_steps_per_s": summary["env_steps_per_s"],
-            "final_greedy_return": final["greedy"], "final_sampled_return": final["sampled"],
-            "random_return": rand, "paper_coma_return": PAPER[task], "curve": curve, "run_dir": summary["run_dir"]}
+    return {
+        "task": task,
+        "env": TASKS[task]["env.args.id"],
+        "env_steps": summary["env_steps"],
+        "wall_s": summary["wall_s"],
+        "env_steps_per_s": summary["env_steps_per_s"],
+        "final_greedy_return": final["greedy"],
+        "final_sampled_return": final["sampled"],
+        "random_return": rand,
+        "paper_coma_return": PAPER[task],
+        "curve": curve,
+        "run_dir": summary["run_dir"],
+    }
 
 
 def plot_curve(result: dict, path: Path) -> None:
@@ -199,8 +223,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget-s", type=float, default=600.0, help="training wall budget per task")
     parser.add_argument("--tasks", default="lbf,rware,spread")
-    parser.add_argument("--eval-interval", type=int, default=0,
-                        help="training env steps between evaluations; 0: evaluations cost ~10%% of the steps")
+    parser.add_argument(
+        "--eval-interval",
+        type=int,
+        default=0,
+        help="training env steps between evaluations; 0: evaluations cost ~10%% of the steps",
+    )
     parser.add_argument("--eval-episodes", type=int, default=32)
     parser.add_argument("--final-episodes", type=int, default=128)
     parser.add_argument("--overhead-s", type=float, default=4.0, help="seconds per overhead measurement")
@@ -226,14 +254,18 @@ def main() -> int:
         results.append(result)
         print(json.dumps({k: v for k, v in result.items() if k != "curve"}), flush=True)
     (out / "envs.json").write_text(json.dumps(results, indent=1))
-    print(f"\n{'task':<26}{'steps/s':>9}{'steps':>10}{'greedy':>9}{'sampled':>9}{'random':>9}{'paper':>8}"
-          f"{'adapter/raw':>12}{'sub2/sync':>10}")
+    print(
+        f"\n{'task':<26}{'steps/s':>9}{'steps':>10}{'greedy':>9}{'sampled':>9}{'random':>9}{'paper':>8}"
+        f"{'adapter/raw':>12}{'sub2/sync':>10}"
+    )
     for r in results:
         o = r.get("overhead", {})
         paper = "n/a" if r["paper_coma_return"] is None else f"{r['paper_coma_return']:.2f}"
-        print(f"{r['env']:<26}{r['env_steps_per_s']:>9.0f}{r['env_steps']:>10}{r['final_greedy_return']:>9.3f}"
-              f"{r['final_sampled_return']:>9.3f}{r['random_return']:>9.3f}{paper:>8}"
-              f"{o.get('adapter_vs_raw', float('nan')):>12.2f}{o.get('subprocess_2w_vs_sync', float('nan')):>10.2f}")
+        print(
+            f"{r['env']:<26}{r['env_steps_per_s']:>9.0f}{r['env_steps']:>10}{r['final_greedy_return']:>9.3f}"
+            f"{r['final_sampled_return']:>9.3f}{r['random_return']:>9.3f}{paper:>8}"
+            f"{o.get('adapter_vs_raw', float('nan')):>12.2f}{o.get('subprocess_2w_vs_sync', float('nan')):>10.2f}"
+        )
     return 0
 
 

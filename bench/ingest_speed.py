@@ -77,9 +77,20 @@ def build_service(map_name: str, run_dir: str, overrides: list[str]):
 
     from coma_dist.loader import load_config
 
-    cfg = load_config(None, [f"map={map_name}", "device=cpu", f"run_dir={run_dir}", "cluster.host=127.0.0.1",
-                             "cluster.episode_port=0", "cluster.param_port=0", "cluster.control_port=0",
-                             "cluster.metrics_port=0", *overrides])
+    cfg = load_config(
+        None,
+        [
+            f"map={map_name}",
+            "device=cpu",
+            f"run_dir={run_dir}",
+            "cluster.host=127.0.0.1",
+            "cluster.episode_port=0",
+            "cluster.param_port=0",
+            "cluster.control_port=0",
+            "cluster.metrics_port=0",
+            *overrides,
+        ],
+    )
     return LearnerService(cfg, quiet=True)
 
 
@@ -106,8 +117,15 @@ def make_messages(service, n_messages: int, per_message: int, seed: int) -> tupl
     admit_sender(service, SENDER)
     env = make_env(cfg.env, seed=seed, n_envs=cfg.env.n_envs)
     info = env.get_env_info()
-    collector = StreamingCollector(env, service.learner.actor, cfg.actor, info, torch.device("cpu"),
-                                   torch.Generator().manual_seed(seed), batch_episodes=1)
+    collector = StreamingCollector(
+        env,
+        service.learner.actor,
+        cfg.actor,
+        info,
+        torch.device("cpu"),
+        torch.Generator().manual_seed(seed),
+        batch_episodes=1,
+    )
     collector.policy_version = service.version
     want = n_messages * per_message
     while len(collector.finished) < want:
@@ -120,8 +138,13 @@ def make_messages(service, n_messages: int, per_message: int, seed: int) -> tupl
         messages.append([bytes(f) for f in frames])
     steps = sum(e["length"] for e in episodes)
     nbytes = sum(len(f) for msg in messages for f in msg)
-    return messages, {"episodes": want, "env_steps": steps, "mean_episode_length": steps / want,
-                      "bytes_per_message": nbytes / n_messages, "bytes_per_step": nbytes / steps}
+    return messages, {
+        "episodes": want,
+        "env_steps": steps,
+        "mean_episode_length": steps / want,
+        "bytes_per_message": nbytes / n_messages,
+        "bytes_per_step": nbytes / steps,
+    }
 
 
 class Counts:
@@ -132,26 +155,36 @@ class Counts:
 
     def read(self) -> dict:
         get = self.reg.get_sample_value
-        return {"episodes": get("coma_learner_episodes_received_total") or 0.0,
-                "env_steps": get("coma_learner_env_steps_received_total") or 0.0,
-                "bytes": get("coma_learner_wire_received_bytes_total", {"socket": "episodes"}) or 0.0,
-                "bad": self._total("coma_learner_bad_messages"),
-                "dropped": self._total("coma_learner_episodes_dropped"),
-                "cpu_s": time.process_time(), "wall": time.perf_counter()}
+        return {
+            "episodes": get("coma_learner_episodes_received_total") or 0.0,
+            "env_steps": get("coma_learner_env_steps_received_total") or 0.0,
+            "bytes": get("coma_learner_wire_received_bytes_total", {"socket": "episodes"}) or 0.0,
+            "bad": self._total("coma_learner_bad_messages"),
+            "dropped": self._total("coma_learner_episodes_dropped"),
+            "cpu_s": time.process_time(),
+            "wall": time.perf_counter(),
+        }
 
     def _total(self, family: str) -> float:
         """A counter family summed over its labels (bad messages by reason, dropped episodes by reason)."""
-        return sum(s.value for f in self.reg.collect() if f.name == family for s in f.samples
-                   if s.name.endswith("_total"))
+        return sum(
+            s.value for f in self.reg.collect() if f.name == family for s in f.samples if s.name.endswith("_total")
+        )
 
 
 def rates(before: dict, after: dict, messages: int) -> dict:
     wall = after["wall"] - before["wall"]
     d = {k: after[k] - before[k] for k in ("episodes", "env_steps", "bytes", "bad", "dropped", "cpu_s")}
-    return {"seconds": wall, "messages_per_s": messages / wall, "episodes_per_s": d["episodes"] / wall,
-            "env_steps_per_s": d["env_steps"] / wall, "mb_per_s": d["bytes"] / wall / 1e6,
-            "receiver_cpu": d["cpu_s"] / wall, "bad_messages": int(d["bad"]),
-            "episodes_dropped": int(d["dropped"])}
+    return {
+        "seconds": wall,
+        "messages_per_s": messages / wall,
+        "episodes_per_s": d["episodes"] / wall,
+        "env_steps_per_s": d["env_steps"] / wall,
+        "mb_per_s": d["bytes"] / wall / 1e6,
+        "receiver_cpu": d["cpu_s"] / wall,
+        "bad_messages": int(d["bad"]),
+        "episodes_dropped": int(d["dropped"]),
+    }
 
 
 def in_process(service, messages: list[list[bytes]], seconds: float) -> dict:
@@ -199,8 +232,7 @@ def over_sockets(service, messages: list[list[bytes]], m: int, seconds: float, h
     ready, stop = ctx.Queue(), ctx.Event()
     url = f"tcp://127.0.0.1:{service.endpoint.sockets.endpoints.episode_port}"
     others = sorted(os.sched_getaffinity(0) - {0}) if pin else None
-    procs = [ctx.Process(target=sender, args=(url, messages, hwm, others, ready, stop), daemon=True)
-             for _ in range(m)]
+    procs = [ctx.Process(target=sender, args=(url, messages, hwm, others, ready, stop), daemon=True) for _ in range(m)]
     for p in procs:
         p.start()
     try:
@@ -263,28 +295,51 @@ def main() -> int:
     for r in rows:
         r["x_in_process"] = r["env_steps_per_s"] / base if base else float("nan")
         r["meets_target"] = r["env_steps_per_s"] >= TARGET_STEPS_PER_S
-    layout = (f"pinned: receiver on CPU 0, senders on CPUs {cpus[1:]}" if pin else
-              f"senders and receiver share the {n_cores} cores of this machine (not pinned)")
+    layout = (
+        f"pinned: receiver on CPU 0, senders on CPUs {cpus[1:]}"
+        if pin
+        else f"senders and receiver share the {n_cores} cores of this machine (not pinned)"
+    )
     if args.json:
-        print(json.dumps({"map": args.map, "episodes_per_message": args.episodes_per_message, "sndhwm": hwm,
-                          "cores": n_cores, "pinned": pin, "layout": layout, "messages": made,
-                          "target_env_steps_per_s": TARGET_STEPS_PER_S, "results": rows}))
+        print(
+            json.dumps(
+                {
+                    "map": args.map,
+                    "episodes_per_message": args.episodes_per_message,
+                    "sndhwm": hwm,
+                    "cores": n_cores,
+                    "pinned": pin,
+                    "layout": layout,
+                    "messages": made,
+                    "target_env_steps_per_s": TARGET_STEPS_PER_S,
+                    "results": rows,
+                }
+            )
+        )
         return 0
-    print(f"ingest_speed  map={args.map}  {args.episodes_per_message} episodes/message "
-          f"({made['bytes_per_message'] / 1e3:,.1f} kB, mean episode length {made['mean_episode_length']:.1f}, "
-          f"{made['bytes_per_step']:.0f} bytes/env step)  sender SNDHWM {hwm}  {args.seconds:g}s per row")
+    print(
+        f"ingest_speed  map={args.map}  {args.episodes_per_message} episodes/message "
+        f"({made['bytes_per_message'] / 1e3:,.1f} kB, mean episode length {made['mean_episode_length']:.1f}, "
+        f"{made['bytes_per_step']:.0f} bytes/env step)  sender SNDHWM {hwm}  {args.seconds:g}s per row"
+    )
     print(f"receiver: LearnerService.on_episodes, 1 torch thread; {layout}")
-    print(f"{'senders':<12}{'msgs/s':>9}{'episodes/s':>12}{'env steps/s':>13}{'MB/s':>8}{'x in-proc':>10}"
-          f"{'recv CPU':>10}{'rejected':>9}{'>= 200k':>8}")
+    print(
+        f"{'senders':<12}{'msgs/s':>9}{'episodes/s':>12}{'env steps/s':>13}{'MB/s':>8}{'x in-proc':>10}"
+        f"{'recv CPU':>10}{'rejected':>9}{'>= 200k':>8}"
+    )
     for r in rows:
         name = "in-process" if r["senders"] == 0 else str(r["senders"])
-        print(f"{name:<12}{r['messages_per_s']:>9,.0f}{r['episodes_per_s']:>12,.0f}{r['env_steps_per_s']:>13,.0f}"
-              f"{r['mb_per_s']:>8,.1f}{r['x_in_process']:>10.2f}{r['receiver_cpu']:>10.2f}"
-              f"{r['bad_messages'] + r['episodes_dropped']:>9}{'yes' if r['meets_target'] else 'no':>8}")
-    print("recv CPU: the receiver process's CPU seconds per second (main thread + libzmq I/O thread). "
-          "in-process: on_episodes on the same frames with no socket. rejected: bad messages + episodes dropped "
-          "(session, credit). "
-          "Senders ignore the learner's send credit (one roster entry with unlimited credit): this is the ceiling.")
+        print(
+            f"{name:<12}{r['messages_per_s']:>9,.0f}{r['episodes_per_s']:>12,.0f}{r['env_steps_per_s']:>13,.0f}"
+            f"{r['mb_per_s']:>8,.1f}{r['x_in_process']:>10.2f}{r['receiver_cpu']:>10.2f}"
+            f"{r['bad_messages'] + r['episodes_dropped']:>9}{'yes' if r['meets_target'] else 'no':>8}"
+        )
+    print(
+        "recv CPU: the receiver process's CPU seconds per second (main thread + libzmq I/O thread). "
+        "in-process: on_episodes on the same frames with no socket. rejected: bad messages + episodes dropped "
+        "(session, credit). "
+        "Senders ignore the learner's send credit (one roster entry with unlimited credit): this is the ceiling."
+    )
     return 0
 
 

@@ -38,23 +38,50 @@ def child_env(tree: Path, threads: int) -> dict[str, str]:
 
 def check_tree(tree: Path) -> None:
     """Fail loudly if ``coma_dist`` would be imported from somewhere else than ``tree``."""
-    out = subprocess.run([sys.executable, "-c", "import coma_dist; print(coma_dist.__file__)"], cwd=tree,
-                         env=child_env(tree, 1), capture_output=True, text=True, check=True).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-c", "import coma_dist; print(coma_dist.__file__)"],
+        cwd=tree,
+        env=child_env(tree, 1),
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     if not Path(out).resolve().is_relative_to(tree.resolve()):
         raise SystemExit(f"{tree}: coma_dist resolves to {out}, not to this tree")
 
 
 def run_once(tree: Path, args: argparse.Namespace, threads: int, run_dir: Path) -> dict:
-    overrides = [f"t_max={args.steps}", f"seed={args.seed}", f"torch_threads={threads}", "eval.interval=0",
-                 "eval.final_episodes=32", "logging.checkpoint_interval=0", f"run_dir={run_dir}", *args.overrides]
-    cmd = [sys.executable, "-c", CHILD, "train", f"configs/{args.map}.yaml", *overrides, "--inline", "--quiet",
-           "--json"]
+    overrides = [
+        f"t_max={args.steps}",
+        f"seed={args.seed}",
+        f"torch_threads={threads}",
+        "eval.interval=0",
+        "eval.final_episodes=32",
+        "logging.checkpoint_interval=0",
+        f"run_dir={run_dir}",
+        *args.overrides,
+    ]
+    cmd = [
+        sys.executable,
+        "-c",
+        CHILD,
+        "train",
+        f"configs/{args.map}.yaml",
+        *overrides,
+        "--inline",
+        "--quiet",
+        "--json",
+    ]
     done = subprocess.run(cmd, cwd=tree, env=child_env(tree, threads), capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"{tree}: `coma train` failed ({done.returncode}):\n{done.stderr[-2000:]}")
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    return {"env_steps_per_s": summary["env_steps_per_s"], "updates": summary["updates"],
-            "env_steps": summary["env_steps"], "wall_s": summary["wall_s"]}
+    return {
+        "env_steps_per_s": summary["env_steps_per_s"],
+        "updates": summary["updates"],
+        "env_steps": summary["env_steps"],
+        "wall_s": summary["wall_s"],
+    }
 
 
 def compare(trees: dict[str, Path], args: argparse.Namespace, threads: int, scratch: Path) -> dict:
@@ -64,11 +91,19 @@ def compare(trees: dict[str, Path], args: argparse.Namespace, threads: int, scra
         for name in order:
             result = run_once(trees[name], args, threads, scratch / f"{name}_t{threads}_r{r}")
             runs[name].append(result)
-            print(f"  threads {threads} round {r + 1}/{args.rounds} {name:>4}: {result['env_steps_per_s']:8,.0f} "
-                  f"env steps/s, {result['updates']} updates", file=sys.stderr, flush=True)
+            print(
+                f"  threads {threads} round {r + 1}/{args.rounds} {name:>4}: {result['env_steps_per_s']:8,.0f} "
+                f"env steps/s, {result['updates']} updates",
+                file=sys.stderr,
+                flush=True,
+            )
     median = {name: statistics.median(x["env_steps_per_s"] for x in rs) for name, rs in runs.items()}
-    return {"threads": threads, "runs": runs, "median_env_steps_per_s": median,
-            "ratio_this_vs_base": median["this"] / median["base"]}
+    return {
+        "threads": threads,
+        "runs": runs,
+        "median_env_steps_per_s": median,
+        "ratio_this_vs_base": median["this"] / median["base"],
+    }
 
 
 def main() -> int:
@@ -96,19 +131,25 @@ def main() -> int:
             results = [compare(trees, args, threads, scratch) for threads in args.threads]
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base_tree)], cwd=ROOT, check=False)
-    report = {"base": base_rev.stdout.strip(), "map": args.map, "steps": args.steps, "rounds": args.rounds,
-              "results": results}
+    report = {
+        "base": base_rev.stdout.strip(),
+        "map": args.map,
+        "steps": args.steps,
+        "rounds": args.rounds,
+        "results": results,
+    }
     if args.json:
         print(json.dumps(report))
         return 0
-    print(f"inline trainer, {args.map}, {args.steps:,} env steps per run, {args.rounds} rounds; "
-          f"base {report['base']}")
+    print(f"inline trainer, {args.map}, {args.steps:,} env steps per run, {args.rounds} rounds; base {report['base']}")
     print(f"{'threads':>7} {'base steps/s':>13} {'this steps/s':>13} {'this/base':>10} {'updates base/this':>18}")
     for res in results:
         m, runs = res["median_env_steps_per_s"], res["runs"]
         updates = f"{runs['base'][0]['updates']}/{runs['this'][0]['updates']}"
-        print(f"{res['threads']:>7} {m['base']:>13,.0f} {m['this']:>13,.0f} {res['ratio_this_vs_base']:>10.3f} "
-              f"{updates:>18}")
+        print(
+            f"{res['threads']:>7} {m['base']:>13,.0f} {m['this']:>13,.0f} {res['ratio_this_vs_base']:>10.3f} "
+            f"{updates:>18}"
+        )
     return 0
 
 

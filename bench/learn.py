@@ -22,8 +22,15 @@ from coma_dist.config import split_overrides  # noqa: E402
 from coma_dist.loader import load_config  # noqa: E402
 from coma_dist.train.inline import train_inline  # noqa: E402
 
-KEYS = ("env_steps_per_s", "final_win_rate", "curve_mean_win_rate", "curve_std_win_rate",
-        "curve_max_win_rate", "curve_min_win_rate", "mean_return")
+KEYS = (
+    "env_steps_per_s",
+    "final_win_rate",
+    "curve_mean_win_rate",
+    "curve_std_win_rate",
+    "curve_max_win_rate",
+    "curve_min_win_rate",
+    "mean_return",
+)
 
 
 def main() -> int:
@@ -45,19 +52,39 @@ def main() -> int:
     args.overrides += overrides
     runs = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        overrides = [f"map={args.map}", f"algo={args.algo}", f"t_max={args.steps}", f"seed={seed}",
-                     f"eval.interval={args.eval_interval}", f"eval.episodes={args.eval_episodes}",
-                     "eval.sampled=false", f"run_dir={args.run_root}/{args.map}_{args.algo}_s{seed}_{int(time.time())}",
-                     "logging.checkpoint_interval=0", *args.overrides]
+        overrides = [
+            f"map={args.map}",
+            f"algo={args.algo}",
+            f"t_max={args.steps}",
+            f"seed={seed}",
+            f"eval.interval={args.eval_interval}",
+            f"eval.episodes={args.eval_episodes}",
+            "eval.sampled=false",
+            f"run_dir={args.run_root}/{args.map}_{args.algo}_s{seed}_{int(time.time())}",
+            "logging.checkpoint_interval=0",
+            *args.overrides,
+        ]
         cfg = load_config(None, overrides)
         summary = train_inline(cfg, quiet=args.json)
         runs.append(summary)
         if not args.json:
-            print(f"seed {seed}: " + ", ".join(f"{k}={summary[k]:.3f}" if isinstance(summary[k], float)
-                                                 else f"{k}={summary[k]}" for k in KEYS), flush=True)
+            print(
+                f"seed {seed}: "
+                + ", ".join(
+                    f"{k}={summary[k]:.3f}" if isinstance(summary[k], float) else f"{k}={summary[k]}" for k in KEYS
+                ),
+                flush=True,
+            )
     result = {k: _mean([r[k] for r in runs]) for k in KEYS}
-    result.update({"map": args.map, "algo": args.algo, "steps": args.steps, "seeds": args.seeds,
-                   "per_seed": [{k: r[k] for k in (*KEYS, "run_dir")} for r in runs]})
+    result.update(
+        {
+            "map": args.map,
+            "algo": args.algo,
+            "steps": args.steps,
+            "seeds": args.seeds,
+            "per_seed": [{k: r[k] for k in (*KEYS, "run_dir")} for r in runs],
+        }
+    )
     if args.json:
         print(json.dumps(result))
     else:

@@ -58,8 +58,9 @@ def episode_lengths(kind: str, t: int, b: int) -> torch.Tensor:
     return torch.randint(round(0.42 * t), round(0.5 * t) + 1, (b,), generator=torch.Generator().manual_seed(1))
 
 
-def random_batch(n: int, a: int, o: int, s: int, t: int, b: int, device: torch.device,
-                 episodes: str = "full") -> EpisodeBatch:
+def random_batch(
+    n: int, a: int, o: int, s: int, t: int, b: int, device: torch.device, episodes: str = "full"
+) -> EpisodeBatch:
     """Random data in the batch contract: full episodes time out at T, short ones end in a terminal.
 
     Rows after an episode's final row (row L: final observation and bootstrap action) are padding as
@@ -77,11 +78,18 @@ def random_batch(n: int, a: int, o: int, s: int, t: int, b: int, device: torch.d
     keep = live.float()
     timed_out = episodes == "full"
     probs = torch.where(live[:, :, None], 0.5, 1.0).expand(b, t + 1, n).contiguous()
-    return EpisodeBatch(obs=torch.randn(b, t + 1, n, o, generator=g) * keep[:, :, None, None],
-                        state=torch.randn(b, t + 1, s, generator=g) * keep[:, :, None], avail_actions=avail,
-                        actions=actions, behaviour_probs=probs, reward=torch.randn(b, t, generator=g) * filled,
-                        terminated=ends & (not timed_out), truncated=ends & timed_out, filled=filled,
-                        epsilon=torch.full((b, t + 1), 0.05) * keep).to(device)
+    return EpisodeBatch(
+        obs=torch.randn(b, t + 1, n, o, generator=g) * keep[:, :, None, None],
+        state=torch.randn(b, t + 1, s, generator=g) * keep[:, :, None],
+        avail_actions=avail,
+        actions=actions,
+        behaviour_probs=probs,
+        reward=torch.randn(b, t, generator=g) * filled,
+        terminated=ends & (not timed_out),
+        truncated=ends & timed_out,
+        filled=filled,
+        epsilon=torch.full((b, t + 1), 0.05) * keep,
+    ).to(device)
 
 
 def _linear_macs(module: nn.Module) -> int:
@@ -141,8 +149,17 @@ def build(shape: str, mode: str, algo: str, device: torch.device, batch_size: in
     learner = make_learner(cfg, info, device)
     batch = random_batch(n, a, o, s, t, batch_size, device, episodes)
     learner.train(batch, 0, 0)  # warm-up (allocator, lazy init)
-    about = {"shape": shape, "mode": mode, "algo": algo, "B": batch_size, "episodes": episodes, "T": t, "N": n,
-             "filled_steps": int(batch.filled.sum()), "flops_per_update": update_flops(learner, batch, mode)}
+    about = {
+        "shape": shape,
+        "mode": mode,
+        "algo": algo,
+        "B": batch_size,
+        "episodes": episodes,
+        "T": t,
+        "N": n,
+        "filled_steps": int(batch.filled.sum()),
+        "flops_per_update": update_flops(learner, batch, mode),
+    }
     return learner, batch, about
 
 
@@ -158,19 +175,36 @@ def time_calls(learner, batch: EpisodeBatch, device: torch.device, seconds: floa
     return times
 
 
-def measure(shape: str, mode: str, algo: str, device: torch.device, batch_size: int, episodes: str,
-            seconds: float, min_calls: int = 3) -> dict:
+def measure(
+    shape: str,
+    mode: str,
+    algo: str,
+    device: torch.device,
+    batch_size: int,
+    episodes: str,
+    seconds: float,
+    min_calls: int = 3,
+) -> dict:
     """One configuration in this process: median seconds per update and what follows from it."""
     learner, batch, about = build(shape, mode, algo, device, batch_size, episodes)
     per_update = statistics.median(time_calls(learner, batch, device, seconds, min_calls))
-    return {**about, "seconds_per_update": per_update, "updates_per_s": 1.0 / per_update,
-            "flop_per_s": about["flops_per_update"] / per_update,
-            "samples_per_s": batch_size * about["T"] * about["N"] / per_update}
+    return {
+        **about,
+        "seconds_per_update": per_update,
+        "updates_per_s": 1.0 / per_update,
+        "flop_per_s": about["flops_per_update"] / per_update,
+        "samples_per_s": batch_size * about["T"] * about["N"] / per_update,
+    }
 
 
 def configs(args: argparse.Namespace) -> list[tuple]:
-    return [(shape, mode, b, ep) for shape in args.shapes.split(",") for mode in args.modes for b in args.batch
-            for ep in args.episodes]
+    return [
+        (shape, mode, b, ep)
+        for shape in args.shapes.split(",")
+        for mode in args.modes
+        for b in args.batch
+        for ep in args.episodes
+    ]
 
 
 def serve(args: argparse.Namespace, device: torch.device) -> None:
@@ -197,12 +231,29 @@ class Child:
     """A ``serve`` process running ``tree``'s ``coma_dist`` (this file, the tree first on the path)."""
 
     def __init__(self, tree: Path, args: argparse.Namespace, env: dict[str, str]) -> None:
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", "--algo", args.algo, "--device",
-               args.device, "--threads", str(args.threads), "--shapes", args.shapes, "--modes", *args.modes,
-               "--batch", *map(str, args.batch), "--episodes", *args.episodes]
+        cmd = [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--serve",
+            "--algo",
+            args.algo,
+            "--device",
+            args.device,
+            "--threads",
+            str(args.threads),
+            "--shapes",
+            args.shapes,
+            "--modes",
+            *args.modes,
+            "--batch",
+            *map(str, args.batch),
+            "--episodes",
+            *args.episodes,
+        ]
         self.tree = tree
-        self.proc = subprocess.Popen(cmd, cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            cmd, cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
 
     def ask(self, case: int, seconds: float) -> dict:
         self.proc.stdin.write(json.dumps({"case": case, "seconds": seconds}) + "\n")
@@ -210,8 +261,9 @@ class Child:
         line = self.proc.stdout.readline()
         if not line:
             self.proc.wait()
-            raise SystemExit(f"{self.tree}: learner_speed child failed ({self.proc.returncode}):\n"
-                             f"{self.proc.stderr.read()[-2000:]}")
+            raise SystemExit(
+                f"{self.tree}: learner_speed child failed ({self.proc.returncode}):\n{self.proc.stderr.read()[-2000:]}"
+            )
         return json.loads(line)
 
     def close(self) -> None:
@@ -243,18 +295,29 @@ def compare(args: argparse.Namespace) -> dict:
                 for name in trees:
                     about = children[name].ask(i, 0.0)["about"]  # build and warm up, untimed
                 for r in range(args.rounds):
-                    for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+                    for name in list(trees) if r % 2 == 0 else list(trees)[::-1]:
                         times[name].append(children[name].ask(i, args.seconds)["times"])
                 med = {name: statistics.median(statistics.median(ts) for ts in rs) for name, rs in times.items()}
                 best = {name: min(min(ts) for ts in rs) for name, rs in times.items()}
                 flops = about["flops_per_update"]
-                rows.append({**about, "base_updates_per_s": 1 / med["base"], "this_updates_per_s": 1 / med["this"],
-                             "ratio_this_vs_base": med["base"] / med["this"],
-                             "ratio_best_calls": best["base"] / best["this"],
-                             "base_flop_per_s": flops / med["base"], "this_flop_per_s": flops / med["this"],
-                             "rounds": {name: [statistics.median(ts) for ts in rs] for name, rs in times.items()}})
-                print(f"  {key}: base {rows[-1]['base_updates_per_s']:.2f}, this {rows[-1]['this_updates_per_s']:.2f} "
-                      f"updates/s", file=sys.stderr, flush=True)
+                rows.append(
+                    {
+                        **about,
+                        "base_updates_per_s": 1 / med["base"],
+                        "this_updates_per_s": 1 / med["this"],
+                        "ratio_this_vs_base": med["base"] / med["this"],
+                        "ratio_best_calls": best["base"] / best["this"],
+                        "base_flop_per_s": flops / med["base"],
+                        "this_flop_per_s": flops / med["this"],
+                        "rounds": {name: [statistics.median(ts) for ts in rs] for name, rs in times.items()},
+                    }
+                )
+                print(
+                    f"  {key}: base {rows[-1]['base_updates_per_s']:.2f}, this {rows[-1]['this_updates_per_s']:.2f} "
+                    f"updates/s",
+                    file=sys.stderr,
+                    flush=True,
+                )
         finally:
             for child in children.values():
                 child.close()
@@ -265,8 +328,10 @@ def compare(args: argparse.Namespace) -> dict:
 def device_from(name: str) -> torch.device:
     device = torch.device(name)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise SystemExit(f"--device {name}: CUDA is not available here (torch {torch.__version__}, built with "
-                         f"CUDA {torch.version.cuda or 'no'}); run on a machine with a GPU or use --device cpu")
+        raise SystemExit(
+            f"--device {name}: CUDA is not available here (torch {torch.__version__}, built with "
+            f"CUDA {torch.version.cuda or 'no'}); run on a machine with a GPU or use --device cpu"
+        )
     return device
 
 
@@ -283,8 +348,12 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=["batched"], choices=["batched", "sequential"])
     ap.add_argument("--batch", type=int, nargs="+", default=[16], help="episodes per update")
     ap.add_argument("--episodes", nargs="+", default=list(EPISODES), choices=EPISODES)
-    ap.add_argument("--seconds", type=float, default=1.0,
-                    help="timed seconds per configuration (with --base: per round and tree; at least one call)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=1.0,
+        help="timed seconds per configuration (with --base: per round and tree; at least one call)",
+    )
     ap.add_argument("--base", help="also measure this commit (a temporary git worktree) and report the ratio")
     ap.add_argument("--rounds", type=int, default=5, help="with --base: turns of each tree per configuration")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the child of --base
@@ -296,35 +365,51 @@ def main() -> None:
     if args.serve:
         serve(args, device)
         return
-    head = {"device": device_name(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
-            "algo": args.algo}
+    head = {
+        "device": device_name(device),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "algo": args.algo,
+    }
     if args.base:
         report = {**head, **compare(args)}
         if args.json:
             print(json.dumps(report))
             return
-        print(f"learner_speed  algo={args.algo}  device={head['device']}  torch={torch.__version__}  "
-              f"threads={head['threads']}  base={report['base']}  rounds={args.rounds} x {args.seconds:g} s (medians)")
-        print(f"{'shape':<6}{'mode':<9}{'B':>4} {'episodes':<9}{'base upd/s':>11}{'this upd/s':>11}{'this/base':>10}"
-              f"{'(best calls)':>13}{'GFLOP/upd':>10}{'base GFLOP/s':>13}{'this GFLOP/s':>13}")
+        print(
+            f"learner_speed  algo={args.algo}  device={head['device']}  torch={torch.__version__}  "
+            f"threads={head['threads']}  base={report['base']}  rounds={args.rounds} x {args.seconds:g} s (medians)"
+        )
+        print(
+            f"{'shape':<6}{'mode':<9}{'B':>4} {'episodes':<9}{'base upd/s':>11}{'this upd/s':>11}{'this/base':>10}"
+            f"{'(best calls)':>13}{'GFLOP/upd':>10}{'base GFLOP/s':>13}{'this GFLOP/s':>13}"
+        )
         for r in report["results"]:
-            print(f"{r['shape']:<6}{r['mode']:<9}{r['B']:>4} {r['episodes']:<9}{r['base_updates_per_s']:>11.2f}"
-                  f"{r['this_updates_per_s']:>11.2f}{r['ratio_this_vs_base']:>10.2f}{r['ratio_best_calls']:>13.2f}"
-                  f"{r['flops_per_update'] / 1e9:>10.3f}{r['base_flop_per_s'] / 1e9:>13.1f}"
-                  f"{r['this_flop_per_s'] / 1e9:>13.1f}")
+            print(
+                f"{r['shape']:<6}{r['mode']:<9}{r['B']:>4} {r['episodes']:<9}{r['base_updates_per_s']:>11.2f}"
+                f"{r['this_updates_per_s']:>11.2f}{r['ratio_this_vs_base']:>10.2f}{r['ratio_best_calls']:>13.2f}"
+                f"{r['flops_per_update'] / 1e9:>10.3f}{r['base_flop_per_s'] / 1e9:>13.1f}"
+                f"{r['this_flop_per_s'] / 1e9:>13.1f}"
+            )
         return
     rows = [measure(shape, mode, args.algo, device, b, ep, args.seconds) for shape, mode, b, ep in configs(args)]
     if args.json:
         print(json.dumps({**head, "results": rows}))
         return
-    print(f"learner_speed  algo={args.algo}  device={head['device']}  torch={torch.__version__}  "
-          f"threads={head['threads']}")
-    print(f"{'shape':<6}{'mode':<9}{'B':>4} {'episodes':<9}{'ms/update':>10}{'updates/s':>10}{'GFLOP/upd':>10}"
-          f"{'GFLOP/s':>9}{'samples/s':>11}")
+    print(
+        f"learner_speed  algo={args.algo}  device={head['device']}  torch={torch.__version__}  "
+        f"threads={head['threads']}"
+    )
+    print(
+        f"{'shape':<6}{'mode':<9}{'B':>4} {'episodes':<9}{'ms/update':>10}{'updates/s':>10}{'GFLOP/upd':>10}"
+        f"{'GFLOP/s':>9}{'samples/s':>11}"
+    )
     for r in rows:
-        print(f"{r['shape']:<6}{r['mode']:<9}{r['B']:>4} {r['episodes']:<9}{r['seconds_per_update'] * 1e3:>10.2f}"
-              f"{r['updates_per_s']:>10.2f}{r['flops_per_update'] / 1e9:>10.3f}{r['flop_per_s'] / 1e9:>9.1f}"
-              f"{r['samples_per_s']:>11.0f}")
+        print(
+            f"{r['shape']:<6}{r['mode']:<9}{r['B']:>4} {r['episodes']:<9}{r['seconds_per_update'] * 1e3:>10.2f}"
+            f"{r['updates_per_s']:>10.2f}{r['flops_per_update'] / 1e9:>10.3f}{r['flop_per_s'] / 1e9:>9.1f}"
+            f"{r['samples_per_s']:>11.0f}"
+        )
 
 
 if __name__ == "__main__":

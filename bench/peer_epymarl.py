@@ -49,17 +49,30 @@ class Task:
 
 
 TASKS = {
-    "lbforaging": Task("Foraging-10x10-3p-3f-v3", ("env.name=gymnasium", "env.args.id=Foraging-10x10-3p-3f-v3"),
-                       ("--env-config=gymma", "with", "env_args.time_limit=50",
-                        "env_args.key=lbforaging:Foraging-10x10-3p-3f-v3"), 25_000),
-    "rware": Task("rware-tiny-2ag-v2", ("env.name=gymnasium", "env.args.id=rware-tiny-2ag-v2"),
-                  ("--env-config=gymma", "with", "env_args.time_limit=500", "env_args.key=rware:rware-tiny-2ag-v2"),
-                  25_000),
-    "mpe": Task("simple_spread_v3", ("env.name=pettingzoo", "env.args.id=mpe2.simple_spread_v3"),
-                ("--env-config=gymma", "with", "env_args.time_limit=25", "env_args.key=pz-mpe-simple-spread-v3"),
-                25_000),
-    "smaclite": Task("SMAClite 3m", ("env.name=smaclite", "env.map=3m"),
-                     ("--env-config=smaclite_3m_coma_dist", "with", "env_args.time_limit=60"), 5_000),
+    "lbforaging": Task(
+        "Foraging-10x10-3p-3f-v3",
+        ("env.name=gymnasium", "env.args.id=Foraging-10x10-3p-3f-v3"),
+        ("--env-config=gymma", "with", "env_args.time_limit=50", "env_args.key=lbforaging:Foraging-10x10-3p-3f-v3"),
+        25_000,
+    ),
+    "rware": Task(
+        "rware-tiny-2ag-v2",
+        ("env.name=gymnasium", "env.args.id=rware-tiny-2ag-v2"),
+        ("--env-config=gymma", "with", "env_args.time_limit=500", "env_args.key=rware:rware-tiny-2ag-v2"),
+        25_000,
+    ),
+    "mpe": Task(
+        "simple_spread_v3",
+        ("env.name=pettingzoo", "env.args.id=mpe2.simple_spread_v3"),
+        ("--env-config=gymma", "with", "env_args.time_limit=25", "env_args.key=pz-mpe-simple-spread-v3"),
+        25_000,
+    ),
+    "smaclite": Task(
+        "SMAClite 3m",
+        ("env.name=smaclite", "env.map=3m"),
+        ("--env-config=smaclite_3m_coma_dist", "with", "env_args.time_limit=60"),
+        5_000,
+    ),
 }
 SMACLITE_3M_CONFIG = "smaclite_3m_coma_dist.yaml"  # written into EPyMARL's src/config/envs/ (see write_env_config)
 
@@ -117,9 +130,21 @@ def run_for(cmd: list[str], cwd: Path, budget: float, stop_signal: int, log: Pat
 
 def ours(task: Task, budget: float, work: Path) -> dict:
     run_dir = work / "ours"
-    cmd = [sys.executable, "-m", "coma_dist.cli", "train", "--inline", "--quiet", *task.ours, "t_max=100000000",
-           f"eval.interval={task.eval_interval}", "eval.episodes=32", "eval.sampled=true", "eval.greedy=true",
-           f"run_dir={run_dir}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "coma_dist.cli",
+        "train",
+        "--inline",
+        "--quiet",
+        *task.ours,
+        "t_max=100000000",
+        f"eval.interval={task.eval_interval}",
+        "eval.episodes=32",
+        "eval.sampled=true",
+        "eval.greedy=true",
+        f"run_dir={run_dir}",
+    ]
     stats = run_for(cmd, Path.cwd(), budget, signal.SIGINT, work / "ours.log")
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
     evals = [r for r in records if r.get("kind") == "eval" and not r.get("final")]
@@ -131,8 +156,18 @@ def ours(task: Task, budget: float, work: Path) -> dict:
 def theirs(task: Task, budget: float, work: Path, checkout: Path, python: str) -> dict:
     results = checkout / "results" / "sacred"  # where EPyMARL's sacred observer writes, whatever the options
     before = set(results.glob("*/*/*/info.json"))
-    cmd = [python, "src/main.py", "--config=coma", *task.theirs, "t_max=100000000", "use_cuda=False",
-           f"test_interval={task.eval_interval}", "test_nepisode=32", "test_greedy=True", "save_model=False"]
+    cmd = [
+        python,
+        "src/main.py",
+        "--config=coma",
+        *task.theirs,
+        "t_max=100000000",
+        "use_cuda=False",
+        f"test_interval={task.eval_interval}",
+        "test_nepisode=32",
+        "test_greedy=True",
+        "save_model=False",
+    ]
     stats = run_for(cmd, checkout, budget, signal.SIGTERM, work / "epymarl.log")
     info_files = sorted(set(results.glob("*/*/*/info.json")) - before, key=lambda p: p.stat().st_mtime)
     if not info_files:
@@ -165,14 +200,18 @@ def fmt(point: tuple | None) -> str:
 
 
 def table(results: dict) -> str:
-    lines = ["| task | tool | env steps/s | peak memory | greedy / sampled return at equal env steps | "
-             "at equal wall time |", "|" + " --- |" * 6]
+    lines = [
+        "| task | tool | env steps/s | peak memory | greedy / sampled return at equal env steps | at equal wall time |",
+        "|" + " --- |" * 6,
+    ]
     for key, pair in results.items():
         fewer = min(pair["coma-dist"]["env_steps"], pair["EPyMARL"]["env_steps"])
         for tool, r in pair.items():
-            lines.append(f"| {TASKS[key].name} | {tool} | {r['env_steps'] / r['wall_s']:,.0f} | "
-                         f"{r['peak_rss_bytes'] / 2**20:,.0f} MiB | {fmt(at_steps(r['curve'], fewer))} | "
-                         f"{fmt(r['curve'][-1] if r['curve'] else None)} |")
+            lines.append(
+                f"| {TASKS[key].name} | {tool} | {r['env_steps'] / r['wall_s']:,.0f} | "
+                f"{r['peak_rss_bytes'] / 2**20:,.0f} MiB | {fmt(at_steps(r['curve'], fewer))} | "
+                f"{fmt(r['curve'][-1] if r['curve'] else None)} |"
+            )
     return "\n".join(lines)
 
 
@@ -195,11 +234,15 @@ def main() -> int:
         print(f"peer_epymarl: {task.name}: coma-dist for {args.budget:.0f} s", file=sys.stderr, flush=True)
         mine = ours(task, args.budget, work)
         print(f"peer_epymarl: {task.name}: EPyMARL for {args.budget:.0f} s", file=sys.stderr, flush=True)
-        results[key] = {"coma-dist": mine, "EPyMARL": theirs(task, args.budget, work, args.epymarl,
-                                                              args.epymarl_python)}
+        results[key] = {
+            "coma-dist": mine,
+            "EPyMARL": theirs(task, args.budget, work, args.epymarl, args.epymarl_python),
+        }
         (args.out / "report.json").write_text(json.dumps(results, indent=2) + "\n")
-    text = table(results) + (f"\n\nBudget {args.budget:.0f} s per tool and task, one after the other on this "
-                             "machine; returns are each env's team return per episode.\n")
+    text = table(results) + (
+        f"\n\nBudget {args.budget:.0f} s per tool and task, one after the other on this "
+        "machine; returns are each env's team return per episode.\n"
+    )
     (args.out / "report.md").write_text(text)
     print(text)
     return 0

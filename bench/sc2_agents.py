@@ -81,20 +81,24 @@ def replay(agent: Agent, rule: str, episodes: int, seed: int) -> dict:
 
 def table(rows: list[dict], rules: list[str], episodes: int, final: int) -> str:
     """The markdown table: one row per agent, SC2's figure then one column per rule."""
-    head = ["map", "agent", "actions", f"SC2 (last {final} evals, runs: low-high)",
-            *[f"here, `{r}`" for r in rules]]
+    head = ["map", "agent", "actions", f"SC2 (last {final} evals, runs: low-high)", *[f"here, `{r}`" for r in rules]]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for row in rows:
         sc2 = row["sc2"]
         sc2_text = f"{sc2['mean']:.0%} ({sc2['low']:.0%}-{sc2['high']:.0%}, {sc2['runs']})" if sc2 else "n/a"
         cells = [f"{row['here'][r]['win_rate']:.0%} ({row['here'][r]['mean_return']:.1f})" for r in rules]
-        lines.append(f"| {row['map']} | {row['algo']} | {'sampled' if row['sampled'] else 'greedy'} | {sc2_text} | "
-                     + " | ".join(cells) + " |")
+        lines.append(
+            f"| {row['map']} | {row['algo']} | {'sampled' if row['sampled'] else 'greedy'} | {sc2_text} | "
+            + " | ".join(cells)
+            + " |"
+        )
     gaps = {r: [abs(row["here"][r]["win_rate"] - row["sc2"]["mean"]) for row in rows if row["sc2"]] for r in rules}
-    within = " ".join(f"`{r}`: {sum(g <= 0.10 for g in gaps[r])} of {len(gaps[r])}, mean gap "
-                      f"{np.mean(gaps[r]):.2f};" for r in rules)
-    return "\n".join(lines) + (f"\n\nWin rate here (mean return) over {episodes} battles, seed 0. Within 0.10 of "
-                               f"SC2: {within.rstrip(';')}.")
+    within = " ".join(
+        f"`{r}`: {sum(g <= 0.10 for g in gaps[r])} of {len(gaps[r])}, mean gap {np.mean(gaps[r]):.2f};" for r in rules
+    )
+    return "\n".join(lines) + (
+        f"\n\nWin rate here (mean return) over {episodes} battles, seed 0. Within 0.10 of SC2: {within.rstrip(';')}."
+    )
 
 
 def write_doc(doc: Path, text: str) -> None:
@@ -112,8 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=128)
     ap.add_argument("--final", type=int, default=10, help="SC2 evaluations per run averaged (the last ones)")
     rules = CHOICES["enemy_targeting"]
-    ap.add_argument("--rules", default=rules[0],
-                    help=f"comma-separated enemy_targeting values, one column each ({', '.join(rules)})")
+    ap.add_argument(
+        "--rules",
+        default=rules[0],
+        help=f"comma-separated enemy_targeting values, one column each ({', '.join(rules)})",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--write-doc", type=Path, help="write the table into this markdown file between the markers")
     ap.add_argument("--json", action="store_true")
@@ -134,11 +141,21 @@ def main(argv: list[str] | None = None) -> int:
             layers = sorted({key.split(".")[0] for key in str(exc).partition("found: ")[2].split(", ") if key})
             skipped.append(f"{agent.algo}/{agent.map_name}: another network ({', '.join(layers) or exc})")
             continue
-        rows.append({"map": agent.map_name, "algo": agent.algo, "sampled": agent.sampled, "here": here,
-                     "sc2": sc2_win_rate(args.checkout, agent, args.final)})
+        rows.append(
+            {
+                "map": agent.map_name,
+                "algo": agent.algo,
+                "sampled": agent.sampled,
+                "here": here,
+                "sc2": sc2_win_rate(args.checkout, agent, args.final),
+            }
+        )
         summary = " ".join(f"{r} {here[r]['win_rate']:.0%}" for r in rules)
-        print(f"[{i}/{len(agents)}] {agent.map_name} {agent.algo}: {summary} "
-              f"({time.perf_counter() - start:.1f} s)", file=sys.stderr, flush=True)
+        print(
+            f"[{i}/{len(agents)}] {agent.map_name} {agent.algo}: {summary} ({time.perf_counter() - start:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
     rows.sort(key=lambda r: (r["map"], r["algo"]))
     text = table(rows, rules, args.episodes, args.final)
     if args.write_doc:

@@ -45,8 +45,11 @@ def sc2_curves(checkout: Path, map_name: str, steps: int) -> np.ndarray | None:
 def train_one(map_name: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
     settings = [f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", "eval.sampled=true", "eval.greedy=true"]
     run_dir, summary, took = experiment_run(args, map_name, "coma", seed, settings, overrides)
-    print(f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} ({took:.0f}s)",
-          file=sys.stderr, flush=True)
+    print(
+        f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} ({took:.0f}s)",
+        file=sys.stderr,
+        flush=True,
+    )
     return run_dir
 
 
@@ -55,10 +58,12 @@ def our_curves(run_dir: Path) -> dict:
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
     evals = [r for r in records if r.get("kind") == "eval" and not r.get("final")]
     won = [r["t_env"] for r in records if r.get("kind") == "train" and r.get("train_win_rate", 0) > 0]
-    return {"t": np.array([r["t_env"] for r in evals]),
-            "sampled": np.array([r["sampled_win_rate"] for r in evals]),
-            "greedy": np.array([r["greedy_win_rate"] for r in evals]),
-            "first_train_win": won[0] if won else None}
+    return {
+        "t": np.array([r["t_env"] for r in evals]),
+        "sampled": np.array([r["sampled_win_rate"] for r in evals]),
+        "greedy": np.array([r["greedy_win_rate"] for r in evals]),
+        "first_train_win": won[0] if won else None,
+    }
 
 
 def spread(values: list[float]) -> str:
@@ -67,8 +72,10 @@ def spread(values: list[float]) -> str:
 
 def report(checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: int, out: Path) -> str:
     """The markdown table (and report.json, the PNGs) of every map's SC2, paper and own curves."""
-    head = ("| map | SC2 COMA runs: curve mean (low-high run) | DE-COMA paper's COMA (Table 3) | here, sampled "
-            "(low-high seed) | here, greedy | first training win here (env steps, per seed) |")
+    head = (
+        "| map | SC2 COMA runs: curve mean (low-high run) | DE-COMA paper's COMA (Table 3) | here, sampled "
+        "(low-high seed) | here, greedy | first training win here (env steps, per seed) |"
+    )
     lines = [head, "|" + " --- |" * 6]
     data = {}
     for map_name in maps:
@@ -77,17 +84,24 @@ def report(checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: 
         paper = DE_COMA_PAPER["win"].get(map_name, {}).get("coma", {}).get("mean")
         sc2_means = [float(c.mean()) for c in sc2] if sc2 is not None else []
         firsts = ", ".join(f"{c['first_train_win']:,}" if c["first_train_win"] is not None else "never" for c in ours)
-        lines.append(f"| {map_name} | {spread(sc2_means)} | {paper if paper is not None else 'n/a'} | "
-                     f"{spread([float(c['sampled'].mean()) for c in ours])} | "
-                     f"{spread([float(c['greedy'].mean()) for c in ours])} | {firsts} |")
-        data[map_name] = {"sc2_curve_means": sc2_means, "paper_coma_mean": paper,
-                          "sampled_curve_means": [float(c["sampled"].mean()) for c in ours],
-                          "greedy_curve_means": [float(c["greedy"].mean()) for c in ours],
-                          "first_train_win": [c["first_train_win"] for c in ours]}
+        lines.append(
+            f"| {map_name} | {spread(sc2_means)} | {paper if paper is not None else 'n/a'} | "
+            f"{spread([float(c['sampled'].mean()) for c in ours])} | "
+            f"{spread([float(c['greedy'].mean()) for c in ours])} | {firsts} |"
+        )
+        data[map_name] = {
+            "sc2_curve_means": sc2_means,
+            "paper_coma_mean": paper,
+            "sampled_curve_means": [float(c["sampled"].mean()) for c in ours],
+            "greedy_curve_means": [float(c["greedy"].mean()) for c in ours],
+            "first_train_win": [c["first_train_win"] for c in ours],
+        }
         plot(map_name, sc2, ours, out)
     (out / "report.json").write_text(json.dumps(data, indent=2) + "\n")
-    text = "\n".join(lines) + (f"\n\nCurve mean: the test win rate averaged over the evaluations of the first "
-                               f"{steps:,} env steps (every {SC2_EVAL_INTERVAL:,}, 32 battles).\n")
+    text = "\n".join(lines) + (
+        f"\n\nCurve mean: the test win rate averaged over the evaluations of the first "
+        f"{steps:,} env steps (every {SC2_EVAL_INTERVAL:,}, 32 battles).\n"
+    )
     (out / "report.md").write_text(text)
     return text
 
@@ -101,8 +115,12 @@ def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path) -> 
         ax.plot(t, sc2.mean(0), color="black", label="SC2 COMA mean (sampled)")
     for mode, colour in (("sampled", "tab:blue"), ("greedy", "tab:orange")):
         length = min(len(c[mode]) for c in ours)
-        ax.plot(ours[0]["t"][:length], np.mean([c[mode][:length] for c in ours], 0), color=colour,
-                label=f"here, {mode} (mean of {len(ours)} seeds)")
+        ax.plot(
+            ours[0]["t"][:length],
+            np.mean([c[mode][:length] for c in ours], 0),
+            color=colour,
+            label=f"here, {mode} (mean of {len(ours)} seeds)",
+        )
     ax.set(title=f"{map_name}: COMA test win rate", xlabel="env steps", ylabel="win rate", ylim=(-0.02, 1.02))
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()

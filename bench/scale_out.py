@@ -104,10 +104,25 @@ def read_train(path: Path) -> list[dict]:
 
 def run_one(workers: int, args: argparse.Namespace, overrides: list[str], root: Path) -> dict:
     run_dir = root / f"w{workers}"
-    argv = [sys.executable, "-m", "coma_dist.cli", "train", args.config, f"env.map={args.map}",
-            f"workers={workers}", f"cluster.worker_envs={args.envs}", f"env.latency_ms={args.latency_ms}",
-            "eval.interval=0", "eval.final_episodes=8", "logging.checkpoint_interval=0", "t_max=1000000000",
-            "cluster.metrics_port=0", "cluster.worker_metrics_port=0", f"run_dir={run_dir}", *overrides]
+    argv = [
+        sys.executable,
+        "-m",
+        "coma_dist.cli",
+        "train",
+        args.config,
+        f"env.map={args.map}",
+        f"workers={workers}",
+        f"cluster.worker_envs={args.envs}",
+        f"env.latency_ms={args.latency_ms}",
+        "eval.interval=0",
+        "eval.final_episodes=8",
+        "logging.checkpoint_interval=0",
+        "t_max=1000000000",
+        "cluster.metrics_port=0",
+        "cluster.worker_metrics_port=0",
+        f"run_dir={run_dir}",
+        *overrides,
+    ]
     log = (root / f"w{workers}.log").open("w")
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, cwd=ROOT)
     metrics = run_dir / "metrics.jsonl"
@@ -146,12 +161,15 @@ def run_one(workers: int, args: argparse.Namespace, overrides: list[str], root: 
     d = {k: w1[k] - w0[k] for k in w1}  # the workers' own figures over the window (their heartbeats)
     steps, wall = max(d["env_steps"], 1.0), t1 - t0
     return {
-        "workers": workers, "env_steps_per_s": (last["t_env"] - first["t_env"]) / span,
+        "workers": workers,
+        "env_steps_per_s": (last["t_env"] - first["t_env"]) / span,
         "ideal_env_steps_per_s": workers * args.envs * 1000.0 / args.latency_ms,
         "learner_busy": sum(r["update_s"] for r in window[1:]) / span,
-        "cores_busy": (cpu1 - cpu0) / (t1 - t0), "updates_per_s": (len(window) - 1) / span,
+        "cores_busy": (cpu1 - cpu0) / (t1 - t0),
+        "updates_per_s": (len(window) - 1) / span,
         "batch_episodes_mean": sum(r["batch_episodes"] for r in window) / len(window),
-        "policy_lag_p50": summary["policy_lag_p50"], "policy_lag_p95": summary["policy_lag_p95"],
+        "policy_lag_p50": summary["policy_lag_p50"],
+        "policy_lag_p95": summary["policy_lag_p95"],
         "stale_share": summary["episodes_dropped_stale"] / max(accepted, 1),
         "worker_cpu_us_per_step": 1e6 * d["cpu"] / steps,
         "worker_cpu_us_per_step_outside_env": 1e6 * (d["cpu"] - d["env_cpu"]) / steps,
@@ -185,16 +203,18 @@ def main() -> None:
         row["efficiency"] = row["env_steps_per_s"] / (base["env_steps_per_s"] * n / base["workers"])
         rows.append(row)
         if not args.json:
-            print(f"{n:3d} workers: {row['env_steps_per_s']:8,.0f} env steps/s "
-                  f"(ideal {row['ideal_env_steps_per_s']:,.0f}) "
-                  f"| efficiency {row['efficiency']:.2f} | learner busy {row['learner_busy']:.2f} "
-                  f"| cores busy {row['cores_busy']:.2f}/{cores()} | lag p50 {row['policy_lag_p50']:.0f} "
-                  f"p95 {row['policy_lag_p95']:.0f} | stale {100 * row['stale_share']:.1f}% "
-                  f"| worker CPU/step {row['worker_cpu_us_per_step_outside_env']:.0f} us outside env "
-                  f"({row['worker_cpu_us_per_step']:.0f} total) | batch {row['batch_episodes_mean']:.0f} "
-                  f"| workers waiting for credit {100 * row['worker_credit_wait_share']:.0f}%, "
-                  f"on the socket {100 * row['worker_send_wait_share']:.0f}%",
-                  flush=True)
+            print(
+                f"{n:3d} workers: {row['env_steps_per_s']:8,.0f} env steps/s "
+                f"(ideal {row['ideal_env_steps_per_s']:,.0f}) "
+                f"| efficiency {row['efficiency']:.2f} | learner busy {row['learner_busy']:.2f} "
+                f"| cores busy {row['cores_busy']:.2f}/{cores()} | lag p50 {row['policy_lag_p50']:.0f} "
+                f"p95 {row['policy_lag_p95']:.0f} | stale {100 * row['stale_share']:.1f}% "
+                f"| worker CPU/step {row['worker_cpu_us_per_step_outside_env']:.0f} us outside env "
+                f"({row['worker_cpu_us_per_step']:.0f} total) | batch {row['batch_episodes_mean']:.0f} "
+                f"| workers waiting for credit {100 * row['worker_credit_wait_share']:.0f}%, "
+                f"on the socket {100 * row['worker_send_wait_share']:.0f}%",
+                flush=True,
+            )
     if args.json:
         print(json.dumps({"latency_ms": args.latency_ms, "envs": args.envs, "cores": cores(), "rows": rows}, indent=1))
     else:

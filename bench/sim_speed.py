@@ -83,15 +83,35 @@ def base_ratios(rev: str, configs: list[tuple[str, int]], steps: int | None, see
             best = {name: float("inf") for name in trees}
             for _ in range(rounds):
                 for name, tree in trees.items():
-                    cmd = [sys.executable, str(tree / "bench" / "sim_speed.py"), "--maps", map_name, "--envs",
-                           str(n_envs), "--seed", str(seed), "--steps", str(steps_for(n_envs, steps)),
-                           "--no-memory", "--json"]
+                    cmd = [
+                        sys.executable,
+                        str(tree / "bench" / "sim_speed.py"),
+                        "--maps",
+                        map_name,
+                        "--envs",
+                        str(n_envs),
+                        "--seed",
+                        str(seed),
+                        "--steps",
+                        str(steps_for(n_envs, steps)),
+                        "--no-memory",
+                        "--json",
+                    ]
                     run = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tree)
                     best[name] = min(best[name], json.loads(run.stdout)["results"][0]["step_us"])
-            out.append({"map": map_name, "n_envs": n_envs, "base_us": best["base"], "head_us": best["head"],
-                        "time_ratio": best["head"] / best["base"]})
-            log(f"{map_name} B={n_envs}: {best['head']:.1f} us against {rev}'s {best['base']:.1f} us "
-                f"= {best['head'] / best['base']:.3f}x the time")
+            out.append(
+                {
+                    "map": map_name,
+                    "n_envs": n_envs,
+                    "base_us": best["base"],
+                    "head_us": best["head"],
+                    "time_ratio": best["head"] / best["base"],
+                }
+            )
+            log(
+                f"{map_name} B={n_envs}: {best['head']:.1f} us against {rev}'s {best['base']:.1f} us "
+                f"= {best['head'] / best['base']:.3f}x the time"
+            )
     return out
 
 
@@ -199,13 +219,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-memory", action="store_true")
     parser.add_argument("--base", metavar="REV", help="also time git revision REV and report head / base ratios")
     parser.add_argument("--rounds", type=int, default=3, help="with --base: subprocess runs per tree (best of)")
-    parser.add_argument("--pairs", action="store_true",
-                        help="--maps and --envs pair up (3m 27m_vs_30m with 1024 256) instead of crossing")
+    parser.add_argument(
+        "--pairs",
+        action="store_true",
+        help="--maps and --envs pair up (3m 27m_vs_30m with 1024 256) instead of crossing",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = parser.parse_args(argv)
 
-    configs = (list(zip(args.maps, args.envs, strict=True)) if args.pairs
-               else [(m, b) for m in args.maps for b in args.envs])
+    configs = (
+        list(zip(args.maps, args.envs, strict=True)) if args.pairs else [(m, b) for m in args.maps for b in args.envs]
+    )
     if args.base:
         ratios = base_ratios(args.base, configs, args.steps, args.seed, args.rounds)
         if args.json:

@@ -82,8 +82,9 @@ def build(n_envs: int, seed: int) -> tuple[StreamingCollector, TimedEnv]:
     torch.manual_seed(seed)
     actor = make_actor(info, cfg.actor)
     actor.eval().requires_grad_(False)
-    collector = StreamingCollector(env, actor, cfg.actor, info, torch.device("cpu"),
-                                   torch.Generator().manual_seed(seed), batch_episodes=1)
+    collector = StreamingCollector(
+        env, actor, cfg.actor, info, torch.device("cpu"), torch.Generator().manual_seed(seed), batch_episodes=1
+    )
     return collector, env
 
 
@@ -106,8 +107,14 @@ def measure(collector: StreamingCollector, env: TimedEnv, seconds: float) -> dic
     wall = time.perf_counter() - wall0
     collect = (step_cpu - env.cpu) / env_steps * 1e6
     pack = pack_cpu / env_steps * 1e6
-    return {"us_per_batched_step": wall / steps * 1e6, "env_us": env.cpu / env_steps * 1e6,
-            "collect_us": collect, "pack_us": pack, "outside_us": collect + pack, "env_steps": env_steps}
+    return {
+        "us_per_batched_step": wall / steps * 1e6,
+        "env_us": env.cpu / env_steps * 1e6,
+        "collect_us": collect,
+        "pack_us": pack,
+        "outside_us": collect + pack,
+        "env_steps": env_steps,
+    }
 
 
 def run_rounds(sizes: list[int], rounds: int, seconds: float, seed: int) -> dict[int, list[dict]]:
@@ -127,8 +134,19 @@ def medians(results: dict[int, list[dict]]) -> dict[int, dict]:
 
 def child(tree: str, args: argparse.Namespace) -> dict[int, dict]:
     """One round of this script against ``tree``'s modules, in a fresh process."""
-    cmd = [sys.executable, __file__, "--rounds", "1", "--seconds", str(args.seconds), "--seed", str(args.seed),
-           "--sizes", *map(str, args.sizes), "--json"]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--rounds",
+        "1",
+        "--seconds",
+        str(args.seconds),
+        "--seed",
+        str(args.seed),
+        "--sizes",
+        *map(str, args.sizes),
+        "--json",
+    ]
     env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tree)
     if out.returncode != 0:
@@ -140,12 +158,16 @@ def child(tree: str, args: argparse.Namespace) -> dict[int, dict]:
 
 
 def table(name: str, med: dict[int, dict], sizes: list[int]) -> None:
-    print(f"{name}: {'B':>3} {'us/batched step':>16} {'env us/step':>12} {'collect us':>11} {'pack us':>8} "
-          f"{'outside us':>11}")
+    print(
+        f"{name}: {'B':>3} {'us/batched step':>16} {'env us/step':>12} {'collect us':>11} {'pack us':>8} "
+        f"{'outside us':>11}"
+    )
     for b in sizes:
         m = med[b]
-        print(f"{'':{len(name)}}  {b:>3} {m['us_per_batched_step']:>16.1f} {m['env_us']:>12.1f} "
-              f"{m['collect_us']:>11.2f} {m['pack_us']:>8.2f} {m['outside_us']:>11.2f}")
+        print(
+            f"{'':{len(name)}}  {b:>3} {m['us_per_batched_step']:>16.1f} {m['env_us']:>12.1f} "
+            f"{m['collect_us']:>11.2f} {m['pack_us']:>8.2f} {m['outside_us']:>11.2f}"
+        )
     if 8 in med and 32 in med:
         ratio = med[8]["outside_us"] / med[32]["outside_us"]
         print(f"{'':{len(name)}}  outside the env, B=8 / B=32: {ratio:.2f} (target <= 2)")
@@ -162,8 +184,10 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.compare:
-        runs: dict[str, dict[int, list[dict]]] = {"base": {b: [] for b in args.sizes},
-                                                  "this": {b: [] for b in args.sizes}}
+        runs: dict[str, dict[int, list[dict]]] = {
+            "base": {b: [] for b in args.sizes},
+            "this": {b: [] for b in args.sizes},
+        }
         trees = {"base": str(Path(args.compare).resolve()), "this": str(ROOT)}
         for r in range(args.rounds):
             for name in ("base", "this") if r % 2 == 0 else ("this", "base"):

@@ -1,2 +1,3 @@
 """coma-dist: distributed COMA / DE-COMA with a batched micromanagement simulator."""
+
 __version__ = "0.1.0"

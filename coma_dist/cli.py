@@ -58,13 +58,22 @@ def add_report_command(subparsers: argparse._SubParsersAction) -> None:
     from coma_dist.report import MODES, PAPERS
 
     rep = subparsers.add_parser("report", help="tables (DE-COMA Tables 3/8 statistics, ranks) and curves of runs")
-    rep.add_argument("runs", nargs="+", metavar="RUN_DIR",
-                     help="run directories (a folder of run directories stands for all of them)")
-    rep.add_argument("--out", default=REPORT_OUT, help=f"folder for report.md, report.json and PNGs "
-                                                       f"(default: {REPORT_OUT})")
+    rep.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN_DIR",
+        help="run directories (a folder of run directories stands for all of them)",
+    )
+    rep.add_argument(
+        "--out", default=REPORT_OUT, help=f"folder for report.md, report.json and PNGs (default: {REPORT_OUT})"
+    )
     rep.add_argument("--mode", choices=MODES, default="greedy", help="which evaluation curve to compare")
-    rep.add_argument("--paper", choices=PAPERS, default="none",
-                     help="put published figures beside ours: de_coma (Tables 3/8) or coma_table1 (final win %%)")
+    rep.add_argument(
+        "--paper",
+        choices=PAPERS,
+        default="none",
+        help="put published figures beside ours: de_coma (Tables 3/8) or coma_table1 (final win %%)",
+    )
 
 
 def run_report(args: argparse.Namespace) -> int:
@@ -94,14 +103,26 @@ def add_train_command(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser("train", help="train from a YAML config")
     train.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
     train.add_argument("overrides", nargs="*", help="key=value overrides, e.g. algo=central_v t_max=200000")
-    train.add_argument("--inline", action="store_true",
-                       help="simulator, actor and learner in one process (default: a local cluster, "
-                            "coma-learner + `workers=N` coma-worker processes)")
-    train.add_argument("--resume", nargs="?", const="always", choices=RESUME_MODES, metavar="auto",
-                       help="continue from the run directory's latest checkpoint; `--resume auto`: when there is "
-                            "one, else start fresh")
-    train.add_argument("--force", action="store_true",
-                       help="start fresh even if the run directory holds a run (the old one is archived beside it)")
+    train.add_argument(
+        "--inline",
+        action="store_true",
+        help="simulator, actor and learner in one process (default: a local cluster, "
+        "coma-learner + `workers=N` coma-worker processes)",
+    )
+    train.add_argument(
+        "--resume",
+        nargs="?",
+        const="always",
+        choices=RESUME_MODES,
+        metavar="auto",
+        help="continue from the run directory's latest checkpoint; `--resume auto`: when there is "
+        "one, else start fresh",
+    )
+    train.add_argument(
+        "--force",
+        action="store_true",
+        help="start fresh even if the run directory holds a run (the old one is archived beside it)",
+    )
     train.add_argument("--quiet", action="store_true", help="no progress lines")
     train.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 

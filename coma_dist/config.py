@@ -200,6 +200,7 @@ class Config:
 
 # ---------------------------------------------------------------- loading
 
+
 def _config_dir() -> Path:
     """$COMA_CONFIG_DIR, else the checkout's configs/ (editable install), else the copy shipped in the
     package (a plain install: setup.py copies configs/*.yaml into coma_dist/configs)."""
@@ -270,8 +271,10 @@ RESUME_MODES = ("always", "auto")  # --resume: continue (a checkpoint must be th
 
 def resume_argv(argv: list[str]) -> list[str]:
     """``--resume`` takes ``auto`` only when it follows at once; a config path after a bare ``--resume`` stays one."""
-    return ["--resume=always" if arg == "--resume" and (i + 1 >= len(argv) or argv[i + 1] not in RESUME_MODES)
-            else arg for i, arg in enumerate(argv)]
+    return [
+        "--resume=always" if arg == "--resume" and (i + 1 >= len(argv) or argv[i + 1] not in RESUME_MODES) else arg
+        for i, arg in enumerate(argv)
+    ]
 
 
 def overrides_to_dict(overrides: list[str]) -> dict:
@@ -334,8 +337,9 @@ def validate(cfg: Config) -> Config:
     problems = []
     if cfg.algo not in ALGOS:
         near = difflib.get_close_matches(cfg.algo, ALGOS, n=1)
-        problems.append(f"algo {cfg.algo!r} is not one of {', '.join(ALGOS)}"
-                        + (f" (did you mean {near[0]!r}?)" if near else ""))
+        problems.append(
+            f"algo {cfg.algo!r} is not one of {', '.join(ALGOS)}" + (f" (did you mean {near[0]!r}?)" if near else "")
+        )
     lr = cfg.learner
     checks = [
         (0.0 <= lr.td_lambda <= 1.0, f"learner.td_lambda must be in [0, 1], got {lr.td_lambda}"),
@@ -343,50 +347,75 @@ def validate(cfg: Config) -> Config:
         (lr.actor_lr > 0, f"learner.actor_lr must be > 0, got {lr.actor_lr}"),
         (lr.critic_lr > 0, f"learner.critic_lr must be > 0, got {lr.critic_lr}"),
         (lr.batch_episodes > 0, f"learner.batch_episodes must be > 0, got {lr.batch_episodes}"),
-        (lr.max_batch_episodes >= 0, f"learner.max_batch_episodes must be >= 0 (at or below "
-         f"learner.batch_episodes: a fixed batch), got {lr.max_batch_episodes}"),
+        (
+            lr.max_batch_episodes >= 0,
+            f"learner.max_batch_episodes must be >= 0 (at or below "
+            f"learner.batch_episodes: a fixed batch), got {lr.max_batch_episodes}",
+        ),
         (lr.critic_updates > 0, f"learner.critic_updates must be > 0, got {lr.critic_updates}"),
-        (0.0 <= lr.lr_final_fraction <= 1.0,
-         f"learner.lr_final_fraction must be in [0, 1], got {lr.lr_final_fraction}"),
+        (
+            0.0 <= lr.lr_final_fraction <= 1.0,
+            f"learner.lr_final_fraction must be in [0, 1], got {lr.lr_final_fraction}",
+        ),
         (lr.target_update_interval > 0, "learner.target_update_interval must be > 0"),
         (0.0 <= lr.target_tau <= 1.0, f"learner.target_tau must be in [0, 1], got {lr.target_tau}"),
         (lr.grad_norm_clip > 0, f"learner.grad_norm_clip must be > 0, got {lr.grad_norm_clip}"),
         (lr.entropy_coef >= 0, f"learner.entropy_coef must be >= 0, got {lr.entropy_coef}"),
         (lr.optimizer in ("rmsprop", "adam"), f"learner.optimizer must be rmsprop or adam, got {lr.optimizer!r}"),
-        (lr.critic_train_mode in ("batched", "sequential"),
-         f"learner.critic_train_mode must be batched or sequential, got {lr.critic_train_mode!r}"),
+        (
+            lr.critic_train_mode in ("batched", "sequential"),
+            f"learner.critic_train_mode must be batched or sequential, got {lr.critic_train_mode!r}",
+        ),
         (lr.max_nonfinite_updates > 0, "learner.max_nonfinite_updates must be > 0"),
-        (lr.off_policy_correction in ("none", "truncated_is"),
-         f"learner.off_policy_correction must be none or truncated_is, got {lr.off_policy_correction!r}"),
+        (
+            lr.off_policy_correction in ("none", "truncated_is"),
+            f"learner.off_policy_correction must be none or truncated_is, got {lr.off_policy_correction!r}",
+        ),
         (lr.is_rho_bar > 0, f"learner.is_rho_bar must be > 0, got {lr.is_rho_bar}"),
-        (lr.value_advantage in VALUE_ADVANTAGES,
-         f"learner.value_advantage must be one of {', '.join(VALUE_ADVANTAGES)}, got {lr.value_advantage!r}"),
-        (lr.actor_gradient in ACTOR_GRADIENTS,
-         f"learner.actor_gradient must be one of {', '.join(ACTOR_GRADIENTS)}, got {lr.actor_gradient!r}"),
-        (lr.actor_gradient == "sampled" or cfg.algo in Q_ALGOS,
-         f"learner.actor_gradient=expected needs a critic with Q for every action ({', '.join(Q_ALGOS)}); "
-         f"{cfg.algo} has only V"),
-        (lr.actor_gradient == "sampled" or lr.off_policy_correction == "none",
-         "learner.actor_gradient=expected sums over all actions and takes no importance ratio; "
-         "use learner.off_policy_correction=none"),
+        (
+            lr.value_advantage in VALUE_ADVANTAGES,
+            f"learner.value_advantage must be one of {', '.join(VALUE_ADVANTAGES)}, got {lr.value_advantage!r}",
+        ),
+        (
+            lr.actor_gradient in ACTOR_GRADIENTS,
+            f"learner.actor_gradient must be one of {', '.join(ACTOR_GRADIENTS)}, got {lr.actor_gradient!r}",
+        ),
+        (
+            lr.actor_gradient == "sampled" or cfg.algo in Q_ALGOS,
+            f"learner.actor_gradient=expected needs a critic with Q for every action ({', '.join(Q_ALGOS)}); "
+            f"{cfg.algo} has only V",
+        ),
+        (
+            lr.actor_gradient == "sampled" or lr.off_policy_correction == "none",
+            "learner.actor_gradient=expected sums over all actions and takes no importance ratio; "
+            "use learner.off_policy_correction=none",
+        ),
         (cfg.env.n_envs > 0, f"env.n_envs must be > 0, got {cfg.env.n_envs}"),
         (cfg.t_max > 0, f"t_max must be > 0, got {cfg.t_max}"),
         (cfg.actor.hidden_dim > 0 and cfg.critic.hidden_dim > 0, "hidden_dim must be > 0"),
-        (cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
-         f"device must be auto, cpu or cuda[:N], got {cfg.device!r}"),
+        (
+            cfg.device in ("auto", "cpu", "cuda") or cfg.device.startswith("cuda:"),
+            f"device must be auto, cpu or cuda[:N], got {cfg.device!r}",
+        ),
         (cfg.torch_threads >= 0, "torch_threads must be >= 0 (0: OMP_NUM_THREADS when set, else every core)"),
-        (cfg.eval.interval >= 0 and cfg.eval.episodes > 0 and cfg.eval.final_episodes > 0,
-         "eval.interval must be >= 0, eval.episodes and eval.final_episodes > 0"),
-        (cfg.eval.greedy or cfg.eval.sampled,
-         "eval.greedy and eval.sampled are both false: the tests (and the final one) would play nothing; "
-         "turn one on (eval.interval=0 turns off the periodic tests, not the final one)"),
+        (
+            cfg.eval.interval >= 0 and cfg.eval.episodes > 0 and cfg.eval.final_episodes > 0,
+            "eval.interval must be >= 0, eval.episodes and eval.final_episodes > 0",
+        ),
+        (
+            cfg.eval.greedy or cfg.eval.sampled,
+            "eval.greedy and eval.sampled are both false: the tests (and the final one) would play nothing; "
+            "turn one on (eval.interval=0 turns off the periodic tests, not the final one)",
+        ),
     ]
     ex = cfg.exploration
     checks += [
         (0.0 <= ex.epsilon_finish <= 1.0 and 0.0 <= ex.epsilon_start <= 1.0, "epsilon values must be in [0, 1]"),
         (ex.epsilon_anneal_time >= 0, "exploration.epsilon_anneal_time must be >= 0"),
-        (ex.epsilon_anneal_unit in ("episodes", "steps"),
-         f"exploration.epsilon_anneal_unit must be episodes or steps, got {ex.epsilon_anneal_unit!r}"),
+        (
+            ex.epsilon_anneal_unit in ("episodes", "steps"),
+            f"exploration.epsilon_anneal_unit must be episodes or steps, got {ex.epsilon_anneal_unit!r}",
+        ),
     ]
     problems += [msg for ok, msg in checks if not ok]
     problems += check_cluster(cfg.cluster)
@@ -398,8 +427,11 @@ def validate(cfg: Config) -> Config:
 
 
 def check_cluster(c: ClusterConfig) -> list[str]:
-    ports = {"cluster.episode_port": c.episode_port, "cluster.param_port": c.param_port,
-             "cluster.control_port": c.control_port}
+    ports = {
+        "cluster.episode_port": c.episode_port,
+        "cluster.param_port": c.param_port,
+        "cluster.control_port": c.control_port,
+    }
     checks = [(0 <= p < 65536, f"{k} must be in 0..65535 (0: any free port), got {p}") for k, p in ports.items()]
     fixed = [p for p in ports.values() if p]
     checks += [
@@ -417,11 +449,15 @@ def check_cluster(c: ClusterConfig) -> list[str]:
         (c.liveness >= 2, f"cluster.liveness must be >= 2, got {c.liveness}"),
         (c.eval_task_timeout_s > 0, "cluster.eval_task_timeout_s must be > 0"),
         (c.max_message_bytes >= 1024, "cluster.max_message_bytes must be >= 1024"),
-        (not c.curve or bool(c.keys_dir) or bool(c.server_key_file and c.allowed_keys),
-         "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`), or both "
-         "cluster.server_key_file and cluster.allowed_keys"),
-        (c.health_timeout_s > 0 and c.expected_workers >= 0,
-         "cluster.health_timeout_s must be > 0 and cluster.expected_workers >= 0"),
+        (
+            not c.curve or bool(c.keys_dir) or bool(c.server_key_file and c.allowed_keys),
+            "cluster.curve=true needs cluster.keys_dir (make one with `coma keys DIR`), or both "
+            "cluster.server_key_file and cluster.allowed_keys",
+        ),
+        (
+            c.health_timeout_s > 0 and c.expected_workers >= 0,
+            "cluster.health_timeout_s must be > 0 and cluster.expected_workers >= 0",
+        ),
         (c.restart_workers >= 0, "cluster.restart_workers must be >= 0"),
     ]
     return [msg for ok, msg in checks if not ok]
@@ -460,8 +496,12 @@ def check_env_values(env: EnvConfig) -> list[str]:
 
 def layer_paths(algo: str, map_name: str, config_dir: Path = CONFIG_DIR, env_name: str = "") -> list[Path]:
     """The default, algorithm, env-family (``configs/envs/<env.name>.yaml``) and map layers that exist."""
-    paths = [config_dir / "default.yaml", config_dir / "algs" / f"{algo}.yaml",
-             config_dir / "envs" / f"{env_name}.yaml", config_dir / "envs" / f"{map_name}.yaml"]
+    paths = [
+        config_dir / "default.yaml",
+        config_dir / "algs" / f"{algo}.yaml",
+        config_dir / "envs" / f"{env_name}.yaml",
+        config_dir / "envs" / f"{map_name}.yaml",
+    ]
     return [p for p in paths if p.is_file()]
 
 
@@ -475,8 +515,9 @@ def experiment_path(path: str | Path, config_dir: Path = CONFIG_DIR) -> Path:
     return bundled if bundled.is_file() else path
 
 
-def resolve_config(path: str | Path | None = None, overrides: list[str] | None = None,
-                   config_dir: Path = CONFIG_DIR) -> Config:
+def resolve_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, config_dir: Path = CONFIG_DIR
+) -> Config:
     """Resolve defaults <- algorithm <- env family <- map <- file <- overrides into a Config whose values are
     checked; ``coma_dist.loader.load_config`` also checks that the env exists (it needs the registries)."""
     user = load_yaml(experiment_path(path, config_dir)) if path else {}

@@ -41,7 +41,8 @@ def check_config(cfg: Config) -> Config:
     return _env_exists(validate(cfg))
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | None = None,
-                config_dir: Path = CONFIG_DIR) -> Config:
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | None = None, config_dir: Path = CONFIG_DIR
+) -> Config:
     """Resolve defaults <- algorithm <- env family <- map <- file <- overrides into a checked Config."""
     return _env_exists(resolve_config(path, overrides, config_dir))

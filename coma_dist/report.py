@@ -30,22 +30,37 @@ PAPERS = ("de_coma", "coma_table1", "none")
 HEURISTIC = "heuristic"
 HEURISTIC_POLICIES = ("focus_fire",)
 STATS = ("mean", "std", "max", "min")
-DISPLAY = {"de_coma": "DE-COMA", "coma": "COMA", "central_v": "central-V", "central_qv": "central-QV",
-           "iac_v": "IAC-V", "iac_q": "IAC-Q", HEURISTIC: "heuristic"}
+DISPLAY = {
+    "de_coma": "DE-COMA",
+    "coma": "COMA",
+    "central_v": "central-V",
+    "central_qv": "central-QV",
+    "iac_v": "IAC-V",
+    "iac_q": "IAC-Q",
+    HEURISTIC: "heuristic",
+}
 ALGO_ORDER = ("de_coma", "coma", "central_qv", "central_v", "iac_q", "iac_v", HEURISTIC)
 
 # The DE-COMA paper (Qu et al., Applied Sciences 14(18) 8383, 2024):
 # Table 3 (test win rate over the training curve: mean/std/max/min) and Table 8 (average return, means only).
 DE_COMA_PAPER: dict[str, dict[str, dict[str, dict[str, float]]]] = {
     "win": {
-        "2s_vs_1sc": {"de_coma": {"mean": .569, "std": .313, "max": 1.0, "min": 0.0},
-                      "coma": {"mean": .470, "std": .346, "max": .60, "min": 0.0}},
-        "2s3z": {"de_coma": {"mean": .441, "std": .197, "max": 1.0, "min": 0.0},
-                 "coma": {"mean": .250, "std": .114, "max": 1.0, "min": 0.0}},
-        "3m": {"de_coma": {"mean": .750, "std": .168, "max": 1.0, "min": 0.0},
-               "coma": {"mean": .668, "std": .170, "max": .95, "min": 0.0}},
-        "8m": {"de_coma": {"mean": .791, "std": .242, "max": 1.0, "min": 0.0},
-               "coma": {"mean": .701, "std": .234, "max": 1.0, "min": 0.0}},
+        "2s_vs_1sc": {
+            "de_coma": {"mean": 0.569, "std": 0.313, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.470, "std": 0.346, "max": 0.60, "min": 0.0},
+        },
+        "2s3z": {
+            "de_coma": {"mean": 0.441, "std": 0.197, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.250, "std": 0.114, "max": 1.0, "min": 0.0},
+        },
+        "3m": {
+            "de_coma": {"mean": 0.750, "std": 0.168, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.668, "std": 0.170, "max": 0.95, "min": 0.0},
+        },
+        "8m": {
+            "de_coma": {"mean": 0.791, "std": 0.242, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.701, "std": 0.234, "max": 1.0, "min": 0.0},
+        },
     },
     "return": {
         "2s_vs_1sc": {"de_coma": {"mean": 10.4}, "coma": {"mean": 9.18}},
@@ -58,20 +73,46 @@ DE_COMA_PAPER: dict[str, dict[str, dict[str, dict[str, float]]]] = {
 # The COMA paper's Table 1 (Foerster et al., AAAI 2018; final policies' mean win %, standard error or None);
 # local field of view, decentralised actors.
 COMA_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
-    "bw_3m": {HEURISTIC: (35, None), "iac_v": (47, 3), "iac_q": (56, 6), "central_v": (83, 3),
-              "central_qv": (83, 5), "coma": (87, 3)},
-    "bw_5m": {HEURISTIC: (66, None), "iac_v": (63, 2), "iac_q": (58, 3), "central_v": (67, 5),
-              "central_qv": (71, 9), "coma": (81, 5)},
-    "bw_5w": {HEURISTIC: (70, None), "iac_v": (18, 5), "iac_q": (57, 5), "central_v": (65, 3),
-              "central_qv": (76, 1), "coma": (82, 3)},
-    "bw_2d_3z": {HEURISTIC: (63, None), "iac_v": (27, 9), "iac_q": (19, 21), "central_v": (36, 6),
-                 "central_qv": (39, 5), "coma": (47, 5)},
+    "bw_3m": {
+        HEURISTIC: (35, None),
+        "iac_v": (47, 3),
+        "iac_q": (56, 6),
+        "central_v": (83, 3),
+        "central_qv": (83, 5),
+        "coma": (87, 3),
+    },
+    "bw_5m": {
+        HEURISTIC: (66, None),
+        "iac_v": (63, 2),
+        "iac_q": (58, 3),
+        "central_v": (67, 5),
+        "central_qv": (71, 9),
+        "coma": (81, 5),
+    },
+    "bw_5w": {
+        HEURISTIC: (70, None),
+        "iac_v": (18, 5),
+        "iac_q": (57, 5),
+        "central_v": (65, 3),
+        "central_qv": (76, 1),
+        "coma": (82, 3),
+    },
+    "bw_2d_3z": {
+        HEURISTIC: (63, None),
+        "iac_v": (27, 9),
+        "iac_q": (19, 21),
+        "central_v": (36, 6),
+        "central_qv": (39, 5),
+        "coma": (47, 5),
+    },
 }
 TABLE1_COLUMNS = (HEURISTIC, "iac_v", "iac_q", "central_v", "central_qv", "coma")
 
 # (our method, baseline, statistic): the comparisons the report always states when both ran on a map
-VERDICT_PAIRS = (("de_coma", "coma", "curve_mean"),
-                 *(("coma", b, "final") for b in ("central_qv", "central_v", "iac_q", "iac_v", HEURISTIC)))
+VERDICT_PAIRS = (
+    ("de_coma", "coma", "curve_mean"),
+    *(("coma", b, "final") for b in ("central_qv", "central_v", "iac_q", "iac_v", HEURISTIC)),
+)
 
 
 class ReportError(ValueError):
@@ -208,15 +249,26 @@ def load_run(path: str | Path, mode: str = "greedy") -> Run:
     final = next((r for r in reversed(evals) if r.get("final")), None)
     env_steps = int(summary.get("env_steps", 0))
     eval_steps, source = _eval_steps(summary, [r for r in records if r.get("kind") == "eval"], config)
-    return Run(path=root, map=map_name, algo=algo, seed=seed, mode=mode,
-               t_env=np.array([r.get("t_env", 0) for r in curve], dtype=np.float64),
-               win=np.array([r[f"{mode}_win_rate"] for r in curve], dtype=np.float64),
-               ret=np.array([r[f"{mode}_return"] for r in curve], dtype=np.float64),
-               final=final, summary=summary, config=config, wall_s=float(summary.get("wall_s", 0.0)),
-               env_steps=env_steps, eval_env_steps=eval_steps, eval_steps_source=source,
-               de_env_steps=int(summary["de_env_steps"]) if summary.get("de_env_steps") is not None else None,
-               budget_counts_eval=_budget_counts_eval(records, env_steps),
-               final_win=float(final[f"{mode}_win_rate"]) if final is not None else None)
+    return Run(
+        path=root,
+        map=map_name,
+        algo=algo,
+        seed=seed,
+        mode=mode,
+        t_env=np.array([r.get("t_env", 0) for r in curve], dtype=np.float64),
+        win=np.array([r[f"{mode}_win_rate"] for r in curve], dtype=np.float64),
+        ret=np.array([r[f"{mode}_return"] for r in curve], dtype=np.float64),
+        final=final,
+        summary=summary,
+        config=config,
+        wall_s=float(summary.get("wall_s", 0.0)),
+        env_steps=env_steps,
+        eval_env_steps=eval_steps,
+        eval_steps_source=source,
+        de_env_steps=int(summary["de_env_steps"]) if summary.get("de_env_steps") is not None else None,
+        budget_counts_eval=_budget_counts_eval(records, env_steps),
+        final_win=float(final[f"{mode}_win_rate"]) if final is not None else None,
+    )
 
 
 def expand_run_dirs(paths: Sequence[str | Path]) -> list[Path]:
@@ -262,7 +314,9 @@ def summarise_group(runs: list[Run]) -> dict:
     """One (map, algo) over its seeds: Table 3 / Table 8 statistics, final win rate and cost."""
     finals = [r.final_win for r in runs if r.final_win is not None]
     return {
-        "map": runs[0].map, "algo": runs[0].algo, "seeds": sorted(r.seed for r in runs),
+        "map": runs[0].map,
+        "algo": runs[0].algo,
+        "seeds": sorted(r.seed for r in runs),
         "paths": [str(r.path) for r in sorted(runs, key=lambda r: r.seed)],
         "win": _seed_average([curve_stats(r.win) for r in runs]),
         "return": _seed_average([curve_stats(r.ret) for r in runs]),
@@ -287,8 +341,7 @@ def group_runs(runs: Sequence[Run]) -> dict[tuple[str, str], list[Run]]:
         group = groups.setdefault((run.map, run.algo), [])
         twin = next((r for r in group if r.seed == run.seed), None)
         if twin is not None:
-            raise ReportError(f"{run.path}: same map, algo and seed ({run.map}, {run.algo}, {run.seed}) "
-                              f"as {twin.path}")
+            raise ReportError(f"{run.path}: same map, algo and seed ({run.map}, {run.algo}, {run.seed}) as {twin.path}")
         group.append(run)
     return dict(sorted(groups.items(), key=lambda kv: (kv[0][0], _algo_key(kv[0][1]))))
 
@@ -325,8 +378,15 @@ def map_ranks(groups: dict[str, list[Run]]) -> dict | None:
         basis = "seed-averaged curve means (seeds not paired)"
     ranks = blocks.mean(axis=0)
     unranked = sorted(set(groups) - set(means), key=_algo_key)
-    return {"basis": basis, "paired": bool(shared), "seeds": shared, "algos": algos, "unranked": unranked,
-            "block_ranks": blocks.tolist(), "ranks": {a: float(r) for a, r in zip(algos, ranks, strict=True)}}
+    return {
+        "basis": basis,
+        "paired": bool(shared),
+        "seeds": shared,
+        "algos": algos,
+        "unranked": unranked,
+        "block_ranks": blocks.tolist(),
+        "ranks": {a: float(r) for a, r in zip(algos, ranks, strict=True)},
+    }
 
 
 def friedman_ranks(groups: dict[tuple[str, str], list[Run]]) -> dict:
@@ -340,8 +400,10 @@ def friedman_ranks(groups: dict[tuple[str, str], list[Run]]) -> dict:
     for ranked in per_map.values():
         for algo, rank in ranked["ranks"].items():
             collected.setdefault(algo, []).append(rank)
-    average = {a: {"rank": float(np.mean(r)), "n_maps": len(r)}
-               for a, r in sorted(collected.items(), key=lambda kv: _algo_key(kv[0]))}
+    average = {
+        a: {"rank": float(np.mean(r)), "n_maps": len(r)}
+        for a, r in sorted(collected.items(), key=lambda kv: _algo_key(kv[0]))
+    }
     return {"per_map": per_map, "average": average}
 
 
@@ -375,8 +437,11 @@ def group_curves(runs: Sequence[Run]) -> dict | None:
     out: dict = {"t_env": grid.tolist(), "band": "min..max over seeds", "n_seeds": sum(r.t_env.size > 0 for r in runs)}
     for which, name in (("win", "win"), ("ret", "return")):
         values = interpolate(runs, grid, which)
-        out[name] = {"mean": values.mean(axis=0).tolist(), "min": values.min(axis=0).tolist(),
-                     "max": values.max(axis=0).tolist()}
+        out[name] = {
+            "mean": values.mean(axis=0).tolist(),
+            "min": values.min(axis=0).tolist(),
+            "max": values.max(axis=0).tolist(),
+        }
     return out
 
 
@@ -438,10 +503,22 @@ def verdicts(groups: dict[tuple[str, str], dict]) -> list[dict]:
                 continue
             relation = "is below" if a < b else ("equals" if a == b else "is above")
             fa, fb = _two(a, b)
-            text = f"On {map_name} {DISPLAY.get(ours, ours)}'s {words[which]} {fa} {relation} " \
-                   f"{DISPLAY.get(base, base)}'s {fb}."
-            out.append({"map": map_name, "method": ours, "baseline": base, "statistic": which,
-                        "ours": a, "theirs": b, "below": a < b, "text": text})
+            text = (
+                f"On {map_name} {DISPLAY.get(ours, ours)}'s {words[which]} {fa} {relation} "
+                f"{DISPLAY.get(base, base)}'s {fb}."
+            )
+            out.append(
+                {
+                    "map": map_name,
+                    "method": ours,
+                    "baseline": base,
+                    "statistic": which,
+                    "ours": a,
+                    "theirs": b,
+                    "below": a < b,
+                    "text": text,
+                }
+            )
     return out
 
 
@@ -464,7 +541,9 @@ def build_report(runs: Sequence[Run], mode: str, paper: str) -> dict:
     groups = {key: summarise_group(members) for key, members in grouped.items()}
     curves = {f"{m}/{a}": c for (m, a), members in grouped.items() if (c := group_curves(members)) is not None}
     return {
-        "mode": mode, "paper": paper, "std": "population (ddof=0), over curve points and over seeds",
+        "mode": mode,
+        "paper": paper,
+        "std": "population (ddof=0), over curve points and over seeds",
         "runs": [_run_record(r) for r in runs],
         "groups": [groups[k] for k in groups],
         "ranks": friedman_ranks(grouped),
@@ -475,19 +554,33 @@ def build_report(runs: Sequence[Run], mode: str, paper: str) -> dict:
 
 
 def _run_record(run: Run) -> dict:
-    return {"path": str(run.path), "map": run.map, "algo": run.algo, "seed": run.seed, "mode": run.mode,
-            "n_eval_points": int(run.t_env.size), "win": curve_stats(run.win), "return": curve_stats(run.ret),
-            "final_win_rate": run.final_win, "env_steps": run.env_steps, "eval_env_steps": run.eval_env_steps,
-            "eval_env_steps_source": run.eval_steps_source, "eval_in_budget": run.budget_counts_eval,
-            "de_env_steps": run.de_env_steps, "wall_s": run.wall_s}
+    return {
+        "path": str(run.path),
+        "map": run.map,
+        "algo": run.algo,
+        "seed": run.seed,
+        "mode": run.mode,
+        "n_eval_points": int(run.t_env.size),
+        "win": curve_stats(run.win),
+        "return": curve_stats(run.ret),
+        "final_win_rate": run.final_win,
+        "env_steps": run.env_steps,
+        "eval_env_steps": run.eval_env_steps,
+        "eval_env_steps_source": run.eval_steps_source,
+        "eval_in_budget": run.budget_counts_eval,
+        "de_env_steps": run.de_env_steps,
+        "wall_s": run.wall_s,
+    }
 
 
 def _paper_numbers(paper: str) -> dict:
     if paper == "de_coma":
         return {"source": "DE-COMA paper Tables 3 and 8 (coma-reference.md §7(e))", **DE_COMA_PAPER}
     if paper == "coma_table1":
-        return {"source": "COMA paper Table 1 (coma-reference.md §7(c))",
-                "final_win_pct": {m: {a: list(v) for a, v in row.items()} for m, row in COMA_TABLE1.items()}}
+        return {
+            "source": "COMA paper Table 1 (coma-reference.md §7(c))",
+            "final_win_pct": {m: {a: list(v) for a, v in row.items()} for m, row in COMA_TABLE1.items()},
+        }
     return {}
 
 
@@ -544,11 +637,19 @@ COST_NOTE = (
 
 
 def cost_table(report: dict) -> list[str]:
-    header = ["map", "algo", "env steps (training)", "eval env steps", "eval steps in budget", "DE env steps",
-              "wall s"]
-    rows = [[g["map"], DISPLAY.get(g["algo"], g["algo"]), _steps(g["env_steps"]),
-             f"{_steps(g['eval_env_steps'])} ({g['eval_env_steps_source']})", g["eval_in_budget"],
-             _steps(g["de_env_steps"]), _num(g["wall_s"], 0)] for g in report["groups"]]
+    header = ["map", "algo", "env steps (training)", "eval env steps", "eval steps in budget", "DE env steps", "wall s"]
+    rows = [
+        [
+            g["map"],
+            DISPLAY.get(g["algo"], g["algo"]),
+            _steps(g["env_steps"]),
+            f"{_steps(g['eval_env_steps'])} ({g['eval_env_steps_source']})",
+            g["eval_in_budget"],
+            _steps(g["de_env_steps"]),
+            _num(g["wall_s"], 0),
+        ]
+        for g in report["groups"]
+    ]
     return [*_table(header, rows), "", COST_NOTE]
 
 
@@ -556,10 +657,19 @@ def rank_table(report: dict) -> list[str]:
     ranks = report["ranks"]
     maps = list(ranks["per_map"])
     header = ["algo", "average rank (maps)", *maps]
-    rows = [[DISPLAY.get(a, a), f"{v['rank']:.2f} ({v['n_maps']})",
-             *(_num(ranks["per_map"][m]["ranks"].get(a), 2) for m in maps)] for a, v in ranks["average"].items()]
-    bases = [f"- {m}: {r['basis']}" + (f"; not ranked (no curve points): {', '.join(r['unranked'])}"
-                                       if r["unranked"] else "") for m, r in ranks["per_map"].items()]
+    rows = [
+        [
+            DISPLAY.get(a, a),
+            f"{v['rank']:.2f} ({v['n_maps']})",
+            *(_num(ranks["per_map"][m]["ranks"].get(a), 2) for m in maps),
+        ]
+        for a, v in ranks["average"].items()
+    ]
+    bases = [
+        f"- {m}: {r['basis']}"
+        + (f"; not ranked (no curve points): {', '.join(r['unranked'])}" if r["unranked"] else "")
+        for m, r in ranks["per_map"].items()
+    ]
     return [*_table(header, rows), "", *bases]
 
 
@@ -582,8 +692,11 @@ def table1(report: dict) -> list[str]:
     rows = [[m, *(_table1_cell(groups, m, a) for a in algos)] for m in maps]
     lines = _table(["map", *(DISPLAY[a] for a in algos)], rows)
     if not any(a == HEURISTIC for _, a in groups):
-        lines += ["", "No heuristic run (algo `heuristic`, or summary `policy: focus_fire`): the heuristic "
-                  "column shows the paper's figures only."]
+        lines += [
+            "",
+            "No heuristic run (algo `heuristic`, or summary `policy: focus_fire`): the heuristic "
+            "column shows the paper's figures only.",
+        ]
     return lines
 
 
@@ -606,17 +719,29 @@ HOW_TO_READ = (
 
 def render_markdown(report: dict, pngs: list[Path]) -> str:
     lines = [f"# Run report ({report['mode']} evaluation, {len(report['runs'])} runs)", "", HOW_TO_READ, ""]
-    lines += ["## Verdicts", "", *([f"- {v['text']}" for v in report["verdicts"]] or
-                                    ["- No map has both our method and a baseline."]), ""]
+    lines += [
+        "## Verdicts",
+        "",
+        *([f"- {v['text']}" for v in report["verdicts"]] or ["- No map has both our method and a baseline."]),
+        "",
+    ]
     lines += ["## Test win rate over the training curve (DE-COMA Table 3 statistic)", "", *win_table(report), ""]
     lines += ["## Test return over the training curve (DE-COMA Table 8 statistic)", "", *return_table(report), ""]
     if report["paper"] == "coma_table1":
-        lines += ["## Final-policy mean win % (COMA paper Table 1 layout: ours (seed s.e.) / paper (s.e.))", "",
-                  *table1(report), ""]
+        lines += [
+            "## Final-policy mean win % (COMA paper Table 1 layout: ours (seed s.e.) / paper (s.e.))",
+            "",
+            *table1(report),
+            "",
+        ]
     lines += ["## Friedman average ranks (curve-mean win rate)", "", *rank_table(report), ""]
     lines += ["## Cost", "", *cost_table(report), ""]
-    lines += ["## Learning curves", "", *([f"![{p.stem}]({p.name})" for p in pngs] or
-                                          ["No curves drawn (no evaluation points)."]), ""]
+    lines += [
+        "## Learning curves",
+        "",
+        *([f"![{p.stem}]({p.name})" for p in pngs] or ["No curves drawn (no evaluation points)."]),
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -632,8 +757,9 @@ def _draw_curves(report: dict, out_dir: Path) -> list[Path]:
     return drawn
 
 
-def write_report(runs: Sequence[Run | str | Path], out_dir: str | Path, mode: str = "greedy",
-                 paper: str = "none") -> Path:
+def write_report(
+    runs: Sequence[Run | str | Path], out_dir: str | Path, mode: str = "greedy", paper: str = "none"
+) -> Path:
     """Write ``report.md``, ``report.json`` and the curve PNGs into ``out_dir``; returns the Markdown path."""
     out = Path(out_dir)
     report = build_report(_as_runs(runs, mode), mode, paper)

@@ -25,39 +25,70 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", nargs="?", help="experiment YAML (layered over configs/default.yaml)")
     p.add_argument("overrides", nargs="*", help="key=value config overrides")
     p.add_argument("--bind", metavar="HOST", help="address to bind (cluster.host), e.g. 0.0.0.0 (needs CURVE)")
-    p.add_argument("--insecure", action="store_true", default=None,
-                   help="allow a non-loopback --bind without CURVE (cluster.insecure): anyone reaching it can join")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        default=None,
+        help="allow a non-loopback --bind without CURVE (cluster.insecure): anyone reaching it can join",
+    )
     p.add_argument("--episode-port", type=int, help="episode PULL port (cluster.episode_port; 0: any free)")
     p.add_argument("--param-port", type=int, help="parameter PUB port (cluster.param_port; 0: any free)")
     p.add_argument("--control-port", type=int, help="control ROUTER port (cluster.control_port; 0: any free)")
-    p.add_argument("--metrics-port", type=int,
-                   help="/metrics, /healthz, /readyz port (cluster.metrics_port; 0: off)")
-    p.add_argument("--metrics-bind", metavar="HOST",
-                   help="their listen address (cluster.metrics_host; default 127.0.0.1; unauthenticated)")
+    p.add_argument("--metrics-port", type=int, help="/metrics, /healthz, /readyz port (cluster.metrics_port; 0: off)")
+    p.add_argument(
+        "--metrics-bind",
+        metavar="HOST",
+        help="their listen address (cluster.metrics_host; default 127.0.0.1; unauthenticated)",
+    )
     p.add_argument("--threads", type=int, help="torch threads (cluster.learner_threads; default: the cores)")
     p.add_argument("--device", help="cpu, cuda, cuda:N or auto (device)")
     p.add_argument("--run-dir", help="run directory (run_dir)")
     p.add_argument("--keys-dir", help="CURVE keys from `coma keys` (cluster.keys_dir; turns cluster.curve on)")
-    p.add_argument("--server-key", metavar="FILE",
-                   help="the server secret certificate, e.g. a secret's file (cluster.server_key_file; CURVE on)")
-    p.add_argument("--allowed", metavar="PATH",
-                   help="client allow-list: a folder of *.key or one file of public-key lines (cluster.allowed_keys)")
-    p.add_argument("--resume", nargs="?", const="always", choices=RESUME_MODES, metavar="auto",
-                   help="continue from the run directory's latest checkpoint; `--resume auto`: when there is one, "
-                        "else start fresh")
-    p.add_argument("--force", action="store_true",
-                   help="start fresh even if the run directory holds a run (the old one is archived beside it)")
+    p.add_argument(
+        "--server-key",
+        metavar="FILE",
+        help="the server secret certificate, e.g. a secret's file (cluster.server_key_file; CURVE on)",
+    )
+    p.add_argument(
+        "--allowed",
+        metavar="PATH",
+        help="client allow-list: a folder of *.key or one file of public-key lines (cluster.allowed_keys)",
+    )
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="always",
+        choices=RESUME_MODES,
+        metavar="auto",
+        help="continue from the run directory's latest checkpoint; `--resume auto`: when there is one, "
+        "else start fresh",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="start fresh even if the run directory holds a run (the old one is archived beside it)",
+    )
     p.add_argument("--endpoints-file", help="write the bound ports (JSON) here once listening")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object at the end")
     return p
 
 
-FLAG_KEYS = {"bind": "cluster.host", "episode_port": "cluster.episode_port", "param_port": "cluster.param_port",
-             "control_port": "cluster.control_port", "metrics_port": "cluster.metrics_port",
-             "metrics_bind": "cluster.metrics_host", "threads": "cluster.learner_threads", "device": "device",
-             "run_dir": "run_dir", "keys_dir": "cluster.keys_dir", "server_key": "cluster.server_key_file",
-             "allowed": "cluster.allowed_keys", "insecure": "cluster.insecure"}
+FLAG_KEYS = {
+    "bind": "cluster.host",
+    "episode_port": "cluster.episode_port",
+    "param_port": "cluster.param_port",
+    "control_port": "cluster.control_port",
+    "metrics_port": "cluster.metrics_port",
+    "metrics_bind": "cluster.metrics_host",
+    "threads": "cluster.learner_threads",
+    "device": "device",
+    "run_dir": "run_dir",
+    "keys_dir": "cluster.keys_dir",
+    "server_key": "cluster.server_key_file",
+    "allowed": "cluster.allowed_keys",
+    "insecure": "cluster.insecure",
+}
 
 
 def flag_overrides(args: argparse.Namespace) -> list[str]:
@@ -104,8 +135,10 @@ def serve(cfg, args: argparse.Namespace) -> int:
             try:
                 service.bind()
             except zmq.ZMQError as exc:
-                raise OSError(f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
-                              f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}") from None
+                raise OSError(
+                    f"cannot bind {cfg.cluster.host} ports {cfg.cluster.episode_port}/"
+                    f"{cfg.cluster.param_port}/{cfg.cluster.control_port}: {exc}"
+                ) from None
             summary = service.serve()
         finally:
             service.close()

@@ -59,14 +59,25 @@ class Snapshot:
 
 
 class ControlPlane:
-    def __init__(self, cfg, session: str, spec: dict, send: Callable[[bytes, Message], bool], metrics,
-                 snapshot: Callable[[], Snapshot], say: Callable[[str], None], log,
-                 on_job_done: Callable = lambda job: None, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        cfg,
+        session: str,
+        spec: dict,
+        send: Callable[[bytes, Message], bool],
+        metrics,
+        snapshot: Callable[[], Snapshot],
+        say: Callable[[str], None],
+        log,
+        on_job_done: Callable = lambda job: None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.cfg, self.c, self.session, self.spec = cfg, cfg.cluster, session, spec
         self.send, self.metrics, self.snapshot, self.clock = send, metrics, snapshot, clock
         self.say, self.log = say, log
-        self.roster = Roster(self.c.heartbeat_interval_s, self.c.liveness, clock=clock,
-                             task_timeout_s=self.c.eval_task_timeout_s)
+        self.roster = Roster(
+            self.c.heartbeat_interval_s, self.c.liveness, clock=clock, task_timeout_s=self.c.eval_task_timeout_s
+        )
         self.tasks = TaskBoard(self.c.eval_task_timeout_s, clock=clock)
         self.rule = CreditRule.from_config(cfg)
         self.next_index = 0
@@ -126,32 +137,50 @@ class ControlPlane:
         self.metrics.workers_connected.set(len(self.roster))
         self.metrics.worker_seed.labels(worker=entry.name[:64], index=str(entry.index)).set(entry.seed)
         snap = self.snapshot()
-        self.send(identity, m.make(
-            m.WELCOME, sender="learner", arrays={"params": snap.params}, session=self.session,
-            version=snap.version, epsilon=snap.epsilon, config=snap.config, spec=snap.spec,
-            heartbeat_s=float(self.c.heartbeat_interval_s), liveness=self.c.liveness,
-            worker_index=entry.index, seed=entry.seed))
+        self.send(
+            identity,
+            m.make(
+                m.WELCOME,
+                sender="learner",
+                arrays={"params": snap.params},
+                session=self.session,
+                version=snap.version,
+                epsilon=snap.epsilon,
+                config=snap.config,
+                spec=snap.spec,
+                heartbeat_s=float(self.c.heartbeat_interval_s),
+                liveness=self.c.liveness,
+                worker_index=entry.index,
+                seed=entry.seed,
+            ),
+        )
         how = "its --seed" if entry.explicit_seed else "derived"
-        self.say(f"worker {entry.name} joined (index {entry.index}, seed {entry.seed} {how}, "
-                 f"{entry.envs} battles; {len(self.roster)} connected)")
+        self.say(
+            f"worker {entry.name} joined (index {entry.index}, seed {entry.seed} {how}, "
+            f"{entry.envs} battles; {len(self.roster)} connected)"
+        )
 
     def _warn_same_seed(self, entry: WorkerEntry) -> None:
         if not entry.explicit_seed:
             return
-        twins = [w.name for w in self.roster.workers.values()
-                 if w is not entry and w.explicit_seed and w.seed == entry.seed]
+        twins = [
+            w.name for w in self.roster.workers.values() if w is not entry and w.explicit_seed and w.seed == entry.seed
+        ]
         if twins:
             self.metrics.seed_collisions.inc()
-            self.say(f"warning: worker {entry.name} uses --seed {entry.seed} like {', '.join(twins[:3])}: "
-                     "their battles and sampling repeat each other's (leave --seed out to get distinct seeds)")
+            self.say(
+                f"warning: worker {entry.name} uses --seed {entry.seed} like {', '.join(twins[:3])}: "
+                "their battles and sampling repeat each other's (leave --seed out to get distinct seeds)"
+            )
 
     def on_heartbeat(self, entry: WorkerEntry, msg: Message) -> None:
         stats = msg.body.stats
         if not stats:  # an old-style or idle heartbeat: liveness only
             return
         if set(stats) - set(WORKER_STATS) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
-                for v in stats.values()):
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            for v in stats.values()
+        ):
             self.bad(WireError("fields", f"heartbeat stats {sorted(stats)[:5]} not finite counters"))
             return
         entry.stats = {k: float(v) for k, v in stats.items()}
@@ -242,10 +271,11 @@ class ControlPlane:
         workers = list(self.roster.workers.values())
         for entry in revoke_stalled(self.rule, workers, now):
             self.metrics.credit_revocations.inc()
-            self.log(f"revoke:{entry.name}", f"revoked the credit of worker {entry.name} "
-                     f"(nothing sent for {self.rule.timeout_s:.0f}s)")
-            self.send(entry.identity, m.make(m.CREDIT, sender="learner", episodes=0, session=self.session,
-                                             revoke=True))
+            self.log(
+                f"revoke:{entry.name}",
+                f"revoked the credit of worker {entry.name} (nothing sent for {self.rule.timeout_s:.0f}s)",
+            )
+            self.send(entry.identity, m.make(m.CREDIT, sender="learner", episodes=0, session=self.session, revoke=True))
         for identity, n in plan_grants(self.rule, workers, queued, self.batch_target(), now).items():
             msg = m.make(m.CREDIT, sender="learner", episodes=n, session=self.session, revoke=False)
             if not self.send(identity, msg):
@@ -257,9 +287,17 @@ class ControlPlane:
             if task is None:
                 return
             job = self.tasks.jobs[task.job]
-            msg = m.make(m.EVAL_TASK, sender="learner", arrays={"params": job.params}, task=task.id,
-                         session=self.session, version=job.version, episodes=task.episodes, seed=task.seed,
-                         greedy=task.mode == "greedy")
+            msg = m.make(
+                m.EVAL_TASK,
+                sender="learner",
+                arrays={"params": job.params},
+                task=task.id,
+                session=self.session,
+                version=job.version,
+                episodes=task.episodes,
+                seed=task.seed,
+                greedy=task.mode == "greedy",
+            )
             if self.send(entry.identity, msg):
                 self.tasks.assigned(task, entry.identity)
                 entry.task = task.id
@@ -291,7 +329,12 @@ class ControlPlane:
         """The workers' own CPU figures (their heartbeats), for the summary: what one env step costs them."""
         t = self.worker_totals()
         steps = max(t["env_steps"], 1.0)
-        return {"worker_cpu_s": t["cpu_s"], "worker_env_cpu_s": t["env_cpu_s"], "worker_env_steps": int(t["env_steps"]),
-                "worker_cpu_us_per_step": 1e6 * t["cpu_s"] / steps,
-                "worker_cpu_us_per_step_outside_env": 1e6 * (t["cpu_s"] - t["env_cpu_s"]) / steps,
-                "worker_credit_wait_s": t["credit_wait_s"], "worker_send_wait_s": t["send_wait_s"]}
+        return {
+            "worker_cpu_s": t["cpu_s"],
+            "worker_env_cpu_s": t["env_cpu_s"],
+            "worker_env_steps": int(t["env_steps"]),
+            "worker_cpu_us_per_step": 1e6 * t["cpu_s"] / steps,
+            "worker_cpu_us_per_step_outside_env": 1e6 * (t["cpu_s"] - t["env_cpu_s"]) / steps,
+            "worker_credit_wait_s": t["credit_wait_s"],
+            "worker_send_wait_s": t["send_wait_s"],
+        }

@@ -53,9 +53,13 @@ class CreditRule:
     def from_config(cls, cfg) -> CreditRule:
         c, lr = cfg.cluster, cfg.learner
         chunk = c.episodes_per_message
-        return cls(chunk=chunk, window=c.worker_window_episodes or 2 * chunk,
-                   floor=max(c.intake_episodes, lr.batch_episodes + chunk),
-                   lag_updates=max(1, c.max_policy_lag // 2), timeout_s=c.credit_timeout_s)
+        return cls(
+            chunk=chunk,
+            window=c.worker_window_episodes or 2 * chunk,
+            floor=max(c.intake_episodes, lr.batch_episodes + chunk),
+            lag_updates=max(1, c.max_policy_lag // 2),
+            timeout_s=c.credit_timeout_s,
+        )
 
     def budget(self, workers: int, take: int) -> int:
         """Queued + outstanding episodes allowed with ``workers`` live workers and updates of ``take`` episodes."""
@@ -94,8 +98,7 @@ def revoke_stalled(rule: CreditRule, workers: list[WorkerEntry], now: float) -> 
     return revoked
 
 
-def plan_grants(rule: CreditRule, workers: list[WorkerEntry], queued: int, take: int,
-                now: float) -> dict[bytes, int]:
+def plan_grants(rule: CreditRule, workers: list[WorkerEntry], queued: int, take: int, now: float) -> dict[bytes, int]:
     """Credit to hand out now (identity -> episodes), applied to the entries; the caller sends it."""
     if not workers:
         return {}

@@ -38,8 +38,15 @@ DRAIN_PER_PUMP = 64
 
 
 class LearnerEndpoint:
-    def __init__(self, cluster, session: str, metrics: LearnerMetrics, health: Health, log: RateLimitedLog,
-                 endpoints_file: str | None = None) -> None:
+    def __init__(
+        self,
+        cluster,
+        session: str,
+        metrics: LearnerMetrics,
+        health: Health,
+        log: RateLimitedLog,
+        endpoints_file: str | None = None,
+    ) -> None:
         self.c, self.session, self.metrics, self.health, self.log = cluster, session, metrics, health, log
         self.endpoints_file = endpoints_file
         self.limits = Limits(max_message_bytes=cluster.max_message_bytes)
@@ -69,19 +76,28 @@ class LearnerEndpoint:
 
             keys = load_server_keys(c.keys_dir, c.server_key_file, c.allowed_keys)
             self.auth = start_authenticator(self.ctx, keys, on_denied=self.denied_keys.put)
-        self.sockets = bind_learner(self.ctx, Endpoints(c.host, c.episode_port, c.param_port, c.control_port),
-                                    c.max_message_bytes, keys)
+        self.sockets = bind_learner(
+            self.ctx, Endpoints(c.host, c.episode_port, c.param_port, c.control_port), c.max_message_bytes, keys
+        )
         if keys is not None:
             self.handshakes = HandshakeWatch({"control": self.sockets.control})  # every worker dials it first
         ends = self.sockets.endpoints
         if c.metrics_port or self.endpoints_file:
-            self.metrics_port = start_metrics_server(c.metrics_port, self.metrics.registry, c.metrics_host,
-                                                     self.health)
+            self.metrics_port = start_metrics_server(c.metrics_port, self.metrics.registry, c.metrics_host, self.health)
         if self.endpoints_file:
-            Path(self.endpoints_file).write_text(json.dumps(
-                {"host": ends.host, "episode_port": ends.episode_port, "param_port": ends.param_port,
-                 "control_port": ends.control_port, "metrics_port": self.metrics_port, "pid": os.getpid(),
-                 "session": self.session}))
+            Path(self.endpoints_file).write_text(
+                json.dumps(
+                    {
+                        "host": ends.host,
+                        "episode_port": ends.episode_port,
+                        "param_port": ends.param_port,
+                        "control_port": ends.control_port,
+                        "metrics_port": self.metrics_port,
+                        "pid": os.getpid(),
+                        "session": self.session,
+                    }
+                )
+            )
         return ends
 
     def close(self) -> None:
@@ -113,8 +129,15 @@ class LearnerEndpoint:
 
     def publish(self, params: np.ndarray, version: int, epsilon: float) -> None:
         """The policy to every worker (one frame: the subscribers keep only the newest)."""
-        msg = m.make(m.PARAMS, sender="learner", seq=version, arrays={"params": params}, session=self.session,
-                     version=version, epsilon=epsilon)
+        msg = m.make(
+            m.PARAMS,
+            sender="learner",
+            seq=version,
+            arrays={"params": params},
+            session=self.session,
+            version=version,
+            epsilon=epsilon,
+        )
         frame = encode_single(msg)
         try:
             self.sockets.params.send(frame, flags=zmq.NOBLOCK, copy=False)
@@ -199,8 +222,9 @@ class LearnerEndpoint:
         except WireError as err:
             self.bad("control", err)
             if err.reason == "version":
-                self.control.refuse(identity, "protocol", f"protocol mismatch ({err}); upgrade the worker or the "
-                                                          "learner")
+                self.control.refuse(
+                    identity, "protocol", f"protocol mismatch ({err}); upgrade the worker or the learner"
+                )
             return
         self.control.on_message(identity, msg)
 
@@ -209,8 +233,11 @@ class LearnerEndpoint:
         while not self.denied_keys.empty():
             key = self.denied_keys.get_nowait().decode(errors="replace")
             self.metrics.auth_failures.labels(reason="unknown_key").inc()
-            self.log(f"auth:{key}", f"refused a worker: its public key {key} is not in the allow-list "
-                                    f"({self.c.allowed_keys or self.c.keys_dir})")
+            self.log(
+                f"auth:{key}",
+                f"refused a worker: its public key {key} is not in the allow-list "
+                f"({self.c.allowed_keys or self.c.keys_dir})",
+            )
         for socket, outcome in self.handshakes.poll() if self.handshakes is not None else []:
             if outcome in ("ok", "unknown_key"):  # unknown_key: counted above, with the key
                 continue

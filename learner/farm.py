@@ -19,8 +19,15 @@ from coma_dist.train.farm import BattleJob, JobResult
 
 
 class TaskFarm:
-    def __init__(self, tasks: TaskBoard, serve: Callable[[int], None], workers: Callable[[], int],
-                 timeout_s: float, say: Callable[[str], None], stopping: Callable[[], bool]) -> None:
+    def __init__(
+        self,
+        tasks: TaskBoard,
+        serve: Callable[[int], None],
+        workers: Callable[[], int],
+        timeout_s: float,
+        say: Callable[[str], None],
+        stopping: Callable[[], bool],
+    ) -> None:
         self.tasks, self.serve, self.workers, self.timeout_s = tasks, serve, workers, timeout_s
         self.say, self.stopping = say, stopping
         self.on_done: Callable[[JobResult], None] = lambda result: None  # the driver's ``job_done``
@@ -50,6 +57,8 @@ class TaskFarm:
         if self.stopping():
             self.say("stopped during the final evaluation; resume to run it")
         else:
-            self.say("final evaluation did not complete (no worker answered); the run is marked interrupted: "
-                     "resume it with workers to finish")
+            self.say(
+                "final evaluation did not complete (no worker answered); the run is marked interrupted: "
+                "resume it with workers to finish"
+            )
         return False

@@ -60,9 +60,14 @@ class EpisodeIntake:
     def state_dict(self) -> dict:
         import torch
 
-        return {"queue": [{k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v)
-                           for k, v in e.items()} for e in self.queue],
-                "lags": self.lags.state_dict(), "dropped_stale": self.dropped_stale}
+        return {
+            "queue": [
+                {k: (torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v) for k, v in e.items()}
+                for e in self.queue
+            ],
+            "lags": self.lags.state_dict(),
+            "dropped_stale": self.dropped_stale,
+        }
 
     def load_state_dict(self, sd: dict) -> None:
         self.queue = deque({k: (v.numpy() if hasattr(v, "numpy") else v) for k, v in e.items()} for e in sd["queue"])

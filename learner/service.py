@@ -51,8 +51,9 @@ class LearnerService(RunDriver):
     MODE = "cluster"
     RESUME_FIXED = RESUME_FIXED  # the workers' battle counts may change across a restart
 
-    def __init__(self, cfg: Config, quiet: bool = False, endpoints_file: str | None = None,
-                 stop: StopFlag | None = None) -> None:
+    def __init__(
+        self, cfg: Config, quiet: bool = False, endpoints_file: str | None = None, stop: StopFlag | None = None
+    ) -> None:
         super().__init__()
         check_exposure(cfg.cluster)
         self.cfg, self.c, self.quiet = cfg, cfg.cluster, quiet
@@ -71,15 +72,30 @@ class LearnerService(RunDriver):
         self.metrics = self._make_metrics()
         self.exporter = TrainingExporter(self.metrics)
         self.health = Health(cfg.cluster.health_timeout_s)
-        self.endpoint = LearnerEndpoint(self.c, self.session, self.metrics, self.health,
-                                        RateLimitedLog("coma-learner"), endpoints_file)
-        self.control = ControlPlane(cfg, self.session, self.spec, self.endpoint.send_control, self.metrics,
-                                    self._snapshot, self._say, self.endpoint.log)
+        self.endpoint = LearnerEndpoint(
+            self.c, self.session, self.metrics, self.health, RateLimitedLog("coma-learner"), endpoints_file
+        )
+        self.control = ControlPlane(
+            cfg,
+            self.session,
+            self.spec,
+            self.endpoint.send_control,
+            self.metrics,
+            self._snapshot,
+            self._say,
+            self.endpoint.log,
+        )
         self.roster, self.tasks = self.control.roster, self.control.tasks
         self.intake = EpisodeIntake(self._intake_capacity(), self.c.max_policy_lag)
         self.endpoint.route(self.control, self.intake, self.spec, lambda: self.version)
-        self.farm = TaskFarm(self.tasks, self.serve_control, lambda: len(self.roster), self.c.eval_task_timeout_s,
-                             self._say, lambda: bool(self.stop))
+        self.farm = TaskFarm(
+            self.tasks,
+            self.serve_control,
+            lambda: len(self.roster),
+            self.c.eval_task_timeout_s,
+            self._say,
+            lambda: bool(self.stop),
+        )
         self.control.on_job_done, self.farm.on_done = self.farm.finished, self.job_done
         self.start_de()
         self.cpu_started = time.process_time()
@@ -145,9 +161,13 @@ class LearnerService(RunDriver):
         if episodes is None:
             return None
         self.housekeeping()  # credit for the room just made, before the update keeps this loop busy
-        return Batch(episodes_to_batch(episodes), int(sum(e["length"] for e in episodes)),
-                     np.array([e["won"] for e in episodes]), np.array([e["return"] for e in episodes]),
-                     np.array([e["length"] for e in episodes]))
+        return Batch(
+            episodes_to_batch(episodes),
+            int(sum(e["length"] for e in episodes)),
+            np.array([e["won"] for e in episodes]),
+            np.array([e["return"] for e in episodes]),
+            np.array([e["length"] for e in episodes]),
+        )
 
     def update(self, batch: Batch) -> dict:
         try:
@@ -160,10 +180,17 @@ class LearnerService(RunDriver):
         lags = self.intake.last_oldest_lags
         self.exporter.update(batch, seconds, lags, stats)
         self.busy_s += seconds
-        return {"version": self.version, "policy_lag_mean": float(lags.mean()), "policy_lag_max": int(lags.max()),
-                "workers": len(self.roster), "intake": len(self.intake), "update_s": seconds,
-                "batch_episodes": len(batch.lengths), "credit_budget": self.control.budget(),
-                "wall_s": self.elapsed_s()}
+        return {
+            "version": self.version,
+            "policy_lag_mean": float(lags.mean()),
+            "policy_lag_max": int(lags.max()),
+            "workers": len(self.roster),
+            "intake": len(self.intake),
+            "update_s": seconds,
+            "batch_episodes": len(batch.lengths),
+            "credit_budget": self.control.budget(),
+            "wall_s": self.elapsed_s(),
+        }
 
     def after_adoption(self) -> None:
         self.version += 1
@@ -192,8 +219,10 @@ class LearnerService(RunDriver):
 
     def progress_extra(self) -> str:
         lag = self.intake.lags.summary()
-        return (f"workers {len(self.roster)} | lag p50 {lag['policy_lag_p50']:.0f} max {lag['policy_lag_max']:.0f} "
-                f"| intake {len(self.intake)} | batch {self.control.batch_target()}")
+        return (
+            f"workers {len(self.roster)} | lag p50 {lag['policy_lag_p50']:.0f} max {lag['policy_lag_max']:.0f} "
+            f"| intake {len(self.intake)} | batch {self.control.batch_target()}"
+        )
 
     # ------------------------------------------------------------ checkpoints and the summary
     def counters(self) -> dict:
@@ -212,10 +241,15 @@ class LearnerService(RunDriver):
         self.exporter.stale_exported = self.intake.dropped_stale
 
     def summary_extra(self) -> dict:
-        return {"version": self.version, "eval_env_steps": self.control.eval_env_steps,
-                "episodes_dropped_stale": self.intake.dropped_stale, **self.intake.lags.summary(),
-                "learner_cpu_s": time.process_time() - self.cpu_started, "learner_busy_s": self.busy_s,
-                **self.control.worker_figures()}
+        return {
+            "version": self.version,
+            "eval_env_steps": self.control.eval_env_steps,
+            "episodes_dropped_stale": self.intake.dropped_stale,
+            **self.intake.lags.summary(),
+            "learner_cpu_s": time.process_time() - self.cpu_started,
+            "learner_busy_s": self.busy_s,
+            **self.control.worker_figures(),
+        }
 
     def _warn(self, text: str) -> None:
         print(f"coma-learner: {text}", file=sys.stderr, flush=True)

@@ -55,8 +55,16 @@ class TaskBoard:
         self.pending: deque[str] = deque()
         self._ids = itertools.count()
 
-    def submit(self, kind: str, params: np.ndarray, version: int, episodes: int, seed: int, modes: list[str],
-               meta: dict | None = None) -> Job:
+    def submit(
+        self,
+        kind: str,
+        params: np.ndarray,
+        version: int,
+        episodes: int,
+        seed: int,
+        modes: list[str],
+        meta: dict | None = None,
+    ) -> Job:
         job_id = f"{kind}-{next(self._ids)}"
         ids = []
         for mode in modes:

@@ -6,6 +6,7 @@ bash scripts/bootstrap.sh
 bash scripts/system_deps.sh
 bash scripts/tools.sh
 .venv/bin/ruff check .
+.venv/bin/ruff format --check .  # one formatter for the tree (ruff pinned in the dev extra: its output is version-stable)
 # Three test processes on two cores: most process tests wait on sockets and timers, not the CPU.
 # One BLAS/OpenMP thread each (torch_threads=0 follows OMP_NUM_THREADS): pools of two threads in three
 # processes on two cores spin against each other and cost a fifth of the wall time.

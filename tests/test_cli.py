@@ -9,8 +9,21 @@ from coma_dist.cli import main
 
 def test_train_then_eval_json(tmp_path, capsys):
     run = tmp_path / "run"
-    code = main(["train", "configs/3m.yaml", "--inline", "--quiet", "--json", "t_max=300", "env.n_envs=4",
-                 "learner.batch_episodes=4", "eval.episodes=4", "eval.final_episodes=4", f"run_dir={run}"])
+    code = main(
+        [
+            "train",
+            "configs/3m.yaml",
+            "--inline",
+            "--quiet",
+            "--json",
+            "t_max=300",
+            "env.n_envs=4",
+            "learner.batch_episodes=4",
+            "eval.episodes=4",
+            "eval.final_episodes=4",
+            f"run_dir={run}",
+        ]
+    )
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["env_steps"] >= 300 and summary["run_dir"] == str(run)
@@ -37,8 +50,21 @@ def test_eval_missing_checkpoint(tmp_path, capsys):
 
 def test_train_without_a_config_file_takes_overrides_only(tmp_path, capsys):
     run = tmp_path / "mg"
-    code = main(["train", "--inline", "env.name=matrix_game", "--quiet", "--json", "t_max=64", "env.n_envs=4",
-                 "learner.batch_episodes=4", "eval.episodes=4", "eval.final_episodes=4", f"run_dir={run}"])
+    code = main(
+        [
+            "train",
+            "--inline",
+            "env.name=matrix_game",
+            "--quiet",
+            "--json",
+            "t_max=64",
+            "env.n_envs=4",
+            "learner.batch_episodes=4",
+            "eval.episodes=4",
+            "eval.final_episodes=4",
+            f"run_dir={run}",
+        ]
+    )
     assert code == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["map"] == "matrix_game" and summary["env_steps"] >= 64
@@ -46,8 +72,24 @@ def test_train_without_a_config_file_takes_overrides_only(tmp_path, capsys):
 
 def test_eval_of_a_user_env_names_it_and_refuses_sim_only_flags(tmp_path, capsys):
     run = tmp_path / "mg"
-    assert main(["train", "--inline", "env.name=matrix_game", "--quiet", "--json", "t_max=64", "env.n_envs=4",
-                 "learner.batch_episodes=4", "eval.episodes=4", "eval.final_episodes=4", f"run_dir={run}"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--inline",
+                "env.name=matrix_game",
+                "--quiet",
+                "--json",
+                "t_max=64",
+                "env.n_envs=4",
+                "learner.batch_episodes=4",
+                "eval.episodes=4",
+                "eval.final_episodes=4",
+                f"run_dir={run}",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["eval", str(run), "--episodes", "4", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

@@ -29,29 +29,34 @@ def test_stable_top_level_names():
 
 
 def test_shortcut_and_float_parsing():
-    assert overrides_to_dict(["map=8m", "learner.actor_lr=1e-4"]) == {"env": {"map": "8m"},
-                                                                      "learner": {"actor_lr": "1e-4"}}
+    assert overrides_to_dict(["map=8m", "learner.actor_lr=1e-4"]) == {
+        "env": {"map": "8m"},
+        "learner": {"actor_lr": "1e-4"},
+    }
     assert load_config(None, ["learner.actor_lr=1e-4"]).learner.actor_lr == pytest.approx(1e-4)
 
 
-@pytest.mark.parametrize("override, fragment", [
-    ("learner.actor_lrr=0.1", "did you mean 'learner.actor_lr'"),
-    ("learner.td_lambda=1.5", "td_lambda must be in [0, 1]"),
-    ("learner.actor_lr=-0.001", "actor_lr must be > 0"),
-    ("learner.batch_episodes=0", "batch_episodes must be > 0"),
-    ("torch_threads=-1", "torch_threads must be >= 0"),
-    ("algo=comma", "did you mean 'coma'"),
-    ("t_max=many", "t_max: expected int"),
-    ("learner=3", "expected a section"),
-    ("env.map=no_such_map", "no_such_map"),
-    ("env.name=nowhere.module:Env", "cannot import module"),
-    ("env.name=gym", "not one of"),
-    ("env.args={obs_all_healht: true}", "obs_all_health"),
-    ("learner.optimizer=sgd", "rmsprop or adam"),
-    ("learner.value_advantage=td", "learner.value_advantage must be one of td_error, lambda_return, got 'td'"),
-    ("learner.actor_gradient=all", "learner.actor_gradient must be one of sampled, expected, got 'all'"),
-    ("seed", "key=value"),
-])
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        ("learner.actor_lrr=0.1", "did you mean 'learner.actor_lr'"),
+        ("learner.td_lambda=1.5", "td_lambda must be in [0, 1]"),
+        ("learner.actor_lr=-0.001", "actor_lr must be > 0"),
+        ("learner.batch_episodes=0", "batch_episodes must be > 0"),
+        ("torch_threads=-1", "torch_threads must be >= 0"),
+        ("algo=comma", "did you mean 'coma'"),
+        ("t_max=many", "t_max: expected int"),
+        ("learner=3", "expected a section"),
+        ("env.map=no_such_map", "no_such_map"),
+        ("env.name=nowhere.module:Env", "cannot import module"),
+        ("env.name=gym", "not one of"),
+        ("env.args={obs_all_healht: true}", "obs_all_health"),
+        ("learner.optimizer=sgd", "rmsprop or adam"),
+        ("learner.value_advantage=td", "learner.value_advantage must be one of td_error, lambda_return, got 'td'"),
+        ("learner.actor_gradient=all", "learner.actor_gradient must be one of sampled, expected, got 'all'"),
+        ("seed", "key=value"),
+    ],
+)
 def test_bad_values_fail_with_the_key(override, fragment):
     with pytest.raises(ConfigError) as err:
         load_config(None, [override])
@@ -78,11 +83,14 @@ def test_default_yaml_matches_the_dataclass_defaults():
     assert load_config() == Config()
 
 
-@pytest.mark.parametrize("overrides, fragment", [
-    (["algo=iac_v", "learner.actor_gradient=expected"], "needs a critic with Q for every action"),
-    (["algo=central_v", "learner.actor_gradient=expected"], "iac_q, central_qv); central_v has only V"),
-    (["learner.actor_gradient=expected", "learner.off_policy_correction=truncated_is"], "no importance ratio"),
-])
+@pytest.mark.parametrize(
+    "overrides, fragment",
+    [
+        (["algo=iac_v", "learner.actor_gradient=expected"], "needs a critic with Q for every action"),
+        (["algo=central_v", "learner.actor_gradient=expected"], "iac_q, central_qv); central_v has only V"),
+        (["learner.actor_gradient=expected", "learner.off_policy_correction=truncated_is"], "no importance ratio"),
+    ],
+)
 def test_expected_actor_gradient_needs_a_q_critic_and_no_importance_ratio(overrides, fragment):
     with pytest.raises(ConfigError, match=re.escape(fragment)):
         load_config(None, overrides)

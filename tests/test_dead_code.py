@@ -31,7 +31,10 @@ def test_no_dead_code_outside_the_whitelist():
         if os.environ.get("CI") == "true":
             pytest.fail("vulture is missing under CI=true: scripts/tools.sh installs it into .venv-tools")
         pytest.skip("vulture is not installed (run scripts/tools.sh, which pins it into .venv-tools)")
-    run = subprocess.run([tool, *SCANNED, "tests/vulture_whitelist.py"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert run.returncode == 0, "vulture found unused code (delete it, or list it with a reason in " \
-                                f"tests/vulture_whitelist.py):\n{run.stdout}{run.stderr}"
+    run = subprocess.run(
+        [tool, *SCANNED, "tests/vulture_whitelist.py"], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 0, (
+        "vulture found unused code (delete it, or list it with a reason in "
+        f"tests/vulture_whitelist.py):\n{run.stdout}{run.stderr}"
+    )

@@ -15,8 +15,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = {"coma_dist": ROOT / "coma_dist", "coma_dist.learner": ROOT / "learner",
-           "coma_dist.workers": ROOT / "workers"}
+FOLDERS = {
+    "coma_dist": ROOT / "coma_dist",
+    "coma_dist.learner": ROOT / "learner",
+    "coma_dist.workers": ROOT / "workers",
+}
 DAEMONS = ("coma_dist.learner", "coma_dist.workers")
 
 
@@ -126,8 +129,14 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def test_the_scan_sees_the_package():
-    assert {"coma_dist.config", "coma_dist.wire.codec", "coma_dist.learner.service", "coma_dist.workers.worker",
-            "coma_dist.envs", "coma_dist.sim.engine"} <= MODULES.keys()
+    assert {
+        "coma_dist.config",
+        "coma_dist.wire.codec",
+        "coma_dist.learner.service",
+        "coma_dist.workers.worker",
+        "coma_dist.envs",
+        "coma_dist.sim.engine",
+    } <= MODULES.keys()
     assert "coma_dist.config" in GRAPH["coma_dist.loader"]
     assert "coma_dist.learner.control" in GRAPH["coma_dist.learner.service"]
     # a function-level import counts
@@ -144,8 +153,11 @@ def test_no_import_circle_in_the_package():
 
 
 def test_the_library_never_imports_the_daemons():
-    wrong = {name: sorted(t for t in targets if t.startswith(DAEMONS))
-             for name, targets in GRAPH.items() if not name.startswith(DAEMONS)}
+    wrong = {
+        name: sorted(t for t in targets if t.startswith(DAEMONS))
+        for name, targets in GRAPH.items()
+        if not name.startswith(DAEMONS)
+    }
     assert {k: v for k, v in wrong.items() if v} == {}
 
 
@@ -158,8 +170,16 @@ def test_the_leaves_import_nothing_of_ours():
 
 def test_importing_the_env_protocol_loads_no_config():
     """The simulator imports the protocol for its types; that must not pull in the config, yaml or a registry."""
-    probe = ("import sys, coma_dist.envs.protocol, coma_dist.wire.messages; "
-             "print(sorted(m for m in sys.modules if m.startswith('coma_dist') or m == 'yaml'))")
+    probe = (
+        "import sys, coma_dist.envs.protocol, coma_dist.wire.messages; "
+        "print(sorted(m for m in sys.modules if m.startswith('coma_dist') or m == 'yaml'))"
+    )
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, check=True, capture_output=True, text=True).stdout
-    assert eval(out) == ["coma_dist", "coma_dist.envs", "coma_dist.envs.protocol", "coma_dist.wire",
-                         "coma_dist.wire.base", "coma_dist.wire.messages"]
+    assert eval(out) == [
+        "coma_dist",
+        "coma_dist.envs",
+        "coma_dist.envs.protocol",
+        "coma_dist.wire",
+        "coma_dist.wire.base",
+        "coma_dist.wire.messages",
+    ]

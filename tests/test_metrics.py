@@ -117,8 +117,12 @@ LABELS = {
     "coma_worker_bad_messages_total": ("reason",),
     "coma_build_info": ("version", "protocol"),
 }
-DE_FAMILIES = {"coma_learner_de_generation", "coma_learner_de_fitness", "coma_learner_de_diversity",
-               "coma_learner_de_replacements_total"}
+DE_FAMILIES = {
+    "coma_learner_de_generation",
+    "coma_learner_de_fitness",
+    "coma_learner_de_diversity",
+    "coma_learner_de_replacements_total",
+}
 DE_LEARNER = functools.partial(LearnerMetrics, de=True)  # every family the learner can export
 KINDS = [("learner", DE_LEARNER, LEARNER_ATTRS), ("worker", WorkerMetrics, WORKER_ATTRS)]
 
@@ -165,11 +169,21 @@ def test_time_and_size_metrics_use_base_units():
 
 def test_histogram_buckets():
     registry = LearnerMetrics().registry
-    lag = {s.labels["le"] for f in registry.collect() if f.name == "coma_learner_policy_lag_versions"
-           for s in f.samples if s.name.endswith("_bucket")}
+    lag = {
+        s.labels["le"]
+        for f in registry.collect()
+        if f.name == "coma_learner_policy_lag_versions"
+        for s in f.samples
+        if s.name.endswith("_bucket")
+    }
     assert lag == {"0.0", "1.0", "2.0", "3.0", "4.0", "6.0", "8.0", "12.0", "16.0", "32.0", "+Inf"}
-    update = [float(s.labels["le"]) for f in registry.collect() if f.name == "coma_learner_update_duration_seconds"
-              for s in f.samples if s.name.endswith("_bucket")]
+    update = [
+        float(s.labels["le"])
+        for f in registry.collect()
+        if f.name == "coma_learner_update_duration_seconds"
+        for s in f.samples
+        if s.name.endswith("_bucket")
+    ]
     assert min(update) <= 0.005 and 5.0 in update
 
 
@@ -199,8 +213,9 @@ def test_known_label_values_exist_before_the_first_event():
         assert registry.get_sample_value("coma_learner_eval_tasks_total", {"event": event}) == 0
     for socket in ("episodes", "control"):
         for reason in ("garbage", "version", "oversized", "fields", "type", "values", "internal"):
-            assert registry.get_sample_value("coma_learner_bad_messages_total",
-                                             {"socket": socket, "reason": reason}) == 0, (socket, reason)
+            assert (
+                registry.get_sample_value("coma_learner_bad_messages_total", {"socket": socket, "reason": reason}) == 0
+            ), (socket, reason)
     for reason in ("protocol", "spec", "envs", "full"):
         assert registry.get_sample_value("coma_learner_workers_refused_total", {"reason": reason}) == 0
     for reason in ("unknown_key", "plaintext", "wrong_server_key", "other"):
@@ -225,8 +240,12 @@ def source(*parts: str) -> str:
     return "\n".join(path.read_text() for part in parts for path in sorted(REPO.glob(part)))
 
 
-LEARNER_SOURCES = ("coma_dist/wire/codec.py", "coma_dist/wire/messages.py", "coma_dist/wire/episodes.py",
-                   "learner/*.py")
+LEARNER_SOURCES = (
+    "coma_dist/wire/codec.py",
+    "coma_dist/wire/messages.py",
+    "coma_dist/wire/episodes.py",
+    "learner/*.py",
+)
 WORKER_SOURCES = ("coma_dist/wire/codec.py", "coma_dist/wire/messages.py", "workers/*.py")
 
 
@@ -286,8 +305,10 @@ def test_build_info():
 def test_servers_on_free_ports_serve_every_name_and_stop():
     learner, worker = LearnerMetrics(de=True), WorkerMetrics()
     learner.env_steps_trained.inc(42)
-    ports = [start_metrics_server(0, learner.registry, addr="127.0.0.1"),
-             start_metrics_server(0, worker.registry, addr="127.0.0.1")]
+    ports = [
+        start_metrics_server(0, learner.registry, addr="127.0.0.1"),
+        start_metrics_server(0, worker.registry, addr="127.0.0.1"),
+    ]
     try:
         assert 0 not in ports and ports[0] != ports[1]
         texts = [scrape(port) for port in ports]
@@ -366,23 +387,40 @@ def fake_episodes(info: dict, k: int, seed: int = 0) -> list[dict]:
     for _ in range(k):
         length = int(rng.integers(5, 20))
         rows = length + 1
-        out.append({
-            "obs": rng.standard_normal((rows, n, info["obs_shape"])).astype(np.float32),
-            "state": rng.standard_normal((rows, info["state_shape"])).astype(np.float32),
-            "avail": np.ones((rows, n, a), bool), "actions": rng.integers(0, a, (rows, n)).astype(np.int64),
-            "probs": np.full((rows, n), 1.0 / a, np.float32), "version": np.zeros(rows, np.int64),
-            "epsilon": np.zeros(rows, np.float32), "reward": rng.standard_normal(length).astype(np.float32),
-            "terminated": np.arange(length) == length - 1, "truncated": np.zeros(length, bool),
-            "length": length, "return": 1.0, "won": False,
-        })
+        out.append(
+            {
+                "obs": rng.standard_normal((rows, n, info["obs_shape"])).astype(np.float32),
+                "state": rng.standard_normal((rows, info["state_shape"])).astype(np.float32),
+                "avail": np.ones((rows, n, a), bool),
+                "actions": rng.integers(0, a, (rows, n)).astype(np.int64),
+                "probs": np.full((rows, n), 1.0 / a, np.float32),
+                "version": np.zeros(rows, np.int64),
+                "epsilon": np.zeros(rows, np.float32),
+                "reward": rng.standard_normal(length).astype(np.float32),
+                "terminated": np.arange(length) == length - 1,
+                "truncated": np.zeros(length, bool),
+                "length": length,
+                "return": 1.0,
+                "won": False,
+            }
+        )
     return out
 
 
 def learner_service(tmp_path, *overrides: str):
     from coma_dist.learner.service import LearnerService
 
-    cfg = load_config(None, ["env.n_envs=4", "learner.batch_episodes=4", "eval.interval=0", "cluster.metrics_port=0",
-                             f"run_dir={tmp_path / 'myrun'}", *overrides])
+    cfg = load_config(
+        None,
+        [
+            "env.n_envs=4",
+            "learner.batch_episodes=4",
+            "eval.interval=0",
+            "cluster.metrics_port=0",
+            f"run_dir={tmp_path / 'myrun'}",
+            *overrides,
+        ],
+    )
     svc = LearnerService(cfg, quiet=True)
     svc.publish = lambda: None  # no sockets bound: nothing to send the new version to
     return svc
@@ -397,9 +435,13 @@ def sample(svc, name: str, labels: dict | None = None):
     return svc.metrics.registry.get_sample_value(name, labels or {})
 
 
-HEALTH = {"coma_learner_critic_loss": "critic_loss", "coma_learner_actor_loss": "actor_loss",
-          "coma_learner_critic_grad_norm": "critic_grad_norm", "coma_learner_actor_grad_norm": "actor_grad_norm",
-          "coma_learner_policy_entropy": "entropy"}
+HEALTH = {
+    "coma_learner_critic_loss": "critic_loss",
+    "coma_learner_actor_loss": "actor_loss",
+    "coma_learner_critic_grad_norm": "critic_grad_norm",
+    "coma_learner_actor_grad_norm": "actor_grad_norm",
+    "coma_learner_policy_entropy": "entropy",
+}
 
 
 def test_learner_health_gauges_follow_the_latest_update(tmp_path):

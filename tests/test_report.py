@@ -27,9 +27,18 @@ from coma_dist.report import (
 )
 
 
-def fake_run(root: Path, map_name: str, algo: str, seed: int, win: list[float], ret: list[float] | None = None,
-             t: list[int] | None = None, final_win: float | None = 0.5, summary_extra: dict | None = None,
-             modes: tuple[str, ...] = ("greedy", "sampled")) -> Path:
+def fake_run(
+    root: Path,
+    map_name: str,
+    algo: str,
+    seed: int,
+    win: list[float],
+    ret: list[float] | None = None,
+    t: list[int] | None = None,
+    final_win: float | None = 0.5,
+    summary_extra: dict | None = None,
+    modes: tuple[str, ...] = ("greedy", "sampled"),
+) -> Path:
     """A run directory laid out like the inline trainer's; sampled curves are half the greedy ones."""
     path = root / f"{map_name}_{algo}_s{seed}"
     path.mkdir(parents=True)
@@ -40,12 +49,25 @@ def fake_run(root: Path, map_name: str, algo: str, seed: int, win: list[float], 
     lines = []
     for step, w, r in zip(t, win, ret, strict=True):
         lines.append({"kind": "train", "t_env": step + 50, "train_win_rate": w, "train_return": r})
-        lines.append({"kind": "eval", "t_env": step, "episodes": 1, "final": False,
-                      **{k: v for m in modes for k, v in _mode_fields(m, w, r).items()}})
+        lines.append(
+            {
+                "kind": "eval",
+                "t_env": step,
+                "episodes": 1,
+                "final": False,
+                **{k: v for m in modes for k, v in _mode_fields(m, w, r).items()},
+            }
+        )
     end = t[-1] + 50
     if final_win is not None:
-        lines.append({"kind": "eval", "t_env": end, "final": True,
-                      **{k: v for m in modes for k, v in _mode_fields(m, final_win, 10 * final_win).items()}})
+        lines.append(
+            {
+                "kind": "eval",
+                "t_env": end,
+                "final": True,
+                **{k: v for m in modes for k, v in _mode_fields(m, final_win, 10 * final_win).items()},
+            }
+        )
     (path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     summary = {"map": map_name, "algo": algo, "seed": seed, "env_steps": end, "wall_s": 12.0, **(summary_extra or {})}
     (path / "summary.json").write_text(json.dumps(summary))
@@ -78,8 +100,10 @@ def test_load_run_reads_the_chosen_mode_and_keeps_the_final_eval_apart(tmp_path)
 
 
 def test_seed_averaging_and_seed_std(tmp_path):
-    runs = [load_run(fake_run(tmp_path, "3m", "coma", 0, [0.0, 0.5, 1.0], final_win=1.0)),
-            load_run(fake_run(tmp_path, "3m", "coma", 1, [0.2, 0.2, 0.2], final_win=0.0))]
+    runs = [
+        load_run(fake_run(tmp_path, "3m", "coma", 0, [0.0, 0.5, 1.0], final_win=1.0)),
+        load_run(fake_run(tmp_path, "3m", "coma", 1, [0.2, 0.2, 0.2], final_win=0.0)),
+    ]
     group = build_report(runs, "greedy", "none")["groups"][0]
     win = group["win"]
     assert win["mean"] == pytest.approx(0.35) and win["seed_std_of_mean"] == pytest.approx(0.15)
@@ -96,10 +120,17 @@ def test_average_ranks_share_ties():
 
 
 def test_friedman_ranks_paired_and_unpaired(tmp_path):
-    means = {("A", "coma", 0): 0.5, ("A", "de_coma", 0): 0.5, ("A", "central_v", 0): 0.2,
-             ("A", "coma", 1): 0.3, ("A", "de_coma", 1): 0.6, ("A", "central_v", 1): 0.1,
-             ("A", "de_coma", 2): 0.9,  # no partner seed: left out of the paired blocks
-             ("B", "coma", 0): 0.4, ("B", "de_coma", 5): 0.2}
+    means = {
+        ("A", "coma", 0): 0.5,
+        ("A", "de_coma", 0): 0.5,
+        ("A", "central_v", 0): 0.2,
+        ("A", "coma", 1): 0.3,
+        ("A", "de_coma", 1): 0.6,
+        ("A", "central_v", 1): 0.1,
+        ("A", "de_coma", 2): 0.9,  # no partner seed: left out of the paired blocks
+        ("B", "coma", 0): 0.4,
+        ("B", "de_coma", 5): 0.2,
+    }
     runs = [load_run(fake_run(tmp_path, m, a, s, [v, v])) for (m, a, s), v in means.items()]
     ranks = friedman_ranks(group_runs(runs))
     a = ranks["per_map"]["A"]
@@ -114,8 +145,10 @@ def test_friedman_ranks_paired_and_unpaired(tmp_path):
 
 
 def test_interpolation_grid_covers_only_the_shared_span(tmp_path):
-    runs = [load_run(fake_run(tmp_path, "3m", "coma", 0, [0.0, 0.5, 1.0], t=[0, 100, 200])),
-            load_run(fake_run(tmp_path, "3m", "coma", 1, [0.0, 0.0, 1.0], t=[50, 150, 250]))]
+    runs = [
+        load_run(fake_run(tmp_path, "3m", "coma", 0, [0.0, 0.5, 1.0], t=[0, 100, 200])),
+        load_run(fake_run(tmp_path, "3m", "coma", 1, [0.0, 0.0, 1.0], t=[50, 150, 250])),
+    ]
     assert seed_grid(runs).tolist() == [50.0, 125.0, 200.0]
     curves = group_curves(runs)
     assert curves["win"]["mean"] == pytest.approx([0.125, 0.3125, 0.75])
@@ -144,8 +177,9 @@ def test_report_with_de_coma_paper_numbers_and_pngs(tmp_path):
     assert numbers["verdicts"][0]["below"] is True and numbers["ranks"]["per_map"]["3m"]["ranks"]["coma"] == 1.0
 
 
-@pytest.mark.parametrize(("de", "coma", "relation"), [([0.8, 0.9], [0.7, 0.8], "is above"),
-                                                       ([0.7, 0.8], [0.8, 0.7], "equals")])
+@pytest.mark.parametrize(
+    ("de", "coma", "relation"), [([0.8, 0.9], [0.7, 0.8], "is above"), ([0.7, 0.8], [0.8, 0.7], "equals")]
+)
 def test_below_sentence_only_when_our_mean_is_lower(tmp_path, de, coma, relation):
     report = build_report([load_run(p) for p in _de_vs_coma(tmp_path, de, coma)], "greedy", "none")
     texts = [v["text"] for v in report["verdicts"]]
@@ -153,8 +187,9 @@ def test_below_sentence_only_when_our_mean_is_lower(tmp_path, de, coma, relation
 
 
 def test_close_numbers_get_enough_decimals(tmp_path):
-    report = build_report([load_run(p) for p in _de_vs_coma(tmp_path, [0.741, 0.741], [0.744, 0.744])],
-                          "greedy", "none")
+    report = build_report(
+        [load_run(p) for p in _de_vs_coma(tmp_path, [0.741, 0.741], [0.744, 0.744])], "greedy", "none"
+    )
     assert report["verdicts"][0]["text"] == "On 3m DE-COMA's curve mean 0.741 is below COMA's 0.744."
 
 
@@ -234,9 +269,18 @@ def test_report_reads_a_real_inline_run(tmp_path):
     from coma_dist.train.inline import train_inline
 
     run_dir = tmp_path / "run"
-    cfg = load_config("configs/3m.yaml", ["t_max=600", "env.n_envs=4", "learner.batch_episodes=4",
-                                          "eval.interval=200", "eval.episodes=4", "eval.final_episodes=4",
-                                          f"run_dir={run_dir}"])
+    cfg = load_config(
+        "configs/3m.yaml",
+        [
+            "t_max=600",
+            "env.n_envs=4",
+            "learner.batch_episodes=4",
+            "eval.interval=200",
+            "eval.episodes=4",
+            "eval.final_episodes=4",
+            f"run_dir={run_dir}",
+        ],
+    )
     summary = train_inline(cfg, quiet=True)
     run = load_run(run_dir, "greedy")
     assert (run.map, run.algo, run.seed, run.env_steps) == ("3m", "coma", 0, summary["env_steps"])

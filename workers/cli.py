@@ -21,24 +21,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param-port", type=int, default=d.param_port)
     p.add_argument("--control-port", type=int, default=d.control_port)
     p.add_argument("--envs", type=int, default=0, metavar="B", help="battles stepped together (default: config)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="seeds this worker's battles and sampling (default: a distinct seed from the learner)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seeds this worker's battles and sampling (default: a distinct seed from the learner)",
+    )
     p.add_argument("--metrics-port", type=int, default=0, help="/metrics, /healthz, /readyz port (0: off)")
-    p.add_argument("--metrics-bind", default="127.0.0.1", metavar="HOST",
-                   help="their listen address (default 127.0.0.1; unauthenticated: loopback or a private network)")
+    p.add_argument(
+        "--metrics-bind",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="their listen address (default 127.0.0.1; unauthenticated: loopback or a private network)",
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the actor")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--config", help="this worker's own config YAML (checked against the learner's)")
     p.add_argument("--id", dest="name", default="", help="worker name in logs (default host-pid)")
     p.add_argument("--keys-dir", default="", help="CURVE keys (server.key and clients/NAME.key_secret)")
-    p.add_argument("--client-name", default="", metavar="NAME",
-                   help="which pair in KEYS/clients/ (needed when it holds several)")
-    p.add_argument("--client-key", default="", metavar="FILE",
-                   help="this worker's client secret certificate, e.g. a secret's file (turns CURVE on)")
-    p.add_argument("--server-key", default="", metavar="FILE",
-                   help="the learner's server public certificate, if not KEYS/server.key (turns CURVE on)")
-    p.add_argument("--give-up-s", type=float, default=0.0,
-                   help="exit (status 3) after this many seconds without a learner (0: keep trying)")
+    p.add_argument(
+        "--client-name", default="", metavar="NAME", help="which pair in KEYS/clients/ (needed when it holds several)"
+    )
+    p.add_argument(
+        "--client-key",
+        default="",
+        metavar="FILE",
+        help="this worker's client secret certificate, e.g. a secret's file (turns CURVE on)",
+    )
+    p.add_argument(
+        "--server-key",
+        default="",
+        metavar="FILE",
+        help="the learner's server public certificate, if not KEYS/server.key (turns CURVE on)",
+    )
+    p.add_argument(
+        "--give-up-s",
+        type=float,
+        default=0.0,
+        help="exit (status 3) after this many seconds without a learner (0: keep trying)",
+    )
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -65,11 +86,25 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_config(args.config, overrides) if args.config else None
         set_threads(args.threads)
-        opts = WorkerOptions(learner=args.learner, episode_port=args.episode_port, param_port=args.param_port,
-                             control_port=args.control_port, envs=args.envs, seed=args.seed, name=args.name,
-                             device=args.device, metrics_port=args.metrics_port, metrics_host=args.metrics_bind,
-                             keys_dir=args.keys_dir, client_name=args.client_name, client_key=args.client_key,
-                             server_key=args.server_key, config=cfg, give_up_s=args.give_up_s, quiet=args.quiet)
+        opts = WorkerOptions(
+            learner=args.learner,
+            episode_port=args.episode_port,
+            param_port=args.param_port,
+            control_port=args.control_port,
+            envs=args.envs,
+            seed=args.seed,
+            name=args.name,
+            device=args.device,
+            metrics_port=args.metrics_port,
+            metrics_host=args.metrics_bind,
+            keys_dir=args.keys_dir,
+            client_name=args.client_name,
+            client_key=args.client_key,
+            server_key=args.server_key,
+            config=cfg,
+            give_up_s=args.give_up_s,
+            quiet=args.quiet,
+        )
         return RolloutWorker(opts, StopFlag().install()).run()
     except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
         print(f"coma-worker: error: {exc}", file=sys.stderr)

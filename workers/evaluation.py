@@ -43,10 +43,18 @@ class Evaluation:
         params = msg.arrays["params"]
         if params.size != self.n_params:  # (play_battles' load would say the same, as a ValueError)
             raise WireError("shape", f"expected a 1-D vector of {self.n_params} values, got shape {params.shape}")
-        stats = play_battles(self.env_cfg, self.actor_cfg, self.actor, params, task.episodes, task.seed, task.greedy,
-                             self.device)
+        stats = play_battles(
+            self.env_cfg, self.actor_cfg, self.actor, params, task.episodes, task.seed, task.greedy, self.device
+        )
         self.metrics.eval_tasks.inc()
         self.metrics.eval_env_steps.inc(int(stats.lengths.sum()))
-        return m.make(m.EVAL_RESULT, sender=sender, task=task.task, arrays={
-            "returns": stats.returns.astype(np.float32), "won": stats.won.astype(bool),
-            "lengths": stats.lengths.astype(np.int32)})
+        return m.make(
+            m.EVAL_RESULT,
+            sender=sender,
+            task=task.task,
+            arrays={
+                "returns": stats.returns.astype(np.float32),
+                "won": stats.won.astype(bool),
+                "lengths": stats.lengths.astype(np.int32),
+            },
+        )

@@ -87,8 +87,9 @@ class Rollout:
         if self.actor is None:
             self.actor = make_actor(info, cfg.actor).to(device).eval().requires_grad_(False)
         finished = self.collector.finished if self.collector is not None else None
-        self.collector = StreamingCollector(env, self.actor, cfg.actor, info, device,
-                                            torch.Generator().manual_seed(seed), batch_episodes=1)
+        self.collector = StreamingCollector(
+            env, self.actor, cfg.actor, info, device, torch.Generator().manual_seed(seed), batch_episodes=1
+        )
         if finished:
             self.collector.finished.extend(finished)
         self.collector.policy_version = max(self.version, 0)
@@ -193,6 +194,10 @@ class Rollout:
     def stats(self) -> dict:
         """Cumulative CPU counters for the learner's figures: the whole process, and inside the env."""
         env = self.collector.env if self.collector is not None else None
-        return {"cpu_s": time.process_time() - self.cpu_started, "env_steps": self.env_steps,
-                "env_cpu_s": float(getattr(env, "env_cpu_s", 0.0)), "credit_wait_s": self.credit_wait_s,
-                "send_wait_s": self.send_wait_s}
+        return {
+            "cpu_s": time.process_time() - self.cpu_started,
+            "env_steps": self.env_steps,
+            "env_cpu_s": float(getattr(env, "env_cpu_s", 0.0)),
+            "credit_wait_s": self.credit_wait_s,
+            "send_wait_s": self.send_wait_s,
+        }

@@ -124,8 +124,16 @@ class Role(Protocol):
 class LearnerSession:
     """The worker's connections to the learner, one at a time, from the first hello to the last goodbye."""
 
-    def __init__(self, opts: WorkerOptions, name: str, metrics: WorkerMetrics, health: Health, stop: StopFlag,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> None:
+    def __init__(
+        self,
+        opts: WorkerOptions,
+        name: str,
+        metrics: WorkerMetrics,
+        health: Health,
+        stop: StopFlag,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
         self.opts, self.name, self.metrics, self.health, self.stop = opts, name, metrics, health, stop
         self.clock, self.sleep = clock, sleep
         self.log = RateLimitedLog(f"coma-worker {name}")
@@ -224,9 +232,15 @@ class LearnerSession:
         o = self.opts
         identity = f"{self.name}-{secrets.token_hex(4)}".encode()
         self.identity, self.credit = identity.decode(), 0
-        self.sockets = connect_worker(self.ctx, Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
-                                      identity, self.cluster.send_hwm, self.cluster.max_message_bytes, self.keys,
-                                      watch=self._watch)
+        self.sockets = connect_worker(
+            self.ctx,
+            Endpoints(o.learner, o.episode_port, o.param_port, o.control_port),
+            identity,
+            self.cluster.send_hwm,
+            self.cluster.max_message_bytes,
+            self.keys,
+            watch=self._watch,
+        )
         self.handshake_failure = ""
         self.drops = HandshakeWatch({"episodes": self.sockets.episodes}, zmq.EVENT_DISCONNECTED)
 
@@ -256,8 +270,18 @@ class LearnerSession:
 
         ``seed`` None lets the learner hand one out, distinct from every other worker's.
         """
-        self.send_control(m.make(m.HELLO, sender=self.name, worker=self.name, pid=os.getpid(),
-                                 host=pysocket.gethostname(), spec=spec, envs=envs, seed=seed))
+        self.send_control(
+            m.make(
+                m.HELLO,
+                sender=self.name,
+                worker=self.name,
+                pid=os.getpid(),
+                host=pysocket.gethostname(),
+                spec=spec,
+                envs=envs,
+                seed=seed,
+            )
+        )
         deadline = self.clock() + self.hello_timeout_s
         while self.clock() < deadline and not self.stop:
             self.health.tick()
@@ -309,8 +333,9 @@ class LearnerSession:
             if self._link_dropped():
                 return "dropped"
             version, stats = role.heartbeat()
-            self.send_control(m.make(m.HEARTBEAT, sender=self.name, version=version, session=self.session_id,
-                                     stats=stats))
+            self.send_control(
+                m.make(m.HEARTBEAT, sender=self.name, version=version, session=self.session_id, stats=stats)
+            )
             self.alive.beat(now)
         return None
 

@@ -67,8 +67,11 @@ class RolloutWorker:
         self.session = LearnerSession(opts, self.name, self.metrics, self.health, self.stop)  # (loads the keys)
         self.rollout = Rollout(self.metrics)
         self.evaluation: Evaluation | None = None  # built with the first battles
-        self.metrics_port = (start_metrics_server(opts.metrics_port, self.metrics.registry, opts.metrics_host,
-                                                  self.health) if opts.metrics_port else 0)
+        self.metrics_port = (
+            start_metrics_server(opts.metrics_port, self.metrics.registry, opts.metrics_host, self.health)
+            if opts.metrics_port
+            else 0
+        )
 
     def run(self) -> int:
         """0 after a clean stop or the learner's shutdown, 2 when refused, 3 after ``--give-up-s`` alone."""
@@ -121,8 +124,10 @@ class RolloutWorker:
         self.rollout.build(self.cfg, seed, self._envs(), device)
         if self.evaluation is None:
             self.evaluation = Evaluation(self.cfg, self.rollout.collector.info, device, self.metrics)
-        self.session.say(f"worker index {self.index}: battles and sampling seeded with {seed}"
-                         + (" (--seed)" if self.opts.seed is not None else " (from the learner)"))
+        self.session.say(
+            f"worker index {self.index}: battles and sampling seeded with {seed}"
+            + (" (--seed)" if self.opts.seed is not None else " (from the learner)")
+        )
 
     def _check_spec(self, theirs: dict) -> None:
         """The battles built here must be the learner's env: else both sides are told, and the worker ends."""

@@ -75,8 +75,11 @@ def masked_policy_and_log(
     soft = log_soft.exp()
     if _is_zero(epsilon):
         return soft, log_soft
-    eps = epsilon.to(log_soft.dtype) if isinstance(epsilon, torch.Tensor) else torch.tensor(
-        float(epsilon), dtype=log_soft.dtype, device=log_soft.device)
+    eps = (
+        epsilon.to(log_soft.dtype)
+        if isinstance(epsilon, torch.Tensor)
+        else torch.tensor(float(epsilon), dtype=log_soft.dtype, device=log_soft.device)
+    )
     n_avail = avail.sum(dim=-1, keepdim=True).to(soft.dtype)
     pi = (1 - eps) * soft + eps * avail.to(soft.dtype) / n_avail
     return pi, _floored_log(log_soft, avail, eps).masked_fill(~avail, float("-inf"))

@@ -155,15 +155,17 @@ def population_diversity(population: np.ndarray) -> float:
     return total / (n * (n - 1) / 2)
 
 
-def de_trials(population: np.ndarray, f: float, cr: float, rng: np.random.Generator,
-              groups: list[slice] | None = None) -> np.ndarray:
+def de_trials(
+    population: np.ndarray, f: float, cr: float, rng: np.random.Generator, groups: list[slice] | None = None
+) -> np.ndarray:
     """All NP trials [NP, P] from the *current* population: per i, de_mutate then de_crossover (that rng order)."""
     mutants = (de_mutate(population, i, f, rng) for i in range(population.shape[0]))
     return np.stack([de_crossover(population[i], v, cr, rng, groups) for i, v in enumerate(mutants)])
 
 
-def de_selection(population: np.ndarray, fitness: np.ndarray, trials: np.ndarray,
-                 trial_fitness: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+def de_selection(
+    population: np.ndarray, fitness: np.ndarray, trials: np.ndarray, trial_fitness: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
     """Greedy one-to-one selection of every member against its trial -> new population, fitness, stats."""
     n = population.shape[0]
     trial_fitness = np.asarray(trial_fitness, dtype=np.float64)

@@ -145,8 +145,15 @@ class ActorCriticLearner:
         self.actor_opt = make_optimizer(self.actor.parameters(), self.lcfg.actor_lr, self.lcfg)
         self.critic_opt = make_optimizer(self.critic.parameters(), self.lcfg.critic_lr, self.lcfg)
         self.reward_norm = RunningMeanStd()
-        self.counters = {"critic_steps": 0, "actor_steps": 0, "last_target_update": 0, "target_updates": 0,
-                         "nonfinite_skips": 0, "consecutive_nonfinite": 0, "train_calls": 0}
+        self.counters = {
+            "critic_steps": 0,
+            "actor_steps": 0,
+            "last_target_update": 0,
+            "target_updates": 0,
+            "nonfinite_skips": 0,
+            "consecutive_nonfinite": 0,
+            "train_calls": 0,
+        }
 
     # ---------------------------------------------------------------- bookkeeping
     def _anneal_learning_rates(self, t_env: int) -> None:
@@ -222,8 +229,9 @@ class ActorCriticLearner:
             return critic(inputs)
         n = inputs[0].shape[2]
         out = critic(tuple(x[rows].view(-1, x.shape[-1]) for x in inputs))  # 2-D rows: no copies in the Linears
-        return CriticOutput(*(spread(x.view(-1, n, *x.shape[1:]), rows) if x is not None else None
-                              for x in (out.q, out.v)))
+        return CriticOutput(
+            *(spread(x.view(-1, n, *x.shape[1:]), rows) if x is not None else None for x in (out.q, out.v))
+        )
 
     def _train_critic(self, inputs, actions, targets, mask, filled) -> tuple[CriticOutput, dict[str, float]]:
         """inputs: tuple of [B, T+1, N, in]; actions, targets, mask [B, T, N]; filled [B, T] bool.
@@ -240,8 +248,12 @@ class ActorCriticLearner:
             recurrent = self.critic.recurrent
             if not recurrent:
                 valid = mask.bool()
-                rows, actions, targets, mask = (tuple(x[valid] for x in rows), actions[valid], targets[valid],
-                                                mask[valid])
+                rows, actions, targets, mask = (
+                    tuple(x[valid] for x in rows),
+                    actions[valid],
+                    targets[valid],
+                    mask[valid],
+                )
             recorded = None
             for _ in range(self.lcfg.critic_updates):
                 out = self.critic(rows)
@@ -256,8 +268,9 @@ class ActorCriticLearner:
                 recorded = pack(recorded, filled)
             else:  # [M * N, ...] -> [M, N, ...]: the same row order as packing [B, T, N] by ``filled``
                 n = self.n_agents
-                recorded = CriticOutput(*(x.view(-1, n, *x.shape[1:]) if x is not None else None
-                                          for x in (recorded.q, recorded.v)))
+                recorded = CriticOutput(
+                    *(x.view(-1, n, *x.shape[1:]) if x is not None else None for x in (recorded.q, recorded.v))
+                )
             return recorded, {"critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
         q_rows, v_rows = [None] * t_len, [None] * t_len
         for t in reversed(range(t_len)):
@@ -273,9 +286,11 @@ class ActorCriticLearner:
             norms.append(norm)
             if math.isfinite(norm):
                 self._after_critic_step()
-        cat = (lambda xs: torch.cat(xs, dim=1) if xs[0] is not None else None)  # noqa: E731
+        cat = lambda xs: torch.cat(xs, dim=1) if xs[0] is not None else None  # noqa: E731
         return pack(CriticOutput(q=cat(q_rows), v=cat(v_rows)), filled), {
-            "critic_loss": _mean(losses), "critic_grad_norm": _mean(norms)}
+            "critic_loss": _mean(losses),
+            "critic_grad_norm": _mean(norms),
+        }
 
     # ---------------------------------------------------------------- actor
     def _train_actor(self, batch: EpisodeBatch, u_onehot, out: CriticOutput, returns) -> dict[str, float]:
@@ -311,13 +326,30 @@ class ActorCriticLearner:
         if math.isfinite(norm):
             self.counters["actor_steps"] += 1
         with torch.no_grad():  # one host transfer for all of them
-            values = torch.stack([
-                loss.detach(), baseline.mean(), adv.mean(), adv.std() if adv.numel() > 1 else adv.new_zeros(()),
-                pi.detach().max(-1).values.mean(), ent.detach().mean(), rho.mean(),
-                (rho > self.lcfg.is_rho_bar).to(rho.dtype).mean(), ((rho - 1).abs() > 0.2).to(rho.dtype).mean(),
-            ]).tolist()
-        names = ("actor_loss", "baseline_mean", "advantage_mean", "advantage_std", "pi_max", "entropy",
-                 "is_ratio_mean", "is_ratio_truncated", "is_ratio_far")
+            values = torch.stack(
+                [
+                    loss.detach(),
+                    baseline.mean(),
+                    adv.mean(),
+                    adv.std() if adv.numel() > 1 else adv.new_zeros(()),
+                    pi.detach().max(-1).values.mean(),
+                    ent.detach().mean(),
+                    rho.mean(),
+                    (rho > self.lcfg.is_rho_bar).to(rho.dtype).mean(),
+                    ((rho - 1).abs() > 0.2).to(rho.dtype).mean(),
+                ]
+            ).tolist()
+        names = (
+            "actor_loss",
+            "baseline_mean",
+            "advantage_mean",
+            "advantage_std",
+            "pi_max",
+            "entropy",
+            "is_ratio_mean",
+            "is_ratio_truncated",
+            "is_ratio_far",
+        )
         return {**dict(zip(names, values, strict=True)), "actor_grad_norm": norm}
 
     # ---------------------------------------------------------------- public
@@ -347,8 +379,16 @@ class ActorCriticLearner:
         with torch.no_grad():
             target_out = self._critic_on_rows(self.target_critic, inputs, next_rows)
             target_taken = value_taken(target_out, b.actions.long())  # [B, T+1, N]
-            targets = td_lambda_targets(rewards, target_taken, b.terminated, b.truncated, b.filled,
-                                        self.lcfg.gamma, self.lcfg.td_lambda, self.lcfg.timeout_bootstrap)
+            targets = td_lambda_targets(
+                rewards,
+                target_taken,
+                b.terminated,
+                b.truncated,
+                b.filled,
+                self.lcfg.gamma,
+                self.lcfg.td_lambda,
+                self.lcfg.timeout_bootstrap,
+            )
         stats = dict.fromkeys(STAT_NAMES, NAN)
         if not bool(torch.isfinite(targets).all()):
             self._nonfinite()
@@ -357,14 +397,16 @@ class ActorCriticLearner:
         if self.advantage_kind == "td_error":  # the critic before this batch's update, on rows 0..L incl. s_L
             with torch.no_grad():
                 v_pre = self._critic_on_rows(self.critic, inputs, torch.cat([filled, none], 1) | next_rows).v
-            one_step = nstep_targets(rewards, v_pre, b.terminated, b.truncated, b.filled, self.lcfg.gamma, 1,
-                                     self.lcfg.timeout_bootstrap)
+            one_step = nstep_targets(
+                rewards, v_pre, b.terminated, b.truncated, b.filled, self.lcfg.gamma, 1, self.lcfg.timeout_bootstrap
+            )
         out, critic_stats = self._train_critic(inputs, actions, targets, mask, filled)  # out: filled rows [M, N, ...]
         stats.update(critic_stats)
         packed_targets = targets[filled]
         taken = value_taken(out, actions[filled])
         stats["td_error_abs"], stats["q_taken_mean"] = torch.stack(
-            [(taken - packed_targets).abs().mean(), taken.mean()]).tolist()
+            [(taken - packed_targets).abs().mean(), taken.mean()]
+        ).tolist()
         if self.advantage_kind == "td_error":
             stats.update(self._train_actor(b, u_onehot, CriticOutput(v=v_pre[:, :t_len][filled]), one_step[filled]))
         else:
@@ -378,9 +420,12 @@ class ActorCriticLearner:
 
     def state_dict(self) -> dict:
         return {
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "target_critic": self.target_critic.state_dict(), "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(), "counters": dict(self.counters),
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "target_critic": self.target_critic.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "counters": dict(self.counters),
             "reward_norm": self.reward_norm.state_dict(),
         }
 
@@ -394,9 +439,22 @@ class ActorCriticLearner:
         self.reward_norm.load_state_dict(sd["reward_norm"])
 
 
-STAT_NAMES = ("critic_loss", "actor_loss", "td_error_abs", "q_taken_mean", "baseline_mean", "advantage_mean",
-              "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm", "is_ratio_mean",
-              "is_ratio_truncated", "is_ratio_far")
+STAT_NAMES = (
+    "critic_loss",
+    "actor_loss",
+    "td_error_abs",
+    "q_taken_mean",
+    "baseline_mean",
+    "advantage_mean",
+    "advantage_std",
+    "pi_max",
+    "entropy",
+    "critic_grad_norm",
+    "actor_grad_norm",
+    "is_ratio_mean",
+    "is_ratio_truncated",
+    "is_ratio_far",
+)
 
 
 def _mean(xs: list[float]) -> float:

@@ -18,7 +18,8 @@ def importance_ratios(pi_taken: torch.Tensor, behaviour_taken: torch.Tensor) -> 
     return pi_taken / behaviour_taken.clamp_min(1e-8)
 
 
-def truncated_importance_weights(pi_taken: torch.Tensor, behaviour_taken: torch.Tensor,
-                                 rho_bar: float = 1.0) -> torch.Tensor:
+def truncated_importance_weights(
+    pi_taken: torch.Tensor, behaviour_taken: torch.Tensor, rho_bar: float = 1.0
+) -> torch.Tensor:
     """min(rho_bar, pi / mu) [B, T, N], without gradient."""
     return importance_ratios(pi_taken.detach(), behaviour_taken).clamp(max=rho_bar)

@@ -118,8 +118,10 @@ class CheckedEnv:
             none = ~avail.any(axis=-1)
             if none.any():
                 copy, agent = (int(v) for v in np.argwhere(none)[0])
-                raise EnvCheckError(f"{self.cls}.get_avail_actions() gives agent {agent} of copy {copy} no available "
-                                    "action; expected at least one per agent (dead or done agents: the no-op)")
+                raise EnvCheckError(
+                    f"{self.cls}.get_avail_actions() gives agent {agent} of copy {copy} no available "
+                    "action; expected at least one per agent (dead or done agents: the no-op)"
+                )
         return avail
 
     def step(self, actions: np.ndarray) -> StepResult:
@@ -127,14 +129,18 @@ class CheckedEnv:
         if not self.checking and not self.converting:
             return result
         if not all(hasattr(result, f.name) for f in dataclasses.fields(StepResult)):
-            raise EnvCheckError(f"{self.cls}.step() returned {type(result).__name__}; expected a StepResult "
-                                "(coma_dist/envs/protocol.py)")
+            raise EnvCheckError(
+                f"{self.cls}.step() returned {type(result).__name__}; expected a StepResult "
+                "(coma_dist/envs/protocol.py)"
+            )
         fields = {f.name: self._array("step", f.name, getattr(result, f.name)) for f in dataclasses.fields(StepResult)}
         if self.checking:
             stale = (~fields["active"]) & (fields["reward"] != 0)
             if stale.any():
-                raise EnvCheckError(f"{self.cls}.step() returned reward {fields['reward'][stale][0]} for copy "
-                                    f"{int(np.flatnonzero(stale)[0])}, which was already done; expected 0")
+                raise EnvCheckError(
+                    f"{self.cls}.step() returned reward {fields['reward'][stale][0]} for copy "
+                    f"{int(np.flatnonzero(stale)[0])}, which was already done; expected 0"
+                )
             self.finished += int((fields["terminated"] | fields["truncated"]).sum())
             if self.mode == "first" and self.finished >= FIRST_EPISODES * self.info["n_envs"]:
                 self.checking = False
@@ -174,8 +180,9 @@ class CheckedEnv:
             arr = self._convert(where, wanted, key, arr, dtype, value)
         if dtype is np.float32 and not np.isfinite(arr).all():
             pos = tuple(int(v) for v in np.argwhere(~np.isfinite(arr))[0])
-            raise EnvCheckError(f"{where}a non-finite value {arr[pos]} at {list(pos)}; "
-                                f"expected finite {np.dtype(dtype)}")
+            raise EnvCheckError(
+                f"{where}a non-finite value {arr[pos]} at {list(pos)}; expected finite {np.dtype(dtype)}"
+            )
         return arr
 
     def _convert(self, where: str, wanted: str, key: str, arr: np.ndarray, dtype, value) -> np.ndarray:
@@ -191,7 +198,11 @@ class CheckedEnv:
             raise EnvCheckError(f"{where}{_fmt(arr)}{detail}; {wanted}")
         if key not in self.converting:
             got = _fmt(arr) if isinstance(value, np.ndarray) else f"{type(value).__name__} {_shape(arr.shape)}"
-            warnings.warn(f"{where}{got}; converting to {np.dtype(dtype)} (the env should return "
-                          f"{np.dtype(dtype)}; this warning is given once)", EnvOutputWarning, stacklevel=4)
+            warnings.warn(
+                f"{where}{got}; converting to {np.dtype(dtype)} (the env should return "
+                f"{np.dtype(dtype)}; this warning is given once)",
+                EnvOutputWarning,
+                stacklevel=4,
+            )
             self.converting.add(key)
         return arr.astype(dtype)

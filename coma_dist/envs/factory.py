@@ -49,8 +49,10 @@ def check_env(env: EnvConfig) -> list[str]:
             return [f"env: {exc}"]
         return []
     if env.name not in ENVS:
-        return [f"env.name {env.name!r} is not one of {', '.join(ENVS.names())} and not an import path "
-                "'package.module:Class'"]
+        return [
+            f"env.name {env.name!r} is not one of {', '.join(ENVS.names())} and not an import path "
+            "'package.module:Class'"
+        ]
     problems = unknown_args(env.name, import_object(ENVS.get(env.name)), env.args)
     if not problems and env.name == "smaclite":
         from coma_dist.envs.smaclite_env import resolve_map
@@ -71,8 +73,10 @@ def unknown_args(name: str, factory, args: dict) -> list[str]:
     bad = [key for key in args if key not in valid]
     if not bad:
         return []
-    return [f"env.args: {', '.join(map(repr, bad))} {'is' if len(bad) == 1 else 'are'} not an option of env "
-            f"{name!r}; its options: {', '.join(valid) or '(none)'}"]
+    return [
+        f"env.args: {', '.join(map(repr, bad))} {'is' if len(bad) == 1 else 'are'} not an option of env "
+        f"{name!r}; its options: {', '.join(valid) or '(none)'}"
+    ]
 
 
 def make_env(env_cfg: EnvConfig, seed: int, n_envs: int | None = None) -> MultiAgentEnv:
@@ -91,8 +95,11 @@ def make_env(env_cfg: EnvConfig, seed: int, n_envs: int | None = None) -> MultiA
         env = env_call(env_cfg.name, factory, "__init__", factory, n_envs=n, seed=seed, **kwargs)
     else:
         env = factory(n_envs=n, seed=seed, **kwargs)
-    missing = [m for m in ("get_env_info", "reset", "step", "get_obs", "get_state", "get_avail_actions")
-               if not callable(getattr(env, m, None))]
+    missing = [
+        m
+        for m in ("get_env_info", "reset", "step", "get_obs", "get_state", "get_avail_actions")
+        if not callable(getattr(env, m, None))
+    ]
     if missing:
         raise ValueError(f"env {env_cfg.name!r} does not implement the MultiAgentEnv protocol: missing {missing}")
     if not hasattr(env, "n_envs"):

@@ -59,8 +59,10 @@ def resolve_id(gym, env_id: str) -> None:
             return
     near = difflib.get_close_matches(env_id, list(gym.envs.registry), n=5, cutoff=0.6)
     hint = f"; close matches: {', '.join(near)}" if near else ""
-    raise ValueError(f"env.args.id: gymnasium has no env {env_id!r}{hint} (an id from another package may need "
-                     f"'package:Id', or `{EXTRA}` for lbforaging / rware)")
+    raise ValueError(
+        f"env.args.id: gymnasium has no env {env_id!r}{hint} (an id from another package may need "
+        f"'package:Id', or `{EXTRA}` for lbforaging / rware)"
+    )
 
 
 def env_time_limit(env) -> int | None:
@@ -196,15 +198,24 @@ class RwareMask:
 class GymnasiumCopy:
     """One gymnasium env as an :class:`~coma_dist.envs.vector.EnvCopy`."""
 
-    def __init__(self, env_id: str, kwargs: dict, reward: str, time_limit: int, limit_is_truncation: bool,
-                 action_mask: str = "auto") -> None:
+    def __init__(
+        self,
+        env_id: str,
+        kwargs: dict,
+        reward: str,
+        time_limit: int,
+        limit_is_truncation: bool,
+        action_mask: str = "auto",
+    ) -> None:
         gym = import_optional("gymnasium", "env.name=gymnasium")
         resolve_id(gym, env_id)
         self.env = env_call("gymnasium", gym.make, "", gym.make, env_id, disable_env_checker=True, **kwargs)
         obs_space, act_space = self.env.observation_space, self.env.action_space
         if not isinstance(obs_space, gym.spaces.Tuple) or not isinstance(act_space, gym.spaces.Tuple):
-            raise ValueError(f"gymnasium env {env_id!r} must have Tuple observation and action spaces (one entry "
-                             f"per agent), got {type(obs_space).__name__} and {type(act_space).__name__}")
+            raise ValueError(
+                f"gymnasium env {env_id!r} must have Tuple observation and action spaces (one entry "
+                f"per agent), got {type(obs_space).__name__} and {type(act_space).__name__}"
+            )
         if not all(isinstance(s, gym.spaces.Discrete) for s in act_space):
             raise ValueError(f"gymnasium env {env_id!r}: every agent's action space must be Discrete, got {act_space}")
         self.n_agents = len(act_space)
@@ -231,8 +242,13 @@ class GymnasiumCopy:
         self.t = 0
 
     def info(self) -> dict:
-        return {"n_agents": self.n_agents, "n_actions": self.n_actions, "obs_shape": self.obs_size,
-                "state_shape": self.state_size, "episode_limit": self.time_limit}
+        return {
+            "n_agents": self.n_agents,
+            "n_actions": self.n_actions,
+            "obs_shape": self.obs_size,
+            "state_shape": self.state_size,
+            "episode_limit": self.time_limit,
+        }
 
     def _obs(self, raw_obs) -> np.ndarray:
         if len(set(self.obs_sizes)) == 1:
@@ -277,8 +293,12 @@ class GymnasiumCopy:
             terminated, truncated = False, True
         won = bool(info.get("battle_won", info.get("won", False))) if isinstance(info, dict) else False
         obs = self._obs(raw_obs)
-        return obs, self._state(obs), self._avail(info), outcome(team_reward(rewards, self.reward),
-                                                                   terminated, truncated, won)
+        return (
+            obs,
+            self._state(obs),
+            self._avail(info),
+            outcome(team_reward(rewards, self.reward), terminated, truncated, won),
+        )
 
     def close(self) -> None:
         self.env.close()
@@ -293,9 +313,19 @@ class GymnasiumEnv(BatchedCopies):
     workers; 0: the cores).
     """
 
-    def __init__(self, n_envs: int, seed: int, id: str = "", kwargs: dict | None = None, reward: str = "sum",
-                 time_limit: int = 0, limit_is_truncation: bool = True, action_mask: str = "auto",
-                 vector: str = "sync", workers: int = 0) -> None:
+    def __init__(
+        self,
+        n_envs: int,
+        seed: int,
+        id: str = "",
+        kwargs: dict | None = None,
+        reward: str = "sum",
+        time_limit: int = 0,
+        limit_is_truncation: bool = True,
+        action_mask: str = "auto",
+        vector: str = "sync",
+        workers: int = 0,
+    ) -> None:
         if not id:
             raise ValueError("env.name=gymnasium needs env.args.id, e.g. env.args.id=Foraging-10x10-3p-3f-v3")
         check_choice("reward", reward, REWARD_MODES)
@@ -306,5 +336,6 @@ class GymnasiumEnv(BatchedCopies):
         def make_copy(i: int) -> GymnasiumCopy:
             return GymnasiumCopy(id, kwargs, reward, time_limit, limit_is_truncation, action_mask)
 
-        super().__init__(make_copy, n_envs, seed, f"gymnasium_{id.replace(':', '_').replace('/', '_')}",
-                         vector, workers)
+        super().__init__(
+            make_copy, n_envs, seed, f"gymnasium_{id.replace(':', '_').replace('/', '_')}", vector, workers
+        )

@@ -44,8 +44,16 @@ from coma_dist.envs.protocol import EnvInfo, StepResult
 
 
 class LuckyHandsGame:
-    def __init__(self, n_envs: int = 8, seed: int = 0, n_agents: int = 10, n_actions: int = 3,
-                 n_rounds: int = 1, luck: float = 30.0, game_seed: int = 0) -> None:
+    def __init__(
+        self,
+        n_envs: int = 8,
+        seed: int = 0,
+        n_agents: int = 10,
+        n_actions: int = 3,
+        n_rounds: int = 1,
+        luck: float = 30.0,
+        game_seed: int = 0,
+    ) -> None:
         if n_agents < 1 or n_actions < 2 or n_rounds < 1 or luck < 0:
             raise ValueError("need n_agents >= 1, n_actions >= 2, n_rounds >= 1, luck >= 0")
         self.n_envs, self.seed = n_envs, seed
@@ -65,9 +73,14 @@ class LuckyHandsGame:
 
     def get_env_info(self) -> EnvInfo:
         r1 = self.n_rounds + 1
-        return EnvInfo(n_agents=self.n_agents, n_actions=self.n_actions, obs_shape=self.n_actions + r1,
-                       state_shape=self.n_agents * self.n_actions + r1 + 1, episode_limit=self.n_rounds,
-                       n_envs=self.n_envs)
+        return EnvInfo(
+            n_agents=self.n_agents,
+            n_actions=self.n_actions,
+            obs_shape=self.n_actions + r1,
+            state_shape=self.n_agents * self.n_actions + r1 + 1,
+            episode_limit=self.n_rounds,
+            n_envs=self.n_envs,
+        )
 
     def _draw(self, envs: np.ndarray) -> None:
         """New cues and a new luck sign for the next round of battles ``envs``."""
@@ -101,9 +114,15 @@ class LuckyHandsGame:
         self.done = self.done | terminated
         self._draw(np.flatnonzero(active & ~terminated))
         zeros = np.zeros(self.n_envs, dtype=np.int64)
-        return StepResult(reward=reward, terminated=terminated, truncated=np.zeros(self.n_envs, dtype=bool),
-                          battle_won=terminated & right.all(axis=1), dead_allies=zeros,
-                          dead_enemies=zeros.copy(), active=active)
+        return StepResult(
+            reward=reward,
+            terminated=terminated,
+            truncated=np.zeros(self.n_envs, dtype=bool),
+            battle_won=terminated & right.all(axis=1),
+            dead_allies=zeros,
+            dead_enemies=zeros.copy(),
+            active=active,
+        )
 
     def _round_onehot(self) -> np.ndarray:
         """[B, n_rounds + 1]: one-hot of the round index (the last slot marks the end)."""

@@ -36,8 +36,10 @@ def resolve_factory(env_id: str):
     try:
         module = importlib.import_module(env_id)
     except ImportError as exc:
-        raise ValueError(f"env.args.id: cannot import PettingZoo env module {env_id!r} ({exc}); "
-                         "`pip install coma-dist[envs]` installs mpe2") from exc
+        raise ValueError(
+            f"env.args.id: cannot import PettingZoo env module {env_id!r} ({exc}); "
+            "`pip install coma-dist[envs]` installs mpe2"
+        ) from exc
     if not callable(getattr(module, "parallel_env", None)):
         raise ValueError(f"env.args.id: module {env_id!r} has no parallel_env(); give 'package.module:factory'")
     return module.parallel_env
@@ -72,8 +74,7 @@ class PettingZooCopy:
         if not self.time_limit:
             raise ValueError(f"PettingZoo env {env_id!r} has no step limit: set env.args.time_limit")
         self.has_state = self._has_state()
-        self.state_size = (int(np.prod(self.env.state_space.shape)) if self.has_state
-                           else self.n_agents * self.obs_size)
+        self.state_size = int(np.prod(self.env.state_space.shape)) if self.has_state else self.n_agents * self.obs_size
 
     def _obs_space(self, agent: str):
         space = self.env.observation_space(agent)
@@ -90,8 +91,13 @@ class PettingZooCopy:
         return True
 
     def info(self) -> dict:
-        return {"n_agents": self.n_agents, "n_actions": self.n_actions, "obs_shape": self.obs_size,
-                "state_shape": self.state_size, "episode_limit": self.time_limit}
+        return {
+            "n_agents": self.n_agents,
+            "n_actions": self.n_actions,
+            "obs_shape": self.obs_size,
+            "state_shape": self.state_size,
+            "episode_limit": self.time_limit,
+        }
 
     def _arrays(self, raw_obs: dict, infos: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         obs = np.zeros((self.n_agents, self.obs_size), np.float32)
@@ -138,8 +144,17 @@ class PettingZooEnv(BatchedCopies):
     (sum | mean), ``time_limit`` (0: the env's), ``vector`` (sync | subprocess), ``workers``.
     """
 
-    def __init__(self, n_envs: int, seed: int, id: str = "", kwargs: dict | None = None, reward: str = "sum",
-                 time_limit: int = 0, vector: str = "sync", workers: int = 0) -> None:
+    def __init__(
+        self,
+        n_envs: int,
+        seed: int,
+        id: str = "",
+        kwargs: dict | None = None,
+        reward: str = "sum",
+        time_limit: int = 0,
+        vector: str = "sync",
+        workers: int = 0,
+    ) -> None:
         if not id:
             raise ValueError("env.name=pettingzoo needs env.args.id, e.g. env.args.id=mpe2.simple_spread_v3")
         check_choice("reward", reward, REWARD_MODES)

@@ -49,8 +49,7 @@ class SmacApiCopy:
         info = env_call("smac_api", self.env, "get_env_info", self.env.get_env_info)
         absent = [k for k in INFO_KEYS if k not in info]
         if absent:
-            raise ValueError(f"{type(self.env).__name__}.get_env_info() lacks the keys {absent} "
-                             f"(has {sorted(info)})")
+            raise ValueError(f"{type(self.env).__name__}.get_env_info() lacks the keys {absent} (has {sorted(info)})")
         self.env_info = {k: int(info[k]) for k in INFO_KEYS}
 
     def info(self) -> dict:
@@ -71,9 +70,14 @@ class SmacApiCopy:
         reward, terminated, info = self.env.step([int(a) for a in actions])
         info = info or {}
         truncated = bool(terminated) and bool(info.get("episode_limit", False))
-        result = outcome(float(reward), bool(terminated) and not truncated, truncated,
-                         bool(info.get("battle_won", False)), int(info.get("dead_allies", 0)),
-                         int(info.get("dead_enemies", 0)))
+        result = outcome(
+            float(reward),
+            bool(terminated) and not truncated,
+            truncated,
+            bool(info.get("battle_won", False)),
+            int(info.get("dead_allies", 0)),
+            int(info.get("dead_enemies", 0)),
+        )
         return (*self._arrays(), result)
 
     def close(self) -> None:
@@ -89,8 +93,16 @@ class SmacApiEnv(BatchedCopies):
     ``seed_kwarg`` (the constructor's seed keyword; '' for none), ``vector``, ``workers``.
     """
 
-    def __init__(self, n_envs: int, seed: int, cls: str = "", kwargs: dict | None = None, seed_kwarg: str = "seed",
-                 vector: str = "sync", workers: int = 0) -> None:
+    def __init__(
+        self,
+        n_envs: int,
+        seed: int,
+        cls: str = "",
+        kwargs: dict | None = None,
+        seed_kwarg: str = "seed",
+        vector: str = "sync",
+        workers: int = 0,
+    ) -> None:
         if not cls:
             raise ValueError("env.name=smac_api needs env.args.cls, e.g. env.args.cls=smac.env:StarCraft2Env")
         import_object(cls)  # here, not in a worker: a clear error
@@ -101,5 +113,6 @@ class SmacApiEnv(BatchedCopies):
 
         name = cls.rsplit(":", 1)[-1]
         map_name = kwargs.get("map_name")
-        super().__init__(make_copy, n_envs, seed, f"smac_api_{name}" + (f"_{map_name}" if map_name else ""),
-                         vector, workers)
+        super().__init__(
+            make_copy, n_envs, seed, f"smac_api_{name}" + (f"_{map_name}" if map_name else ""), vector, workers
+        )

@@ -57,8 +57,10 @@ def import_optional(module: str, what: str):
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise ImportError(f"{what} needs the package {module!r}, which is not installed ({exc}); "
-                          f"install the optional env packages with `{EXTRA}`") from exc
+        raise ImportError(
+            f"{what} needs the package {module!r}, which is not installed ({exc}); "
+            f"install the optional env packages with `{EXTRA}`"
+        ) from exc
 
 
 def team_reward(rewards, mode: str) -> float:
@@ -81,12 +83,14 @@ def episode_seed(copy_seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([copy_seed, episode]).generate_state(1, np.uint32)[0])
 
 
-def outcome(reward: float, terminated: bool, truncated: bool, won: bool = False,
-            dead_allies: int = 0, dead_enemies: int = 0) -> np.ndarray:
+def outcome(
+    reward: float, terminated: bool, truncated: bool, won: bool = False, dead_allies: int = 0, dead_enemies: int = 0
+) -> np.ndarray:
     return np.array([reward, terminated, truncated, won, dead_allies, dead_enemies], dtype=np.float64)
 
 
 # ------------------------------------------------------------------ runners
+
 
 def _stack(parts: list[tuple]) -> tuple[np.ndarray, ...]:
     return tuple(np.stack(field) for field in zip(*parts, strict=True))
@@ -178,8 +182,9 @@ class SubprocessRunner:
             first, last = self.slices[w]
             self.procs[w].join(timeout=1.0)  # reap it, so its exit code is known
             code = self.procs[w].exitcode
-            raise RuntimeError(f"{self.label}: the worker process running env copies {first}..{last - 1} "
-                               f"died (exit code {code})") from None
+            raise RuntimeError(
+                f"{self.label}: the worker process running env copies {first}..{last - 1} died (exit code {code})"
+            ) from None
         if reply[0] == "error":
             raise RuntimeError(f"{self.label}: env copy {reply[1]} failed in its worker process: {reply[2]}")
         return reply[1]
@@ -210,6 +215,7 @@ class SubprocessRunner:
 
 # ------------------------------------------------------------------ the batched env
 
+
 class BatchedCopies:
     """The MultiAgentEnv protocol over B :class:`EnvCopy` objects built by ``make_copy(i)``.
 
@@ -220,14 +226,22 @@ class BatchedCopies:
 
     resumes_episodes = False
 
-    def __init__(self, make_copy: Callable[[int], EnvCopy], n_envs: int, seed: int, label: str,
-                 vector: str = "sync", workers: int = 0) -> None:
+    def __init__(
+        self,
+        make_copy: Callable[[int], EnvCopy],
+        n_envs: int,
+        seed: int,
+        label: str,
+        vector: str = "sync",
+        workers: int = 0,
+    ) -> None:
         check_choice("vector", vector, VECTOR_MODES)
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         self.n_envs, self.seed, self.label = n_envs, seed, label
-        self.runner = (SyncRunner(make_copy, n_envs) if vector == "sync"
-                       else SubprocessRunner(make_copy, n_envs, workers, label))
+        self.runner = (
+            SyncRunner(make_copy, n_envs) if vector == "sync" else SubprocessRunner(make_copy, n_envs, workers, label)
+        )
         info = self.runner.info()
         self.n_agents, self.n_actions = int(info["n_agents"]), int(info["n_actions"])
         self.obs_shape, self.state_shape = int(info["obs_shape"]), int(info["state_shape"])
@@ -241,8 +255,14 @@ class BatchedCopies:
         self.episode_index = np.zeros(b, np.int64)
 
     def get_env_info(self) -> EnvInfo:
-        return EnvInfo(n_agents=self.n_agents, n_actions=self.n_actions, obs_shape=self.obs_shape,
-                       state_shape=self.state_shape, episode_limit=self.episode_limit, n_envs=self.n_envs)
+        return EnvInfo(
+            n_agents=self.n_agents,
+            n_actions=self.n_actions,
+            obs_shape=self.obs_shape,
+            state_shape=self.state_shape,
+            episode_limit=self.episode_limit,
+            n_envs=self.n_envs,
+        )
 
     def reset(self, env_mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.n_envs, bool) if env_mask is None else np.asarray(env_mask, bool)
@@ -268,9 +288,15 @@ class BatchedCopies:
         terminated = active & (res[:, TERMINATED] > 0)
         truncated = active & ~terminated & ((res[:, TRUNCATED] > 0) | (self.t >= self.episode_limit))
         self.done |= terminated | truncated
-        return StepResult(reward=res[:, REWARD].astype(np.float32), terminated=terminated, truncated=truncated,
-                          battle_won=active & (res[:, WON] > 0), dead_allies=res[:, DEAD_ALLIES].astype(np.int64),
-                          dead_enemies=res[:, DEAD_ENEMIES].astype(np.int64), active=active)
+        return StepResult(
+            reward=res[:, REWARD].astype(np.float32),
+            terminated=terminated,
+            truncated=truncated,
+            battle_won=active & (res[:, WON] > 0),
+            dead_allies=res[:, DEAD_ALLIES].astype(np.int64),
+            dead_enemies=res[:, DEAD_ENEMIES].astype(np.int64),
+            active=active,
+        )
 
     def state_dict(self) -> dict:
         import torch  # here, not at the top: the subprocess workers import this module and need no torch
@@ -281,8 +307,10 @@ class BatchedCopies:
         if "episode_index" in saved:  # checkpoints written before the counters were saved hold nothing
             index = saved["episode_index"].numpy()
             if index.shape != self.episode_index.shape:
-                raise ValueError(f"{self.label}: the checkpoint holds {index.size} env copies, this run has "
-                                 f"{self.n_envs} (env.n_envs must match to resume)")
+                raise ValueError(
+                    f"{self.label}: the checkpoint holds {index.size} env copies, this run has "
+                    f"{self.n_envs} (env.n_envs must match to resume)"
+                )
             self.episode_index[:] = index
         self.done[:] = True  # the copies' episodes in progress are gone: reset() starts the next ones
 

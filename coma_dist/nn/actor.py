@@ -113,8 +113,9 @@ class _GRUSequence(torch.autograd.Function):
         w_r, w_z, w_n = (w.t() for w in w_hh.view(3, hid, hid))
         b_r, b_z, b_n = b_hh.view(3, hid)
         # per-step views, made once (indexing inside the loop would cost as much as the maths)
-        steps = zip(gates[0].unbind(0), gates[1].unbind(0), gates[2].unbind(0), gh_n.unbind(0), out.unbind(0),
-                    strict=True)
+        steps = zip(
+            gates[0].unbind(0), gates[1].unbind(0), gates[2].unbind(0), gh_n.unbind(0), out.unbind(0), strict=True
+        )
         h = h0
         for r, z, n, ghn, h_next in steps:
             r.add_(torch.addmm(b_r, h, w_r)).sigmoid_()

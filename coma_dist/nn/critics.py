@@ -55,8 +55,11 @@ def mlp(in_dim: int, hidden: int, out_dim: int) -> nn.Sequential:
     2,880 rows, where the matmuls are the rest).
     """
     return nn.Sequential(
-        nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden), nn.ReLU(inplace=True),
-        nn.Linear(hidden, out_dim)
+        nn.Linear(in_dim, hidden),
+        nn.ReLU(inplace=True),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(inplace=True),
+        nn.Linear(hidden, out_dim),
     )
 
 

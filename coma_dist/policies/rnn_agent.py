@@ -34,8 +34,16 @@ from pathlib import Path
 
 import numpy as np
 
-WEIGHTS = ("fc1.weight", "fc1.bias", "rnn.weight_ih", "rnn.weight_hh", "rnn.bias_ih", "rnn.bias_hh",
-           "fc2.weight", "fc2.bias")
+WEIGHTS = (
+    "fc1.weight",
+    "fc1.bias",
+    "rnn.weight_ih",
+    "rnn.weight_hh",
+    "rnn.bias_ih",
+    "rnn.bias_hh",
+    "fc2.weight",
+    "fc2.bias",
+)
 OPTIONS = {"greedy": "1", "epsilon": "0", "last_action": "1", "agent_id": "1"}
 
 
@@ -92,8 +100,10 @@ def _split_prefix(keys: list[str], path: str) -> str:
     if len(prefixes) != 1:
         several = ", ".join(p + "fc1.weight" for p in prefixes)
         what = f"several fc1.weight keys ({several})" if prefixes else "no fc1.weight"
-        raise AgentFileError(f"agent file {path}: {what}; expected the keys {', '.join(WEIGHTS)} "
-                             f"(optionally under one prefix such as 'module.'), found: {', '.join(sorted(keys))}")
+        raise AgentFileError(
+            f"agent file {path}: {what}; expected the keys {', '.join(WEIGHTS)} "
+            f"(optionally under one prefix such as 'module.'), found: {', '.join(sorted(keys))}"
+        )
     return prefixes[0]
 
 
@@ -111,13 +121,22 @@ def weights_from_state_dict(state: dict, path: str = "<state dict>") -> RnnWeigh
     arrays = {k: np.asarray(_to_numpy(ours[k]), dtype=np.float32) for k in WEIGHTS}
     w = RnnWeights(*(arrays[k] for k in WEIGHTS))
     h = w.fc1_w.shape[0] if w.fc1_w.ndim == 2 else -1
-    want = {"fc1.weight": (h, w.fc1_w.shape[-1]), "fc1.bias": (h,), "rnn.weight_ih": (3 * h, h),
-            "rnn.weight_hh": (3 * h, h), "rnn.bias_ih": (3 * h,), "rnn.bias_hh": (3 * h,),
-            "fc2.weight": (w.fc2_w.shape[0], h), "fc2.bias": (w.fc2_w.shape[0],)}
+    want = {
+        "fc1.weight": (h, w.fc1_w.shape[-1]),
+        "fc1.bias": (h,),
+        "rnn.weight_ih": (3 * h, h),
+        "rnn.weight_hh": (3 * h, h),
+        "rnn.bias_ih": (3 * h,),
+        "rnn.bias_hh": (3 * h,),
+        "fc2.weight": (w.fc2_w.shape[0], h),
+        "fc2.bias": (w.fc2_w.shape[0],),
+    }
     for key in WEIGHTS:
         if h < 1 or arrays[key].shape != want[key]:
-            raise AgentFileError(f"agent file {path}: {prefix}{key} has shape {tuple(arrays[key].shape)}, expected "
-                                 f"{want[key]} for hidden size {h} (from fc1.weight {tuple(w.fc1_w.shape)})")
+            raise AgentFileError(
+                f"agent file {path}: {prefix}{key} has shape {tuple(arrays[key].shape)}, expected "
+                f"{want[key]} for hidden size {h} (from fc1.weight {tuple(w.fc1_w.shape)})"
+            )
     return w
 
 
@@ -136,8 +155,10 @@ def load_rnn_agent(path: str | Path) -> RnnWeights:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a pickled module, a truncated or non-torch file
-        raise AgentFileError(f"agent file {path}: not a torch state dict of tensors ({type(exc).__name__}: "
-                             f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+        raise AgentFileError(
+            f"agent file {path}: not a torch state dict of tensors ({type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     if not isinstance(state, dict):
         raise AgentFileError(f"agent file {path}: holds a {type(state).__name__}, expected a state dict")
     return weights_from_state_dict(state, path)
@@ -150,8 +171,7 @@ def parse_spec(spec: str) -> tuple[str, dict[str, str]]:
     for pair in query.split("&") if sep else []:
         key, eq, value = pair.partition("=")
         if key not in OPTIONS or not eq:
-            raise AgentFileError(f"rnn policy option {pair!r}: expected key=value with key one of "
-                                 f"{', '.join(OPTIONS)}")
+            raise AgentFileError(f"rnn policy option {pair!r}: expected key=value with key one of {', '.join(OPTIONS)}")
         options[key] = value
     if not path:
         raise AgentFileError("rnn policy: expected rnn:PATH[?key=value&...]")
@@ -168,22 +188,40 @@ def _flag(options: dict[str, str], key: str) -> bool:
 class RnnReplayPolicy:
     """A loaded agent as a ``coma sim`` policy: ``policy(sim)`` -> [B, n_agents] available actions."""
 
-    def __init__(self, weights: RnnWeights, sim, seed: int = 0, *, greedy: bool = True, epsilon: float = 0.0,
-                 last_action: bool = True, agent_id: bool = True, path: str = "<weights>") -> None:
+    def __init__(
+        self,
+        weights: RnnWeights,
+        sim,
+        seed: int = 0,
+        *,
+        greedy: bool = True,
+        epsilon: float = 0.0,
+        last_action: bool = True,
+        agent_id: bool = True,
+        path: str = "<weights>",
+    ) -> None:
         b, n, a = sim.state.step_count.shape[0], int(sim.n_agents), int(sim.n_actions)
         obs = int(sim.features.obs_size)
         expected = obs + (a if last_action else 0) + (n if agent_id else 0)
         layout = f"last_action={int(last_action)}, agent_id={int(agent_id)}"
         if weights.n_actions != a:
-            raise AgentFileError(f"agent file {path}: fc2 gives {weights.n_actions} actions, the map has {a} "
-                                 f"(6 + {a - 6} enemies); expected fc2.weight ({a}, {weights.hidden_size})")
+            raise AgentFileError(
+                f"agent file {path}: fc2 gives {weights.n_actions} actions, the map has {a} "
+                f"(6 + {a - 6} enemies); expected fc2.weight ({a}, {weights.hidden_size})"
+            )
         if weights.input_size != expected:
-            fits = [f"last_action={int(la)}&agent_id={int(ai)}" for la in (True, False) for ai in (True, False)
-                    if obs + a * la + n * ai == weights.input_size]
+            fits = [
+                f"last_action={int(la)}&agent_id={int(ai)}"
+                for la in (True, False)
+                for ai in (True, False)
+                if obs + a * la + n * ai == weights.input_size
+            ]
             hint = f"; the file fits {' or '.join(fits)}" if fits else ""
-            raise AgentFileError(f"agent file {path}: fc1 takes {weights.input_size} inputs, the map with {layout} "
-                                 f"gives {expected} (obs {obs}{f' + last action {a}' if last_action else ''}"
-                                 f"{f' + agent id {n}' if agent_id else ''}){hint}")
+            raise AgentFileError(
+                f"agent file {path}: fc1 takes {weights.input_size} inputs, the map with {layout} "
+                f"gives {expected} (obs {obs}{f' + last action {a}' if last_action else ''}"
+                f"{f' + agent id {n}' if agent_id else ''}){hint}"
+            )
         if not 0.0 <= epsilon <= 1.0:
             raise AgentFileError(f"rnn policy option epsilon={epsilon}: expected a value in [0, 1]")
         self.weights, self.greedy, self.epsilon = weights, greedy, float(epsilon)
@@ -196,9 +234,15 @@ class RnnReplayPolicy:
 
     def describe(self) -> dict[str, object]:
         """What ``coma sim play --json`` reports under ``agent``."""
-        return {"file": self.path, "hidden": self.weights.hidden_size, "inputs": self.weights.input_size,
-                "greedy": self.greedy, "epsilon": self.epsilon, "last_action": self.last_action,
-                "agent_id": self.agent_id}
+        return {
+            "file": self.path,
+            "hidden": self.weights.hidden_size,
+            "inputs": self.weights.input_size,
+            "greedy": self.greedy,
+            "epsilon": self.epsilon,
+            "last_action": self.last_action,
+            "agent_id": self.agent_id,
+        }
 
     def inputs(self, obs: np.ndarray) -> np.ndarray:
         """[B, n, input] float32: obs, then the last action's one-hot, then the agent id's one-hot."""

@@ -51,8 +51,9 @@ def _handler(registry: CollectorRegistry, health: Health | None) -> type[BaseHTT
             if path == "/metrics":
                 self._answer(200, generate_latest(registry), CONTENT_TYPE_LATEST)
             elif path in ("/healthz", "/readyz"):
-                ok, why = (True, "ok") if health is None else (health.live() if path == "/healthz"
-                                                                else health.readiness())
+                ok, why = (
+                    (True, "ok") if health is None else (health.live() if path == "/healthz" else health.readiness())
+                )
                 self._answer(200 if ok else 503, (why + "\n").encode(), "text/plain; charset=utf-8")
             else:
                 self._answer(404, b"not found: try /metrics, /healthz or /readyz\n", "text/plain; charset=utf-8")
@@ -73,8 +74,9 @@ def _handler(registry: CollectorRegistry, health: Health | None) -> type[BaseHTT
 class DaemonHTTPServer:
     """``/metrics``, ``/healthz`` and ``/readyz`` on ``addr:port`` (0: a free port) in a daemon thread."""
 
-    def __init__(self, port: int, registry: CollectorRegistry, addr: str = "127.0.0.1",
-                 health: Health | None = None) -> None:
+    def __init__(
+        self, port: int, registry: CollectorRegistry, addr: str = "127.0.0.1", health: Health | None = None
+    ) -> None:
         try:
             self._httpd = ThreadingHTTPServer((addr, port), _handler(registry, health))
         except OSError as exc:

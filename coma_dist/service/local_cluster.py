@@ -62,15 +62,23 @@ class ClusterPlan:
         if not self.oversubscribed:
             return None
         fits = max(1, (self.cores - 1) // max(1, self.worker_threads))
-        split = (f"; each worker steps {self.worker_envs} of the {n_envs} battles, which costs more CPU per env "
-                 f"step than {n_envs} in one (cluster.worker_envs={n_envs} keeps {n_envs} each, with larger batches)"
-                 if self.workers > 1 and self.worker_envs < n_envs else "")
-        advice = (f"expect fewer env steps/s than workers={fits}, the default here (bench/cluster_speed.py "
-                  f"--workers {fits},{self.workers} measures both)" if self.workers > fits else
-                  "lower cluster.learner_threads or cluster.worker_threads to fit them")
-        return (f"coma: note: workers={self.workers} asks for {self.busy_threads} busy threads (the learner's "
-                f"{self.learner_threads} + {self.workers} x {self.worker_threads}) on {_count(self.cores, 'core')}: "
-                f"the processes time-share the cores{split}; {advice}")
+        split = (
+            f"; each worker steps {self.worker_envs} of the {n_envs} battles, which costs more CPU per env "
+            f"step than {n_envs} in one (cluster.worker_envs={n_envs} keeps {n_envs} each, with larger batches)"
+            if self.workers > 1 and self.worker_envs < n_envs
+            else ""
+        )
+        advice = (
+            f"expect fewer env steps/s than workers={fits}, the default here (bench/cluster_speed.py "
+            f"--workers {fits},{self.workers} measures both)"
+            if self.workers > fits
+            else "lower cluster.learner_threads or cluster.worker_threads to fit them"
+        )
+        return (
+            f"coma: note: workers={self.workers} asks for {self.busy_threads} busy threads (the learner's "
+            f"{self.learner_threads} + {self.workers} x {self.worker_threads}) on {_count(self.cores, 'core')}: "
+            f"the processes time-share the cores{split}; {advice}"
+        )
 
 
 def plan_cluster(cfg: Config, n_cores: int) -> ClusterPlan:
@@ -124,9 +132,22 @@ class LocalCluster:
         save_config(self.cfg, resolved)
         ends_file = self.run_dir / "endpoints.json"
         ends_file.unlink(missing_ok=True)
-        argv = [sys.executable, "-m", "coma_dist.learner.cli", str(resolved), "--episode-port", "0",
-                "--param-port", "0", "--control-port", "0", "--threads", str(self.learner_threads),
-                "--endpoints-file", str(ends_file)]
+        argv = [
+            sys.executable,
+            "-m",
+            "coma_dist.learner.cli",
+            str(resolved),
+            "--episode-port",
+            "0",
+            "--param-port",
+            "0",
+            "--control-port",
+            "0",
+            "--threads",
+            str(self.learner_threads),
+            "--endpoints-file",
+            str(ends_file),
+        ]
         argv += ["--resume"] if self.resume else []
         argv += ["--quiet"] if self.quiet else []
         self.learner = Child("learner", argv, self._env(self.learner_threads))
@@ -146,10 +167,25 @@ class LocalCluster:
     def _worker_argv(self, i: int, ends: dict) -> list[str]:
         """No --seed: the learner hands every worker (and every restart of one) a distinct seed at welcome."""
         c = self.cfg.cluster
-        argv = [sys.executable, "-m", "coma_dist.workers.cli", "--learner", "127.0.0.1",
-                "--episode-port", str(ends["episode_port"]), "--param-port", str(ends["param_port"]),
-                "--control-port", str(ends["control_port"]), "--id", f"w{i}",
-                "--threads", str(self.worker_threads), "--device", "cpu"]
+        argv = [
+            sys.executable,
+            "-m",
+            "coma_dist.workers.cli",
+            "--learner",
+            "127.0.0.1",
+            "--episode-port",
+            str(ends["episode_port"]),
+            "--param-port",
+            str(ends["param_port"]),
+            "--control-port",
+            str(ends["control_port"]),
+            "--id",
+            f"w{i}",
+            "--threads",
+            str(self.worker_threads),
+            "--device",
+            "cpu",
+        ]
         if c.worker_metrics_port:
             argv += ["--metrics-port", str(c.worker_metrics_port + i)]
         argv += ["--envs", str(self.worker_envs)]
@@ -165,9 +201,12 @@ class LocalCluster:
                 print(note, file=sys.stderr, flush=True)
             ends = self._start_learner()
             if not self.quiet:
-                print(f"coma: local cluster: learner ({_count(self.learner_threads, 'thread')}) + "
-                      f"{_count(self.n_workers, 'worker')} ({_count(self.worker_threads, 'thread')} each) on "
-                      f"{_count(cores(), 'core')}; run dir {self.run_dir}", flush=True)
+                print(
+                    f"coma: local cluster: learner ({_count(self.learner_threads, 'thread')}) + "
+                    f"{_count(self.n_workers, 'worker')} ({_count(self.worker_threads, 'thread')} each) on "
+                    f"{_count(cores(), 'core')}; run dir {self.run_dir}",
+                    flush=True,
+                )
             self.ends = ends
             for i in range(self.n_workers):
                 child = Child(f"w{i}", self._worker_argv(i, ends), self._env(self.worker_threads))
@@ -221,8 +260,11 @@ class LocalCluster:
 
     def _all_workers_gone(self) -> int:
         """No worker left to feed the learner: stop it (it checkpoints) rather than sit idle until killed."""
-        print("coma: error: every worker is gone for good (see their errors above); stopping the learner "
-              "(it saves a checkpoint): fix the cause, then run again with --resume", file=sys.stderr)
+        print(
+            "coma: error: every worker is gone for good (see their errors above); stopping the learner "
+            "(it saves a checkpoint): fix the cause, then run again with --resume",
+            file=sys.stderr,
+        )
         self.learner.proc.send_signal(signal.SIGTERM)
         try:
             self.learner.proc.wait(timeout=STOP_TIMEOUT_S)
@@ -253,8 +295,9 @@ class ClusterError(RuntimeError):
     """A part of the local cluster could not start."""
 
 
-def train_cluster(cfg: Config, resume: str | bool | None = False, quiet: bool = False,
-                  force: bool = False) -> tuple[int, dict | None]:
+def train_cluster(
+    cfg: Config, resume: str | bool | None = False, quiet: bool = False, force: bool = False
+) -> tuple[int, dict | None]:
     """Run the local cluster to the end; (exit status, the learner's summary if it wrote one).
 
     A fresh run refuses a run directory that already holds one unless ``force`` archives it;

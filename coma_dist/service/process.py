@@ -18,8 +18,14 @@ import torch
 
 # every pool a daemon may start: torch's OpenMP (and MKL's) intra-op pool, OpenBLAS (numpy), numba's threading
 # layer (a prange kernel; the simulator's kernels are serial today), numexpr and Apple Accelerate
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS",
-               "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "NUMBA_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
 
 
 def cores() -> int:

@@ -46,8 +46,9 @@ def _land(simple, u, b, s, t, loss_flat, damage_flat, hits, max_hits, armor, shi
     if simple:
         health[b, t] = health[b, t] - loss_flat[s * u + t]
     else:
-        shield[b, t], health[b, t] = hit(damage_flat[s * u + t], hits[s], max_hits, armor[t], shield[b, t],
-                                         health[b, t])
+        shield[b, t], health[b, t] = hit(
+            damage_flat[s * u + t], hits[s], max_hits, armor[t], shield[b, t], health[b, t]
+        )
 
 
 @jit
@@ -74,8 +75,10 @@ def _splash(k, b, s, t, lt, alive, x0, y0, x, y, t_stop, shield, health, damaged
             inside = dx * dx + dy * dy <= reach * reach
         else:
             rx, ry = px - tx, py - ty
-            inside = (abs(rx * ux + ry * uy) <= splash_width[s] / TWO + r
-                      and abs(rx * uy - ry * ux) <= splash_length[s] / TWO + r)
+            inside = (
+                abs(rx * ux + ry * uy) <= splash_width[s] / TWO + r
+                and abs(rx * uy - ry * ux) <= splash_length[s] / TWO + r
+            )
         if inside:
             _land(simple, u, b, s, j, loss_flat, damage_flat, hits, max_hits, armor, shield, health)
             damaged[b, j] = True
@@ -86,8 +89,27 @@ def _splash(k, b, s, t, lt, alive, x0, y0, x, y, t_stop, shield, health, damaged
 
 
 @jit
-def _shots(k, ai, live, target, ready, from_loop, x0, y0, x, y, t_stop, health, shield, seed, episode, step, alive,
-           fire_loop, damaged):
+def _shots(
+    k,
+    ai,
+    live,
+    target,
+    ready,
+    from_loop,
+    x0,
+    y0,
+    x,
+    y,
+    t_stop,
+    health,
+    shield,
+    seed,
+    episode,
+    step,
+    alive,
+    fire_loop,
+    damaged,
+):
     u, n, armed_flat, loop_t, reach2_flat, purpose = k.u, k.n, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
     simple, loss_flat, damage_flat, hits, max_hits = k.simple_hits, k.loss_flat, k.damage_flat, k.hits, k.max_hits
     armor, splash_kind = k.armor, k.splash_kind
@@ -100,8 +122,9 @@ def _shots(k, ai, live, target, ready, from_loop, x0, y0, x, y, t_stop, health, 
             t = target[b, i]
             if not live[b, i] or t < 0 or not live[b, t] or not armed_flat[i * u + t]:
                 continue
-            lp = first_in_reach(loop_t, b, i, t, max(ready[b, i], from_loop[b, i]), reach2_flat[i * u + t], x0, y0,
-                                x, y, t_stop)
+            lp = first_in_reach(
+                loop_t, b, i, t, max(ready[b, i], from_loop[b, i]), reach2_flat[i * u + t], x0, y0, x, y, t_stop
+            )
             if lp < LOOPS:
                 pending[i] = np.int64(lp) << np.int64(24)
                 n_events += 1
@@ -154,8 +177,27 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
     sc.damaged[:] = False
     fire_loop = np.full(cd.shape, LOOPS, np.int32)  # the loop each unit fired on
     alive = sc.live.copy()
-    _shots(k.combat, k.enemy, sc.live, st.unit_target, ready, sc.from_loop, sc.x0, sc.y0, sc.x, sc.y, sc.t_stop,
-           st.unit_health, st.unit_shield, st.env_seed, st.episode_index, st.step_count, alive, fire_loop, sc.damaged)
+    _shots(
+        k.combat,
+        k.enemy,
+        sc.live,
+        st.unit_target,
+        ready,
+        sc.from_loop,
+        sc.x0,
+        sc.y0,
+        sc.x,
+        sc.y,
+        sc.t_stop,
+        st.unit_health,
+        st.unit_shield,
+        st.env_seed,
+        st.episode_index,
+        st.step_count,
+        alive,
+        fire_loop,
+        sc.damaged,
+    )
     # a weapon that became ready after the last loop (cooldown in (7/16, 1/2]) fires at the next step's
     # loop 0 and keeps its negative remainder; a weapon ready earlier and not fired simply stays ready
     fired = fire_loop < LOOPS

@@ -77,15 +77,17 @@ def retarget(k, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop):
         dy = at(y0[b, a], y[b, a], t_stop[b, a], lt) - oy
         dist = np.sqrt(dx * dx + dy * dy)
         hittable = alive[b, a] and (all_hit or can_hit_em[e, a])
-        key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a],
-                                    ally_healers, prefer_attackers)
+        key, cand = acquisition_key(
+            dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a], ally_healers, prefer_attackers
+        )
         if a == 0 or key < best_key:
             best, best_key = a, key
         took = took or cand
     if not took:
         return False, LOOPS
-    first = first_in_reach(loop_t, b, me, best, max(ready[b, me], loop + 1), reach2_flat[me * u + best],
-                           x0, y0, x, y, t_stop)
+    first = first_in_reach(
+        loop_t, b, me, best, max(ready[b, me], loop + 1), reach2_flat[me * u + best], x0, y0, x, y, t_stop
+    )
     target[b, me] = best
     return True, first
 
@@ -114,8 +116,9 @@ def _enemy_ai(k, live, target, health, x, y, gx, gy, stop, moving, near):
                 dist = np.sqrt(dx * dx + dy * dy)
                 attacking_me = target[b, a] == me
                 hittable = live[b, a] and (all_hit or can_hit_em[e, a])
-                key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, attacking_me, healer_key[a],
-                                            ally_healers, prefer_attackers)
+                key, cand = acquisition_key(
+                    dist, scan_reach_em[e, a], hittable, attacking_me, healer_key[a], ally_healers, prefer_attackers
+                )
                 p = packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or p < best_packed:
                     best_packed = p
@@ -155,8 +158,12 @@ def _enemy_ai(k, live, target, health, x, y, gx, gy, stop, moving, near):
                 for f in range(m):
                     dx, dy = x[b, me] - x[b, n + f], y[b, me] - y[b, n + f]
                     hp = health[b, n + f]
-                    ok = heal_mask_ee[e, f] and live[b, n + f] and hp < health_max[n + f] and (
-                        dx * dx + dy * dy < scan_reach2_ee[e, f])
+                    ok = (
+                        heal_mask_ee[e, f]
+                        and live[b, n + f]
+                        and hp < health_max[n + f]
+                        and (dx * dx + dy * dy < scan_reach2_ee[e, f])
+                    )
                     p = packed(key_buf, key_bits, hp + (ZERO if ok else BIG), f, mask)
                     if f == 0 or p < best_packed:
                         best_packed = p
@@ -207,8 +214,15 @@ def _midstep(k, live, target, near, ready, x0, y0, x, y, t_stop, anchored, from_
                 dx, dy = x[b, me] - x[b, a], y[b, me] - y[b, a]
                 dist = np.sqrt(dx * dx + dy * dy)
                 hittable = live[b, a] and (all_hit or can_hit_em[e, a])
-                key, cand = acquisition_key(dist, scan_reach_em[e, a], hittable, target[b, a] == me, healer_key[a],
-                                            ally_healers, prefer_attackers)
+                key, cand = acquisition_key(
+                    dist,
+                    scan_reach_em[e, a],
+                    hittable,
+                    target[b, a] == me,
+                    healer_key[a],
+                    ally_healers,
+                    prefer_attackers,
+                )
                 p = packed(key_buf, key_bits, key, a, mask)
                 if a == 0 or p < best_packed:
                     best_packed = p
@@ -258,5 +272,17 @@ def _midstep(k, live, target, near, ready, x0, y0, x, y, t_stop, anchored, from_
 
 def enemy_midstep(k: Consts, st: SimState, sc: Scratch) -> None:
     """React at game-loop resolution after movement (unit_target, sc.from_loop, and stopping enemies' moves)."""
-    _midstep(k.enemy, sc.live, st.unit_target, sc.near, sc.ready, sc.x0, sc.y0, sc.x, sc.y, sc.t_stop, sc.anchored,
-             sc.from_loop)
+    _midstep(
+        k.enemy,
+        sc.live,
+        st.unit_target,
+        sc.near,
+        sc.ready,
+        sc.x0,
+        sc.y0,
+        sc.x,
+        sc.y,
+        sc.t_stop,
+        sc.anchored,
+        sc.from_loop,
+    )

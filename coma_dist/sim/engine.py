@@ -95,10 +95,24 @@ def warm_up(k: Consts) -> None:
 def zero_state(k: Consts, b: int) -> SimState:
     """A SimState of b battles, all zero (``reset`` fills it)."""
     u, f, i = (k.u,), np.float32, np.int64
-    layout = dict(unit_pos=((k.u, 2), f), unit_health=(u, f), unit_shield=(u, f), unit_energy=(u, f),
-                  unit_cooldown=(u, f), unit_since_hit=(u, f), unit_alive=(u, bool), unit_target=(u, np.int32),
-                  unit_shot=(u, np.int32), last_actions=((k.n,), i), prev_hp_shield=(u, f), step_count=((), np.int32),
-                  done=((), bool), won=((), bool), env_seed=((), i), episode_index=((), i))
+    layout = dict(
+        unit_pos=((k.u, 2), f),
+        unit_health=(u, f),
+        unit_shield=(u, f),
+        unit_energy=(u, f),
+        unit_cooldown=(u, f),
+        unit_since_hit=(u, f),
+        unit_alive=(u, bool),
+        unit_target=(u, np.int32),
+        unit_shot=(u, np.int32),
+        last_actions=((k.n,), i),
+        prev_hp_shield=(u, f),
+        step_count=((), np.int32),
+        done=((), bool),
+        won=((), bool),
+        env_seed=((), i),
+        episode_index=((), i),
+    )
     return SimState(**{name: np.zeros((b, *shape), dtype) for name, (shape, dtype) in layout.items()})
 
 
@@ -155,8 +169,14 @@ class BatchedSim:
 
     def get_env_info(self) -> EnvInfo:
         f = self.features
-        return EnvInfo(n_agents=self.n_agents, n_actions=self.n_actions, obs_shape=f.obs_size,
-                       state_shape=f.state_size, episode_limit=self.episode_limit, n_envs=self.n_envs)
+        return EnvInfo(
+            n_agents=self.n_agents,
+            n_actions=self.n_actions,
+            obs_shape=f.obs_size,
+            state_shape=f.state_size,
+            episode_limit=self.episode_limit,
+            n_envs=self.n_envs,
+        )
 
     # -------------------------------------------------------------------- reset
     def reset(self, env_mask: np.ndarray | None = None) -> None:
@@ -168,8 +188,9 @@ class BatchedSim:
         idx = np.flatnonzero(mask)
         if idx.size == 0:
             return
-        pos = spawn_positions(self.k, self.spawn, st.env_seed[idx], st.episode_index[idx], self.options.spawn_jitter,
-                              self._order_keys)
+        pos = spawn_positions(
+            self.k, self.spawn, st.env_seed[idx], st.episode_index[idx], self.options.spawn_jitter, self._order_keys
+        )
         st.unit_pos[idx] = pos
         st.unit_health[idx] = t.health_max
         st.unit_shield[idx] = t.shield_max

@@ -18,9 +18,24 @@ from coma_dist.sim.units import DataError, UnitType, load_roster
 
 DATA_DIR = Path(__file__).parent / "data" / "maps"
 _KEYS = {
-    "name", "roster", "allies", "enemies", "episode_limit", "attack_point", "unit_type_bits", "unit_type_order",
-    "map_type", "map_size", "walkable", "sight_range", "shoot_range", "options", "notes", "enemy_unit_type_order",
-    "playable_area", "terrain_height",
+    "name",
+    "roster",
+    "allies",
+    "enemies",
+    "episode_limit",
+    "attack_point",
+    "unit_type_bits",
+    "unit_type_order",
+    "map_type",
+    "map_size",
+    "walkable",
+    "sight_range",
+    "shoot_range",
+    "options",
+    "notes",
+    "enemy_unit_type_order",
+    "playable_area",
+    "terrain_height",
 }
 _OPTIONAL = {"options", "notes", "attack_point", "map_type", "enemy_unit_type_order", "playable_area", "terrain_height"}
 _REQUIRED = _KEYS - _OPTIONAL
@@ -115,12 +130,16 @@ def _playable(path: Path, value: Any, size: list[int]) -> tuple[float, float, fl
     """The optional playable_area [x0, y0, x1, y1] (SC2's map_info.playable_area), inside the map."""
     if value is None:
         return None
-    ok = isinstance(value, list) and len(value) == 4 and all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    ok = (
+        isinstance(value, list)
+        and len(value) == 4
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
     )
     if not ok or not (0 <= value[0] < value[2] <= size[0] and 0 <= value[1] < value[3] <= size[1]):
-        raise DataError(f"{path}: playable_area: must be [x0, y0, x1, y1] with 0 <= x0 < x1 <= width, 0 <= y0 < "
-                        f"y1 <= height, got {value!r}")
+        raise DataError(
+            f"{path}: playable_area: must be [x0, y0, x1, y1] with 0 <= x0 < x1 <= width, 0 <= y0 < "
+            f"y1 <= height, got {value!r}"
+        )
     return tuple(float(v) for v in value)  # type: ignore[return-value]
 
 
@@ -158,8 +177,10 @@ def load_map_file(path: Path | str) -> Scenario:
     if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
         raise DataError(f"{path}: map_size: must be [width, height] integers, got {size!r}")
     rects = raw["walkable"]
-    if not isinstance(rects, list) or not rects or not all(
-        isinstance(r, list) and len(r) == 4 and all(isinstance(v, int) for v in r) for r in rects
+    if (
+        not isinstance(rects, list)
+        or not rects
+        or not all(isinstance(r, list) and len(r) == 4 and all(isinstance(v, int) for v in r) for r in rects)
     ):
         raise DataError(f"{path}: walkable: must be a list of [x0, x1, y0, y1] integer rectangles, got {rects!r}")
     _check_ally_order(path, allies, order, bits)

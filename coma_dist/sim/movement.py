@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from coma_dist.sim.state import SimState
 
 
-
 @jit
 def _orders(k, actions, x, y, gx, gy, stop, moving, target):
     n, attack_offset, dir_x, dir_y, reach_base = k.n, k.attack_offset, k.dir_x, k.dir_y, k.reach_base
@@ -80,8 +79,18 @@ def _move(k, live, moving, x, y, gx, gy, stop, x0, y0, t_stop, anchored):
             scale = travel / (dist if dist > EPS6 else EPS6)
             x0[b, i], y0[b, i] = x[b, i], y[b, i]
             t_stop[b, i] = travel * inv_speed_s[i]
-            x[b, i], y[b, i] = settle(x[b, i], y[b, i], x[b, i] + dx * scale, y[b, i] + dy * scale, x_max, y_max,
-                                      ground[i], any_blocked, grid, width)
+            x[b, i], y[b, i] = settle(
+                x[b, i],
+                y[b, i],
+                x[b, i] + dx * scale,
+                y[b, i] + dy * scale,
+                x_max,
+                y_max,
+                ground[i],
+                any_blocked,
+                grid,
+                width,
+            )
 
 
 def move_units(k: Consts, st: SimState, sc: Scratch) -> None:
@@ -113,9 +122,11 @@ def _separate(k, live, anchored, x, y):
             ai, aj = anchored[b, i], anchored[b, j]
             ok = live[b, i] and live[b, j]
             wi[p] = (pair_wi[p] * (ZERO if aj else ONE) + pair_full_i[p] * (ONE if aj else ZERO)) * (
-                ONE if ok and not ai else ZERO)
+                ONE if ok and not ai else ZERO
+            )
             wj[p] = (pair_wj[p] * (ZERO if ai else ONE) + pair_full_j[p] * (ONE if ai else ZERO)) * (
-                ONE if ok and not aj else ZERO)
+                ONE if ok and not aj else ZERO
+            )
             dist = np.sqrt(d2)
             over = rs - dist
             tie = dist < EPS6  # coincident units: a fixed direction along x

@@ -76,8 +76,9 @@ def _spawn(k, layout, seed, episode, jitter, group, out):
                 out[r, j + 1, 0], out[r, j + 1, 1] = xi, yi
 
 
-def spawn_positions(k: Consts, layout: np.ndarray, seed: np.ndarray, episode: np.ndarray, jitter: float,
-                    group: np.ndarray) -> np.ndarray:
+def spawn_positions(
+    k: Consts, layout: np.ndarray, seed: np.ndarray, episode: np.ndarray, jitter: float, group: np.ndarray
+) -> np.ndarray:
     """[K, U, 2] start positions of K battles: the layout + jitter; ``group``: SMAC order keys, or [] for none."""
     out = np.empty((seed.size, k.u, 2), np.float32)
     _spawn(k.move, layout, seed, episode, np.float32(jitter), group, out)

@@ -18,6 +18,7 @@ from coma_dist.sim.units import SPLASH_KINDS
 if TYPE_CHECKING:
     from coma_dist.sim.maps import Scenario
 
+
 def _empty(dtype=np.float32):
     return field(default_factory=lambda: np.zeros(0, dtype=dtype))
 

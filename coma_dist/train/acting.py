@@ -30,9 +30,17 @@ from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.inputs import build_actor_inputs
 
 
-def act(actor: RNNActor, actor_cfg: ActorConfig, obs: torch.Tensor, avail: torch.Tensor,
-        last_onehot: torch.Tensor, hidden: torch.Tensor, epsilon: float, generator: torch.Generator | None,
-        greedy: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def act(
+    actor: RNNActor,
+    actor_cfg: ActorConfig,
+    obs: torch.Tensor,
+    avail: torch.Tensor,
+    last_onehot: torch.Tensor,
+    hidden: torch.Tensor,
+    epsilon: float,
+    generator: torch.Generator | None,
+    greedy: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """obs [B, N, O], avail [B, N, A], last_onehot [B, N, A], hidden [B*N, H]
     -> (actions [B, N], probability of each chosen action [B, N], new hidden [B*N, H])."""
     b, n, a = avail.shape
@@ -50,8 +58,16 @@ class BatchActing:
     call updates it to the actions it chose, ``forget`` zeroes the battles that restart.
     """
 
-    def __init__(self, actor: RNNActor, actor_cfg: ActorConfig, n_envs: int, n_agents: int, n_actions: int,
-                 obs_dim: int, device: torch.device) -> None:
+    def __init__(
+        self,
+        actor: RNNActor,
+        actor_cfg: ActorConfig,
+        n_envs: int,
+        n_agents: int,
+        n_actions: int,
+        obs_dim: int,
+        device: torch.device,
+    ) -> None:
         b, n, a = n_envs, n_agents, n_actions
         self.actor, self.actor_cfg, self.device = actor, actor_cfg, device
         self.n_agents, self.obs_dim = n, obs_dim
@@ -59,8 +75,9 @@ class BatchActing:
         self.inputs = np.zeros((b, n, width), np.float32)  # o || u_{t-1} || id, pymarl's block order
         if actor_cfg.obs_agent_id:
             self.inputs[:, :, width - n :] = np.eye(n, dtype=np.float32)
-        self.last_onehot = self.inputs[:, :, obs_dim : obs_dim + a] if actor_cfg.obs_last_action else \
-            np.zeros((b, n, a), np.float32)
+        self.last_onehot = (
+            self.inputs[:, :, obs_dim : obs_dim + a] if actor_cfg.obs_last_action else np.zeros((b, n, a), np.float32)
+        )
         self._last_flat = self.last_onehot.reshape(b * n, a)  # a view either way
         self._inputs_t = torch.from_numpy(self.inputs).view(b * n, width)  # shares the buffer's memory
         self._noise = torch.empty(b * n, a)  # the exponential race's q, drawn in place each step
@@ -71,8 +88,14 @@ class BatchActing:
         self._mode = torch.inference_mode()  # one context object, entered each call (no per-call construction)
         self.cpu = device.type == "cpu"
 
-    def __call__(self, obs: np.ndarray, avail: np.ndarray, hidden: torch.Tensor, epsilon: float,
-                 generator: torch.Generator | None) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    def __call__(
+        self,
+        obs: np.ndarray,
+        avail: np.ndarray,
+        hidden: torch.Tensor,
+        epsilon: float,
+        generator: torch.Generator | None,
+    ) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         """obs [B, N, O] float32, avail [B, N, A] bool, hidden [B*N, H]
         -> (actions [B, N] int64, chosen probabilities [B, N] float32, new hidden [B*N, H])."""
         self.inputs[:, :, : self.obs_dim] = obs
@@ -96,8 +119,9 @@ class BatchActing:
         self._last_flat[self._rows, actions] = 1.0
         return actions.reshape(b, n), chosen.reshape(b, n), hidden
 
-    def _on_device(self, avail: np.ndarray, hidden: torch.Tensor, epsilon: float,
-                   generator: torch.Generator | None) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+    def _on_device(
+        self, avail: np.ndarray, hidden: torch.Tensor, epsilon: float, generator: torch.Generator | None
+    ) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         """Off the CPU: ``act``'s torch path on the device (numpy views of device memory do not exist)."""
         b, n, a = avail.shape
         with self._mode:

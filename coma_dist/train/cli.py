@@ -35,21 +35,30 @@ def add_eval_command(subparsers: argparse._SubParsersAction) -> None:
 
 def run_eval(args: argparse.Namespace) -> int:
     """Evaluate and print the result (one JSON object with ``--json``)."""
-    result = evaluate_checkpoint(args.checkpoint, map_name=args.map, episodes=args.episodes, greedy=args.greedy,
-                                 render=args.render, seed=args.seed)
+    result = evaluate_checkpoint(
+        args.checkpoint,
+        map_name=args.map,
+        episodes=args.episodes,
+        greedy=args.greedy,
+        render=args.render,
+        seed=args.seed,
+    )
     print(json.dumps(result) if args.json else " ".join(f"{k}={v}" for k, v in result.items()))
     return 0
 
 
-def evaluate_checkpoint(checkpoint: str, map_name: str | None, episodes: int, greedy: bool, render: str | None,
-                        seed: int) -> dict:
+def evaluate_checkpoint(
+    checkpoint: str, map_name: str | None, episodes: int, greedy: bool, render: str | None, seed: int
+) -> dict:
     ckpt = load_checkpoint(checkpoint)
     cfg: Config = build_dataclass(Config, ckpt["config"])
     sim = cfg.env.name == "smac_sim"
     if not sim and (map_name or render):  # a third-party env has no map to swap and no renderer of ours
         flag = "--map" if map_name else "--render"
-        raise ValueError(f"{flag} works with our simulator (env.name=smac_sim); this checkpoint was trained on "
-                         f"env.name={cfg.env.name} ({env_label(cfg.env)})")
+        raise ValueError(
+            f"{flag} works with our simulator (env.name=smac_sim); this checkpoint was trained on "
+            f"env.name={cfg.env.name} ({env_label(cfg.env)})"
+        )
     if map_name:
         cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, map=map_name))
     env = make_env(cfg.env, seed=seed, n_envs=min(episodes, 32))
@@ -57,16 +66,21 @@ def evaluate_checkpoint(checkpoint: str, map_name: str | None, episodes: int, gr
     trained = ckpt["env_info"]
     for key in ("n_agents", "n_actions", "obs_shape"):
         if info[key] != trained[key]:
-            raise ValueError(f"map {cfg.env.map!r} has {key}={info[key]} but the checkpoint was trained "
-                             f"with {key}={trained[key]}")
+            raise ValueError(
+                f"map {cfg.env.map!r} has {key}={info[key]} but the checkpoint was trained with {key}={trained[key]}"
+            )
     actor = make_actor(info, cfg.actor)
     actor.load_state_dict(ckpt["learner"]["actor"])
     actor.eval()
-    collector = RolloutCollector(env, actor, cfg.actor, info, torch.device("cpu"),
-                                 torch.Generator().manual_seed(seed))
+    collector = RolloutCollector(env, actor, cfg.actor, info, torch.device("cpu"), torch.Generator().manual_seed(seed))
     result = evaluate(collector, episodes, greedy=greedy)
-    result.update({"map" if sim else "env": cfg.env.map if sim else env_label(cfg.env), "greedy": greedy,
-                   "t_env": int(ckpt["counters"]["t_env"])})
+    result.update(
+        {
+            "map" if sim else "env": cfg.env.map if sim else env_label(cfg.env),
+            "greedy": greedy,
+            "t_env": int(ckpt["counters"]["t_env"]),
+        }
+    )
     if render:
         from coma_dist.sim.render import record_episode
 

@@ -114,8 +114,16 @@ class DECoordinator:
             return
         if self.phase == "population":
             self.state.fitness = self.scores.copy()
-            self._log(t_env, "population", {"best": np.nanmax(self.scores), "mean": np.nanmean(self.scores),
-                                            "worst": np.nanmin(self.scores), "replaced": 0})
+            self._log(
+                t_env,
+                "population",
+                {
+                    "best": np.nanmax(self.scores),
+                    "mean": np.nanmean(self.scores),
+                    "worst": np.nanmin(self.scores),
+                    "replaced": 0,
+                },
+            )
             self._next_round()
         elif self.phase == "trials":
             s = self.state
@@ -136,8 +144,12 @@ class DECoordinator:
         elif self.d.reentry == "validated":  # best member and actor on battles neither was selected on
             self.current = encode(self.actor)
             best, _ = self.state.best()
-            self._score("validate", np.stack([best, self.current]), seed=self.seed + VALIDATE_SEED_OFFSET,
-                        episodes=self.d.validate_episodes)
+            self._score(
+                "validate",
+                np.stack([best, self.current]),
+                seed=self.seed + VALIDATE_SEED_OFFSET,
+                episodes=self.d.validate_episodes,
+            )
         else:  # score the actor as COMA has trained it meanwhile, on the same battles
             self.current = encode(self.actor)
             self._score("actor", self.current[None])
@@ -151,20 +163,36 @@ class DECoordinator:
         if replace:
             self.result = self.to_wire(best)
             self.replacements += 1
-        record = {"kind": "de", "event": "reentry", "t_env": t_env, "invocation": self.invocation,
-                  "generation": self.state.generation, "best_fitness": best_fitness,
-                  "actor_fitness": actor_fitness, "replaced_actor": bool(replace)}
+        record = {
+            "kind": "de",
+            "event": "reentry",
+            "t_env": t_env,
+            "invocation": self.invocation,
+            "generation": self.state.generation,
+            "best_fitness": best_fitness,
+            "actor_fitness": actor_fitness,
+            "replaced_actor": bool(replace),
+        }
         if validated is not None:
             record["validated_fitness"] = validated
         self.records.append(record)
         self.phase = "idle"
 
     def _log(self, t_env: int, event: str, stats: dict) -> None:
-        self.records.append({"kind": "de", "event": event, "t_env": t_env, "invocation": self.invocation,
-                             "generation": self.state.generation, "best_fitness": float(stats["best"]),
-                             "mean_fitness": float(stats["mean"]), "worst_fitness": float(stats["worst"]),
-                             "replaced": int(stats["replaced"]),
-                             "diversity": float(stats.get("diversity", population_diversity(self.state.population)))})
+        self.records.append(
+            {
+                "kind": "de",
+                "event": event,
+                "t_env": t_env,
+                "invocation": self.invocation,
+                "generation": self.state.generation,
+                "best_fitness": float(stats["best"]),
+                "mean_fitness": float(stats["mean"]),
+                "worst_fitness": float(stats["worst"]),
+                "replaced": int(stats["replaced"]),
+                "diversity": float(stats.get("diversity", population_diversity(self.state.population))),
+            }
+        )
 
     def take_result(self) -> np.ndarray | None:
         """The vector the actor should become (wire order), once per re-entry that replaces it."""
@@ -178,9 +206,13 @@ class DECoordinator:
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
         """The population between invocations; an invocation in flight is started afresh after a resume."""
-        return {"state": self.state.state_dict() if self.state is not None else {}, "next_at": self.next_at,
-                "invocation": self.invocation, "replacements": self.replacements,
-                "rng": self.rng.bit_generator.state}
+        return {
+            "state": self.state.state_dict() if self.state is not None else {},
+            "next_at": self.next_at,
+            "invocation": self.invocation,
+            "replacements": self.replacements,
+            "rng": self.rng.bit_generator.state,
+        }
 
     def load_state_dict(self, sd: dict) -> None:
         if sd["state"]:

@@ -149,8 +149,15 @@ class RunDriver(RunLifecycle):
                 record["steps_per_s"] = self.t_env / max(self.wall_s, 1e-9)
                 self.run.log(record)
                 if not self.quiet:
-                    progress.update(self.t_env, self.episodes, record["train_win_rate"], record["train_return"],
-                                    record["epsilon"], self.last_test_win, extra=self.progress_extra())
+                    progress.update(
+                        self.t_env,
+                        self.episodes,
+                        record["train_win_rate"],
+                        record["train_return"],
+                        record["epsilon"],
+                        self.last_test_win,
+                        extra=self.progress_extra(),
+                    )
                 if cfg.logging.checkpoint_interval and self.t_env >= next_ckpt:
                     self.save_checkpoint()
                     next_ckpt = next_multiple(self.t_env, cfg.logging.checkpoint_interval)
@@ -177,10 +184,18 @@ class RunDriver(RunLifecycle):
         self.version += 1
         extra = self.after_update(batch, stats, time.perf_counter() - started)
         epsilon = batch.epsilon if batch.epsilon is not None else self.epsilon()
-        return {"kind": "train", "t_env": self.t_env, "episodes": self.episodes, "epsilon": epsilon,
-                "train_win_rate": float(np.mean(batch.won)), "train_return": float(np.mean(batch.returns)),
-                "train_length": float(np.mean(batch.lengths)),
-                "action_freq": action_frequencies(batch.batch, self.info["n_actions"]), **extra, **stats}
+        return {
+            "kind": "train",
+            "t_env": self.t_env,
+            "episodes": self.episodes,
+            "epsilon": epsilon,
+            "train_win_rate": float(np.mean(batch.won)),
+            "train_return": float(np.mean(batch.returns)),
+            "train_length": float(np.mean(batch.lengths)),
+            "action_freq": action_frequencies(batch.batch, self.info["n_actions"]),
+            **extra,
+            **stats,
+        }
 
     def conclude(self, interrupted: bool, error: str | None) -> dict:
         """Checkpoint, then the final test unless stopped early; the summary either way."""
@@ -217,9 +232,15 @@ class RunDriver(RunLifecycle):
         ev = self.cfg.eval
         seed = self.cfg.seed + EVAL_SEED_OFFSET + self.eval_index * EVAL_SEED_STRIDE
         self.eval_index += 1
-        job = BattleJob("final" if final else "eval", self.params(), self.version,
-                        ev.final_episodes if final else ev.episodes, seed, eval_modes(ev),
-                        {"t_env": self.t_env, "episodes": self.episodes})
+        job = BattleJob(
+            "final" if final else "eval",
+            self.params(),
+            self.version,
+            ev.final_episodes if final else ev.episodes,
+            seed,
+            eval_modes(ev),
+            {"t_env": self.t_env, "episodes": self.episodes},
+        )
         job_id = self.farm.submit(job)
         self.farm.run_pending()
         return job_id
@@ -269,8 +290,14 @@ class RunDriver(RunLifecycle):
     # ------------------------------------------------------------ checkpoints
     def checkpoint_payload(self) -> dict:
         de = {"de": self.de.state_dict(), "de_env_steps": self.de_env_steps} if self.de is not None else {}
-        return {"learner": self.learner.state_dict(), "counters": self.counters(), **self.checkpoint_extra(), **de,
-                "config": config_to_dict(self.cfg), "env_info": dict(self.info)}
+        return {
+            "learner": self.learner.state_dict(),
+            "counters": self.counters(),
+            **self.checkpoint_extra(),
+            **de,
+            "config": config_to_dict(self.cfg),
+            "env_info": dict(self.info),
+        }
 
     def load_counters(self, saved: dict) -> None:
         super().load_counters(saved)
@@ -292,15 +319,27 @@ class RunDriver(RunLifecycle):
         self._say(f"resumed from t_env {self.t_env:,} ({self.updates:,} updates, version {self.version:,})")
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
-        de = ({"de_invocations": self.de.invocation, "de_replacements": self.de.replacements,
-               "de_env_steps": self.de_env_steps} if self.de is not None else {})
+        de = (
+            {
+                "de_invocations": self.de.invocation,
+                "de_replacements": self.de.replacements,
+                "de_env_steps": self.de_env_steps,
+            }
+            if self.de is not None
+            else {}
+        )
         return self.finish_run(self.MODE, interrupted, error, **self.summary_extra(), **de)
 
 
 def eval_record(result: JobResult) -> dict:
     """The metrics.jsonl row of a test: per mode win rate, return, length and battles."""
-    record = {"kind": "eval", "t_env": result.meta["t_env"], "episodes": result.meta["episodes"],
-              "final": result.kind == "final", "version": result.version}
+    record = {
+        "kind": "eval",
+        "t_env": result.meta["t_env"],
+        "episodes": result.meta["episodes"],
+        "final": result.kind == "final",
+        "version": result.version,
+    }
     for mode, res in result.modes.items():
         record[f"{mode}_win_rate"], record[f"{mode}_return"] = res["win_rate"], res["mean_return"]
         record[f"{mode}_length"], record[f"{mode}_episodes"] = res["mean_length"], res["episodes"]

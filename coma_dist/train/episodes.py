@@ -61,11 +61,16 @@ def episodes_to_batch(episodes: list[dict]) -> EpisodeBatch:
     after_end = torch.arange(t_max + 1)[None, :] > lengths[:, None]
     avail[..., 0] |= after_end[:, :, None]
     return EpisodeBatch(
-        obs=stack("obs", t_max + 1, 0), state=stack("state", t_max + 1, 0), avail_actions=avail,
-        actions=stack("actions", t_max + 1, 0), behaviour_probs=stack("probs", t_max + 1, 1),
-        reward=stack("reward", t_max, 0), terminated=stack("terminated", t_max, False),
+        obs=stack("obs", t_max + 1, 0),
+        state=stack("state", t_max + 1, 0),
+        avail_actions=avail,
+        actions=stack("actions", t_max + 1, 0),
+        behaviour_probs=stack("probs", t_max + 1, 1),
+        reward=stack("reward", t_max, 0),
+        terminated=stack("terminated", t_max, False),
         truncated=stack("truncated", t_max, False),
-        filled=torch.arange(t_max)[None, :] < lengths[:, None], epsilon=stack("epsilon", t_max + 1, 0),
+        filled=torch.arange(t_max)[None, :] < lengths[:, None],
+        epsilon=stack("epsilon", t_max + 1, 0),
     )
 
 

@@ -32,12 +32,25 @@ def evaluation_steps(cfg: Config, episode_limit: int) -> int:
 
 def summarise_battles(returns: np.ndarray, won: np.ndarray, lengths: np.ndarray) -> dict[str, float]:
     """Win rate, mean return and length, battles and env steps of a set of battles (one evaluation mode)."""
-    return {"win_rate": float(np.mean(won)), "mean_return": float(np.mean(np.asarray(returns, np.float64))),
-            "mean_length": float(np.mean(lengths)), "episodes": int(len(won)), "env_steps": int(np.sum(lengths))}
+    return {
+        "win_rate": float(np.mean(won)),
+        "mean_return": float(np.mean(np.asarray(returns, np.float64))),
+        "mean_length": float(np.mean(lengths)),
+        "episodes": int(len(won)),
+        "env_steps": int(np.sum(lengths)),
+    }
 
 
-def play_battles(env_cfg: EnvConfig, actor_cfg: ActorConfig, actor: RNNActor, params: np.ndarray, episodes: int,
-                 seed: int, greedy: bool, device: torch.device) -> EpisodeStats:
+def play_battles(
+    env_cfg: EnvConfig,
+    actor_cfg: ActorConfig,
+    actor: RNNActor,
+    params: np.ndarray,
+    episodes: int,
+    seed: int,
+    greedy: bool,
+    device: torch.device,
+) -> EpisodeStats:
     """``episodes`` battles seeded from ``seed`` played once with the parameter vector ``params`` (epsilon 0).
 
     What an evaluation task on a worker and a DE fitness job in process both are: ``actor`` is a scratch
@@ -46,8 +59,7 @@ def play_battles(env_cfg: EnvConfig, actor_cfg: ActorConfig, actor: RNNActor, pa
     """
     load_flat_parameters(actor, torch.from_numpy(np.array(params)))
     env = make_env(env_cfg, seed=seed, n_envs=episodes)
-    collector = RolloutCollector(env, actor, actor_cfg, env.get_env_info(), device,
-                                 torch.Generator().manual_seed(seed))
+    collector = RolloutCollector(env, actor, actor_cfg, env.get_env_info(), device, torch.Generator().manual_seed(seed))
     _, stats = collector.collect(epsilon=0.0, record=False, greedy=greedy)
     return stats
 
@@ -63,9 +75,11 @@ def evaluation_cost_note(cfg: Config, episode_limit: int) -> str | None:
     worst = evaluation_steps(cfg, episode_limit)
     if ev.interval <= 0 or worst <= ev.interval:
         return None
-    return (f"evaluations may play up to {worst:,} env steps ({_modes(cfg)} mode(s) x {ev.episodes} episodes x an "
-            f"episode limit of {episode_limit}) every {ev.interval:,} training steps; raise eval.interval or "
-            "lower eval.episodes if training time matters")
+    return (
+        f"evaluations may play up to {worst:,} env steps ({_modes(cfg)} mode(s) x {ev.episodes} episodes x an "
+        f"episode limit of {episode_limit}) every {ev.interval:,} training steps; raise eval.interval or "
+        "lower eval.episodes if training time matters"
+    )
 
 
 def evaluate(collector: RolloutCollector, episodes: int, greedy: bool) -> dict[str, float]:
@@ -105,8 +119,16 @@ class ActorPolicy:
             self.hidden = self.hidden.reshape(self.b, self.n, -1).masked_fill(fresh[:, None, None], 0.0)
             self.hidden = self.hidden.reshape(self.b * self.n, -1)
             self.last = self.last.masked_fill(fresh[:, None, None], 0.0)
-        actions, _, self.hidden = act(self.actor, self.cfg, torch.from_numpy(env.get_obs()),
-                                      torch.from_numpy(env.get_avail_actions()), self.last, self.hidden, 0.0,
-                                      self.generator, self.greedy)
+        actions, _, self.hidden = act(
+            self.actor,
+            self.cfg,
+            torch.from_numpy(env.get_obs()),
+            torch.from_numpy(env.get_avail_actions()),
+            self.last,
+            self.hidden,
+            0.0,
+            self.generator,
+            self.greedy,
+        )
         self.last = torch.eye(self.a)[actions]
         return actions.numpy()

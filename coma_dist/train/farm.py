@@ -69,8 +69,9 @@ class LocalFarm:
     fitness battles are played by :func:`play_battles`, seeded by the job.
     """
 
-    def __init__(self, cfg: Config, eval_collector: RolloutCollector, device: torch.device,
-                 on_done: Callable[[JobResult], None]) -> None:
+    def __init__(
+        self, cfg: Config, eval_collector: RolloutCollector, device: torch.device, on_done: Callable[[JobResult], None]
+    ) -> None:
         self.cfg, self.eval_collector, self.device, self.on_done = cfg, eval_collector, device, on_done
         self.queue: list[tuple[str, BattleJob]] = []
         self._ids = 0
@@ -103,8 +104,16 @@ class LocalFarm:
             self.scratch = self.eval_collector.actor.blank_twin().to(self.device).eval()
         modes, returns = {}, []
         for mode in job.modes:
-            stats = play_battles(self.cfg.env, self.cfg.actor, self.scratch, job.params, job.episodes, job.seed,
-                                 mode == "greedy", self.device)
+            stats = play_battles(
+                self.cfg.env,
+                self.cfg.actor,
+                self.scratch,
+                job.params,
+                job.episodes,
+                job.seed,
+                mode == "greedy",
+                self.device,
+            )
             modes[mode] = summarise_battles(stats.returns, stats.won, stats.lengths)
             returns.append(stats.returns)
         return modes, np.concatenate(returns)

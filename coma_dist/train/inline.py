@@ -35,8 +35,9 @@ def env_state_dict(env) -> dict:
         return env.state_dict()
     state = getattr(env, "state", None)
     if state is not None and dataclasses.is_dataclass(state):
-        return {f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name)))
-                for f in dataclasses.fields(state)}
+        return {
+            f.name: torch.from_numpy(np.ascontiguousarray(getattr(state, f.name))) for f in dataclasses.fields(state)
+        }
     return {}
 
 
@@ -81,10 +82,18 @@ class InlineTrainer(RunDriver):
             self.learner = make_learner(cfg, self.info, self.device)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         self.eval_generator = torch.Generator().manual_seed(cfg.seed + EVAL_SEED_OFFSET)
-        self.collector = StreamingCollector(self.env, self.learner.actor, cfg.actor, self.info, self.device,
-                                            self.generator, batch_episodes=cfg.learner.batch_episodes)
-        self.eval_collector = RolloutCollector(self.eval_env, self.learner.actor, cfg.actor,
-                                               self.eval_env.get_env_info(), self.device, self.eval_generator)
+        self.collector = StreamingCollector(
+            self.env,
+            self.learner.actor,
+            cfg.actor,
+            self.info,
+            self.device,
+            self.generator,
+            batch_episodes=cfg.learner.batch_episodes,
+        )
+        self.eval_collector = RolloutCollector(
+            self.eval_env, self.learner.actor, cfg.actor, self.eval_env.get_env_info(), self.device, self.eval_generator
+        )
         self.lags = LagTally()  # same-process policy lag of the streaming collector (docs/training.md)
         self.farm = LocalFarm(cfg, self.eval_collector, self.device, self.job_done)
         self.start_de()
@@ -94,15 +103,20 @@ class InlineTrainer(RunDriver):
         epsilon = epsilon_at(self.cfg.exploration, self.t_env, self.episodes)
         self.collector.policy_version = self.updates
         batch, stats = self.collector.collect(epsilon)
-        self.lags.add([{"version": v, "length": len(v) - 1} for v in self.collector.last_episodes_versions],
-                      self.updates)
+        self.lags.add(
+            [{"version": v, "length": len(v) - 1} for v in self.collector.last_episodes_versions], self.updates
+        )
         return Batch(batch, stats.env_steps, stats.won, stats.returns, stats.lengths, epsilon)
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint_extra(self) -> dict:
-        return {"rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
-                "env": env_state_dict(self.env), "eval_env": env_state_dict(self.eval_env),
-                "collector": self.collector.state_dict(), "lags": self.lags.state_dict()}
+        return {
+            "rng": {"policy": self.generator.get_state(), "eval": self.eval_generator.get_state()},
+            "env": env_state_dict(self.env),
+            "eval_env": env_state_dict(self.eval_env),
+            "collector": self.collector.state_dict(),
+            "lags": self.lags.state_dict(),
+        }
 
     def load_extra(self, ckpt: dict) -> None:
         self.generator.set_state(ckpt["rng"]["policy"])
@@ -111,8 +125,10 @@ class InlineTrainer(RunDriver):
         self.collector.load_state_dict(ckpt["collector"])
         if not continued:  # the env could not save its battles: restart them, keep the finished episodes
             self.collector.discard_in_progress()
-            self._say(f"{env_label(self.cfg.env)} cannot restore episodes in progress: its battles restart "
-                      "(finished episodes and everything else resume exactly)")
+            self._say(
+                f"{env_label(self.cfg.env)} cannot restore episodes in progress: its battles restart "
+                "(finished episodes and everything else resume exactly)"
+            )
         if "lags" in ckpt:
             self.lags.load_state_dict(ckpt["lags"])
         load_env_state(self.eval_env, ckpt["eval_env"])

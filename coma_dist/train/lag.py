@@ -39,11 +39,15 @@ class LagTally:
 
     def summary(self) -> dict:
         last = int(np.flatnonzero(self.rows).max()) + 1 if self.rows.any() else 0
-        return {"policy_lag_p50": lag_quantile(self.rows, 0.5), "policy_lag_p95": lag_quantile(self.rows, 0.95),
-                "policy_lag_max": lag_quantile(self.rows, 1.0), "policy_lag_mean": float(
-                    (np.arange(LAG_BINS) * self.rows).sum() / max(self.rows.sum(), 1)),
-                "send_lag_p50": lag_quantile(self.sends, 0.5), "send_lag_max": lag_quantile(self.sends, 1.0),
-                "lag_counts": self.rows[:last].tolist()}
+        return {
+            "policy_lag_p50": lag_quantile(self.rows, 0.5),
+            "policy_lag_p95": lag_quantile(self.rows, 0.95),
+            "policy_lag_max": lag_quantile(self.rows, 1.0),
+            "policy_lag_mean": float((np.arange(LAG_BINS) * self.rows).sum() / max(self.rows.sum(), 1)),
+            "send_lag_p50": lag_quantile(self.sends, 0.5),
+            "send_lag_max": lag_quantile(self.sends, 1.0),
+            "lag_counts": self.rows[:last].tolist(),
+        }
 
     def state_dict(self) -> dict:
         import torch

@@ -89,9 +89,11 @@ class RunLifecycle:
         except OSError as err:
             self.checkpoint_failures += 1
             kept = self.run.latest_checkpoint()
-            self._warn(f"checkpoint NOT saved: writing {self.run.checkpoint_path(self.t_env)} failed: "
-                       f"{describe_os_error(err)}; kept {kept.name if kept else 'no earlier checkpoint'}, training "
-                       f"goes on ({self.checkpoint_failures} checkpoint failure(s) in this run)")
+            self._warn(
+                f"checkpoint NOT saved: writing {self.run.checkpoint_path(self.t_env)} failed: "
+                f"{describe_os_error(err)}; kept {kept.name if kept else 'no earlier checkpoint'}, training "
+                f"goes on ({self.checkpoint_failures} checkpoint failure(s) in this run)"
+            )
             self.on_checkpoint("io", time.perf_counter() - started)
             return None
         if path is None:
@@ -131,12 +133,23 @@ class RunLifecycle:
         interrupted = interrupted or not final_done
         title = f"{env_label(self.cfg.env)} {self.cfg.algo}" + (" (cluster)" if mode == "cluster" else "")
         plot_curves(records, self.run.curves_path, title)
-        plot_action_frequencies(records, self.run.root / "actions.png", title,
-                                action_names(self.cfg.env.name, self.info["n_actions"]))
+        plot_action_frequencies(
+            records, self.run.root / "actions.png", title, action_names(self.cfg.env.name, self.info["n_actions"])
+        )
         summary = summarise(records, self.t_env, self.episodes, self.updates, self.wall_s)
-        summary.update({"interrupted": interrupted, "final_evaluation": final_done, "error": error,
-                        "run_dir": str(self.run.root),
-                        "map": env_label(self.cfg.env), "algo": self.cfg.algo, "seed": self.cfg.seed, "mode": mode,
-                        "checkpoint_failures": self.checkpoint_failures, **extra})
+        summary.update(
+            {
+                "interrupted": interrupted,
+                "final_evaluation": final_done,
+                "error": error,
+                "run_dir": str(self.run.root),
+                "map": env_label(self.cfg.env),
+                "algo": self.cfg.algo,
+                "seed": self.cfg.seed,
+                "mode": mode,
+                "checkpoint_failures": self.checkpoint_failures,
+                **extra,
+            }
+        )
         self.run.write_summary(summary)
         return summary

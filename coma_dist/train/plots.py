@@ -41,8 +41,9 @@ def plot_curves(records: list[dict], path: Path, title: str) -> bool:
     return True
 
 
-def plot_action_frequencies(records: list[dict], path: Path, title: str, names: list[str],
-                            until_t: int = 250_000) -> bool:
+def plot_action_frequencies(
+    records: list[dict], path: Path, title: str, names: list[str], until_t: int = 250_000
+) -> bool:
     """Stacked shares of each action per update over the first ``until_t`` env steps (DE-COMA paper, 5.3).
 
     A policy that has collapsed early shows one band swallowing the others; a diverse one keeps
@@ -56,8 +57,12 @@ def plot_action_frequencies(records: list[dict], path: Path, title: str, names: 
     shares = list(zip(*(r["action_freq"] for r in rows), strict=True))  # [A][updates]
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.stackplot(steps, shares, labels=names[: len(shares)], alpha=0.85)
-    ax.set(xlabel="env steps", ylabel="share of agent-steps", ylim=(0, 1),
-           title=f"{title}: actions taken, first {until_t:,} env steps")
+    ax.set(
+        xlabel="env steps",
+        ylabel="share of agent-steps",
+        ylim=(0, 1),
+        title=f"{title}: actions taken, first {until_t:,} env steps",
+    )
     if steps[-1] > steps[0]:  # one update only: matplotlib warns on an empty x range
         ax.set_xlim(steps[0], steps[-1])
     ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8)

@@ -25,8 +25,15 @@ from coma_dist.train.episodes import ROW_FIELDS, STEP_FIELDS, EpisodeStats, epis
 class RolloutCollector:
     """Plays B battles at a time with a shared actor; optionally records the batch."""
 
-    def __init__(self, env: MultiAgentEnv, actor: RNNActor, actor_cfg: ActorConfig, env_info: EnvInfo,
-                 device: torch.device, generator: torch.Generator) -> None:
+    def __init__(
+        self,
+        env: MultiAgentEnv,
+        actor: RNNActor,
+        actor_cfg: ActorConfig,
+        env_info: EnvInfo,
+        device: torch.device,
+        generator: torch.Generator,
+    ) -> None:
         self.env, self.actor, self.actor_cfg = env, actor, actor_cfg
         self.info = env_info
         self.device = device
@@ -34,8 +41,9 @@ class RolloutCollector:
         self.n_envs = env_info["n_envs"]
 
     @torch.no_grad()
-    def collect(self, epsilon: float, record: bool = True, greedy: bool = False
-                ) -> tuple[EpisodeBatch | None, EpisodeStats]:
+    def collect(
+        self, epsilon: float, record: bool = True, greedy: bool = False
+    ) -> tuple[EpisodeBatch | None, EpisodeStats]:
         env, info, dev = self.env, self.info, self.device
         b, n, a, limit = self.n_envs, info["n_agents"], info["n_actions"], info["episode_limit"]
         env.reset()
@@ -50,9 +58,17 @@ class RolloutCollector:
         eye = torch.eye(a, device=dev)
         for t in range(rows):
             obs, avail = env.get_obs(), env.get_avail_actions()
-            actions_t, chosen_p, hidden = act(self.actor, self.actor_cfg, torch.from_numpy(obs).to(dev),
-                                              torch.from_numpy(avail).to(dev), last_onehot, hidden, epsilon,
-                                              self.generator, greedy)
+            actions_t, chosen_p, hidden = act(
+                self.actor,
+                self.actor_cfg,
+                torch.from_numpy(obs).to(dev),
+                torch.from_numpy(avail).to(dev),
+                last_onehot,
+                hidden,
+                epsilon,
+                self.generator,
+                greedy,
+            )
             actions = actions_t.cpu().numpy()
             if record:
                 bufs["obs"][:, t], bufs["avail"][:, t], bufs["actions"][:, t] = obs, avail, actions

@@ -75,8 +75,10 @@ def claim_fresh(root: str | Path, force: bool = False) -> Path | None:
     if not held:
         return None
     if not force:
-        raise RunDirInUse(f"run directory {root} already holds a run ({', '.join(held)}); pass --resume to "
-                          f"continue it, --force to archive it and start fresh, or choose another run_dir=...")
+        raise RunDirInUse(
+            f"run directory {root} already holds a run ({', '.join(held)}); pass --resume to "
+            f"continue it, --force to archive it and start fresh, or choose another run_dir=..."
+        )
     stamp = time.strftime("%Y%m%d-%H%M%S")
     archive = root.with_name(f"{root.name}.archived-{stamp}")
     n = 1
@@ -307,11 +309,16 @@ def check_resumable(ckpt: dict, config: dict, env_info: dict, fixed: tuple[str, 
     pinned = [k for k in sorted(set(before) | set(now)) if any(k == f or k.startswith(f + ".") for f in fixed)]
     diffs = [f"{k} (checkpoint {before.get(k)!r}, now {now.get(k)!r})" for k in pinned if before.get(k) != now.get(k)]
     saved_info = ckpt.get("env_info") or {}
-    diffs += [f"env {k} (checkpoint {saved_info[k]}, now {v})" for k, v in env_info.items()  # e.g. another
-              if k != "n_envs" and k in saved_info and saved_info[k] != v]  # package version's obs size
+    diffs += [
+        f"env {k} (checkpoint {saved_info[k]}, now {v})"
+        for k, v in env_info.items()  # e.g. another
+        if k != "n_envs" and k in saved_info and saved_info[k] != v
+    ]  # package version's obs size
     if diffs:
-        raise ValueError("cannot resume: " + "; ".join(diffs) + ". Resume with the checkpoint's settings, or "
-                         "start a fresh run there with --force instead of --resume (the old one is archived)")
+        raise ValueError(
+            "cannot resume: " + "; ".join(diffs) + ". Resume with the checkpoint's settings, or "
+            "start a fresh run there with --force instead of --resume (the old one is archived)"
+        )
 
 
 def load_checkpoint(path: str | Path) -> dict:

@@ -46,8 +46,16 @@ from coma_dist.train.episodes import (
 
 
 class StreamingCollector:
-    def __init__(self, env: MultiAgentEnv, actor: RNNActor, actor_cfg: ActorConfig, env_info: EnvInfo,
-                 device: torch.device, generator: torch.Generator, batch_episodes: int | None = None) -> None:
+    def __init__(
+        self,
+        env: MultiAgentEnv,
+        actor: RNNActor,
+        actor_cfg: ActorConfig,
+        env_info: EnvInfo,
+        device: torch.device,
+        generator: torch.Generator,
+        batch_episodes: int | None = None,
+    ) -> None:
         self.env, self.actor_cfg, self.info = env, actor_cfg, env_info
         self.batch_episodes = batch_episodes or env_info["n_envs"]
         self.device, self.generator = device, generator
@@ -136,8 +144,11 @@ class StreamingCollector:
         if done.any():
             return self._step_some_ended(done, rows, actions)
         result = env.step(actions)
-        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = \
-            result.reward, result.terminated, result.truncated
+        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = (
+            result.reward,
+            result.terminated,
+            result.truncated,
+        )
         self.returns += result.reward
         self.won |= result.battle_won
         self.t += 1
@@ -153,8 +164,11 @@ class StreamingCollector:
         result = self.env.step(actions)
         flat, live = self._flat, ~done
         rows = rows[live]
-        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = \
-            result.reward[live], result.terminated[live], result.truncated[live]
+        flat["reward"][rows], flat["terminated"][rows], flat["truncated"][rows] = (
+            result.reward[live],
+            result.terminated[live],
+            result.truncated[live],
+        )
         self.returns[live] += result.reward[live]
         self.won[live] |= result.battle_won[live]
         self.t[live] += 1
@@ -187,11 +201,16 @@ class StreamingCollector:
     def state_dict(self) -> dict:
         return {
             "buf": {k: torch.from_numpy(v.copy()) for k, v in self.buf.items()},
-            "t": torch.from_numpy(self.t.copy()), "ended": torch.from_numpy(self.ended.copy()),
-            "returns": torch.from_numpy(self.returns.copy()), "won": torch.from_numpy(self.won.copy()),
-            "hidden": self.hidden.cpu().clone(), "last_onehot": torch.from_numpy(self.acting.last_onehot.copy()),
-            "finished": [{k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in e.items()}
-                         for e in self.finished],
+            "t": torch.from_numpy(self.t.copy()),
+            "ended": torch.from_numpy(self.ended.copy()),
+            "returns": torch.from_numpy(self.returns.copy()),
+            "won": torch.from_numpy(self.won.copy()),
+            "hidden": self.hidden.cpu().clone(),
+            "last_onehot": torch.from_numpy(self.acting.last_onehot.copy()),
+            "finished": [
+                {k: (torch.from_numpy(v) if isinstance(v, np.ndarray) else v) for k, v in e.items()}
+                for e in self.finished
+            ],
             "started": self.started,
         }
 
@@ -201,12 +220,15 @@ class StreamingCollector:
         self.returns, self.won = sd["returns"].numpy().copy(), sd["won"].numpy().copy()
         self.hidden = sd["hidden"].to(self.device)
         self.acting.last_onehot[...] = sd["last_onehot"].numpy()
-        self.finished = deque({k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()}
-                              for e in sd["finished"])
+        self.finished = deque(
+            {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()} for e in sd["finished"]
+        )
         self.started = bool(sd["started"])
 
 
 def episode_stats(episodes: list[dict]) -> EpisodeStats:
-    return EpisodeStats(returns=np.array([e["return"] for e in episodes], np.float64),
-                        lengths=np.array([e["length"] for e in episodes], np.int64),
-                        won=np.array([e["won"] for e in episodes], bool))
+    return EpisodeStats(
+        returns=np.array([e["return"] for e in episodes], np.float64),
+        lengths=np.array([e["length"] for e in episodes], np.int64),
+        won=np.array([e["won"] for e in episodes], bool),
+    )

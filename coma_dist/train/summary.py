@@ -9,9 +9,11 @@ def summary_line(summary: dict) -> str:
     """The one-line result both ``coma train`` and ``coma-learner`` print at the end."""
     ret = summary.get("final_return")
     ret_text = f", return {ret:.3f}" if isinstance(ret, float) else ""  # what a user env without wins scores
-    return (f"done: {summary['env_steps']:,} env steps in {summary['wall_s']:.0f}s "
-            f"({summary['env_steps_per_s']:,.0f}/s); final {summary['curve_mode']} win rate "
-            f"{summary['final_win_rate']}{ret_text}; run dir {summary['run_dir']}")
+    return (
+        f"done: {summary['env_steps']:,} env steps in {summary['wall_s']:.0f}s "
+        f"({summary['env_steps_per_s']:,.0f}/s); final {summary['curve_mode']} win rate "
+        f"{summary['final_win_rate']}{ret_text}; run dir {summary['run_dir']}"
+    )
 
 
 def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall_s: float) -> dict:
@@ -27,11 +29,16 @@ def summarise(records: list[dict], t_env: int, episodes: int, updates: int, wall
     last = _final_record(evals)
     train = [r for r in records if r.get("kind") == "train"]
     return {
-        "env_steps": t_env, "episodes": episodes, "updates": updates, "wall_s": wall_s,
+        "env_steps": t_env,
+        "episodes": episodes,
+        "updates": updates,
+        "wall_s": wall_s,
         "env_steps_per_s": t_env / wall_s if wall_s > 0 else 0.0,
         "curve_mode": mode,
-        "final_win_rate": last.get(f"{mode}_win_rate"), "final_return": last.get(f"{mode}_return"),
-        "final_greedy_win_rate": last.get("greedy_win_rate"), "final_sampled_win_rate": last.get("sampled_win_rate"),
+        "final_win_rate": last.get(f"{mode}_win_rate"),
+        "final_return": last.get(f"{mode}_return"),
+        "final_greedy_win_rate": last.get("greedy_win_rate"),
+        "final_sampled_win_rate": last.get("sampled_win_rate"),
         "curve_mean_win_rate": float(curve.mean()) if curve.size else None,
         "curve_std_win_rate": float(curve.std()) if curve.size else None,
         "curve_max_win_rate": float(curve.max()) if curve.size else None,

@@ -81,8 +81,10 @@ def make_keys(keys_dir: str | Path, clients: list[str], force: bool = False) -> 
     if not force:
         existing = [str(p) for p in targets if p.exists()]
         if existing:
-            raise AuthError(f"refusing to overwrite {', '.join(existing)}; use force=True (coma keys --force) "
-                            "to replace the whole key set")
+            raise AuthError(
+                f"refusing to overwrite {', '.join(existing)}; use force=True (coma keys --force) "
+                "to replace the whole key set"
+            )
     for sub in (CLIENTS_DIR, ALLOWED_DIR):
         (root / sub).mkdir(parents=True, exist_ok=True)
     if force:
@@ -106,8 +108,11 @@ def _check_client_names(clients: list[str]) -> None:
 def _planned_files(root: Path, clients: list[str]) -> list[Path]:
     files = [root / f"{SERVER_NAME}{PUBLIC_SUFFIX}", root / f"{SERVER_NAME}{SECRET_SUFFIX}"]
     for name in clients:
-        files += [root / CLIENTS_DIR / f"{name}{PUBLIC_SUFFIX}", root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}",
-                  root / ALLOWED_DIR / f"{name}{PUBLIC_SUFFIX}"]
+        files += [
+            root / CLIENTS_DIR / f"{name}{PUBLIC_SUFFIX}",
+            root / CLIENTS_DIR / f"{name}{SECRET_SUFFIX}",
+            root / ALLOWED_DIR / f"{name}{PUBLIC_SUFFIX}",
+        ]
     return files
 
 
@@ -133,13 +138,16 @@ def _write_pair(folder: Path, name: str) -> None:
 # -- loading keys -----------------------------------------------------------------------------------
 
 
-def load_server_keys(keys_dir: str | Path = "", server_key_file: str | Path = "",
-                     allowed: str | Path = "") -> CurveKeys:
+def load_server_keys(
+    keys_dir: str | Path = "", server_key_file: str | Path = "", allowed: str | Path = ""
+) -> CurveKeys:
     """The learner's keys: the server pair and the allow-list (each from ``keys_dir`` unless named)."""
     root = Path(keys_dir) if keys_dir else None
     if root is None and not (server_key_file and allowed):
-        raise AuthError("CURVE needs a keys folder (--keys-dir) or both the server secret key file (--server-key) "
-                        "and the allow-list (--allowed)")
+        raise AuthError(
+            "CURVE needs a keys folder (--keys-dir) or both the server secret key file (--server-key) "
+            "and the allow-list (--allowed)"
+        )
     secret_path = Path(server_key_file) if server_key_file else root / f"{SERVER_NAME}{SECRET_SUFFIX}"
     public, secret = _read_pair(secret_path, "server secret key")
     allowed_path = Path(allowed) if allowed else root / ALLOWED_DIR
@@ -158,16 +166,23 @@ def load_allowed_keys(path: str | Path) -> frozenset[bytes]:
         if bad:
             raise AuthError(f"malformed key in {path}: expected {_Z85_KEY_LEN} Z85 characters, got {len(bad[0])}")
     else:
-        raise AuthError(f"client allow-list not found: {path} (a folder of *{PUBLIC_SUFFIX} files, or one file "
-                        f"of their public-key lines; make one with `coma keys DIR`)")
+        raise AuthError(
+            f"client allow-list not found: {path} (a folder of *{PUBLIC_SUFFIX} files, or one file "
+            f"of their public-key lines; make one with `coma keys DIR`)"
+        )
     if not keys:
-        raise AuthError(f"{path} holds no client public keys (*{PUBLIC_SUFFIX} / public-key lines): "
-                        "no worker could connect")
+        raise AuthError(
+            f"{path} holds no client public keys (*{PUBLIC_SUFFIX} / public-key lines): no worker could connect"
+        )
     return frozenset(keys)
 
 
-def load_client_keys(keys_dir: str | Path = "", client: str | None = None, client_key_file: str | Path = "",
-                     server_key_file: str | Path = "") -> CurveKeys:
+def load_client_keys(
+    keys_dir: str | Path = "",
+    client: str | None = None,
+    client_key_file: str | Path = "",
+    server_key_file: str | Path = "",
+) -> CurveKeys:
     """A worker's keys: the server public key plus one client pair.
 
     The pair is ``client_key_file``, else ``keys_dir/clients/<client>.key_secret``, else the only
@@ -175,8 +190,10 @@ def load_client_keys(keys_dir: str | Path = "", client: str | None = None, clien
     """
     root = Path(keys_dir) if keys_dir else None
     if root is None and not (client_key_file and server_key_file):
-        raise AuthError("CURVE needs a keys folder (--keys-dir) or both the client secret key file (--client-key) "
-                        "and the server public key file (--server-key)")
+        raise AuthError(
+            "CURVE needs a keys folder (--keys-dir) or both the client secret key file (--client-key) "
+            "and the server public key file (--server-key)"
+        )
     server_path = Path(server_key_file) if server_key_file else root / f"{SERVER_NAME}{PUBLIC_SUFFIX}"
     if not server_path.is_file():
         raise AuthError(f"server public key not found: {server_path} (copy it from the learner's keys folder)")
@@ -205,8 +222,10 @@ def _only_client(folder: Path) -> str:
         return names[0]
     if not names:
         raise AuthError(f"no client secret key (*{SECRET_SUFFIX}) found in {folder}")
-    raise AuthError(f"{folder} holds several client keys ({', '.join(names)}); name the one to use with "
-                    f"--client-name NAME (or --client-key FILE)")
+    raise AuthError(
+        f"{folder} holds several client keys ({', '.join(names)}); name the one to use with "
+        f"--client-name NAME (or --client-key FILE)"
+    )
 
 
 def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
@@ -255,8 +274,9 @@ class AllowList:
         return allowed
 
 
-def start_authenticator(context: zmq.Context, keys: CurveKeys,
-                        on_denied: Callable[[bytes], None] | None = None) -> ThreadAuthenticator:
+def start_authenticator(
+    context: zmq.Context, keys: CurveKeys, on_denied: Callable[[bytes], None] | None = None
+) -> ThreadAuthenticator:
     """Start a ZAP handler on ``context`` that admits only the client keys in ``keys.allowed``.
 
     ``on_denied(z85_public_key)`` runs in the handler's thread for every refused handshake. The

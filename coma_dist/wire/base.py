@@ -16,7 +16,10 @@ PROTOCOL_VERSION = 2
 
 # wire dtype code -> numpy dtype; anything else is refused (no object, void or complex arrays)
 DTYPES: dict[str, np.dtype] = {
-    "f4": np.dtype("<f4"), "i4": np.dtype("<i4"), "i8": np.dtype("<i8"), "u1": np.dtype("u1"),
+    "f4": np.dtype("<f4"),
+    "i4": np.dtype("<i4"),
+    "i8": np.dtype("<i8"),
+    "u1": np.dtype("u1"),
     "b1": np.dtype("?"),
 }
 CODES = {dt: code for code, dt in DTYPES.items()}

@@ -29,10 +29,16 @@ def add_keys_command(subparsers: argparse._SubParsersAction) -> None:
     """Register ``coma keys DIR [--clients NAME ...] [--force]``."""
     keys = subparsers.add_parser("keys", help="make CURVE keys and the worker allow-list for cluster.curve=true")
     keys.add_argument("dir", help="folder to write (server.key, server.key_secret, clients/, allowed/)")
-    keys.add_argument("--clients", nargs="+", default=[DEFAULT_CLIENT], metavar="NAME",
-                      help=f"one key pair per worker machine or group (default: {DEFAULT_CLIENT})")
-    keys.add_argument("--force", action="store_true",
-                      help="replace an existing key set; every key issued before stops being accepted")
+    keys.add_argument(
+        "--clients",
+        nargs="+",
+        default=[DEFAULT_CLIENT],
+        metavar="NAME",
+        help=f"one key pair per worker machine or group (default: {DEFAULT_CLIENT})",
+    )
+    keys.add_argument(
+        "--force", action="store_true", help="replace an existing key set; every key issued before stops being accepted"
+    )
 
 
 def run_keys(args: argparse.Namespace) -> int:

@@ -43,8 +43,10 @@ def _header(msg: Message, arrays: list[tuple[str, np.ndarray]]) -> bytes:
             raise TypeError(f"array {name!r}: dtype {arr.dtype} cannot go on the wire (allowed: {sorted(DTYPES)})")
         specs.append([name, code, list(arr.shape)])
     if not isinstance(msg.body, Body):  # a map here was never checked: only make() or decode builds a body
-        raise TypeError(f"{msg.type!r} message: body must be a typed record (messages.make builds one), "
-                        f"got {type(msg.body).__name__}")
+        raise TypeError(
+            f"{msg.type!r} message: body must be a typed record (messages.make builds one), "
+            f"got {type(msg.body).__name__}"
+        )
     head = {"p": PROTOCOL_VERSION, "t": msg.type, "s": msg.sender, "q": msg.seq, "b": msg.body.to_dict(), "a": specs}
     return msgpack.packb(head, use_bin_type=True)
 
@@ -90,8 +92,17 @@ def _parse_header(raw: memoryview, limits: Limits) -> dict:
     if len(raw) > limits.max_header_bytes:
         raise WireError("oversized", f"header of {len(raw)} bytes (limit {limits.max_header_bytes})")
     try:
-        head = msgpack.unpackb(raw, raw=False, strict_map_key=True, use_list=True, max_bin_len=0, max_ext_len=0,
-                               max_str_len=limits.max_header_bytes, max_array_len=65536, max_map_len=65536)
+        head = msgpack.unpackb(
+            raw,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_bin_len=0,
+            max_ext_len=0,
+            max_str_len=limits.max_header_bytes,
+            max_array_len=65536,
+            max_map_len=65536,
+        )
     except Exception as exc:  # msgpack raises many types on hostile input; all mean the same to us
         raise WireError("garbage", f"header is not msgpack ({type(exc).__name__})") from None
     if not isinstance(head, dict) or not {"p", "t", "s", "q", "b", "a"} <= head.keys():

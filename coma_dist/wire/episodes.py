@@ -28,9 +28,16 @@ STEP_ARRAYS = ("reward", "terminated", "truncated")
 
 def make_spec(env_name: str, map_name: str, info: dict) -> dict:
     """What both sides must agree on before a worker's episodes mean anything to the learner."""
-    return {"env": env_name, "map": map_name, "n_agents": int(info["n_agents"]), "n_actions": int(info["n_actions"]),
-            "obs_shape": int(info["obs_shape"]), "state_shape": int(info["state_shape"]),
-            "episode_limit": int(info["episode_limit"]), "protocol": PROTOCOL_VERSION}
+    return {
+        "env": env_name,
+        "map": map_name,
+        "n_agents": int(info["n_agents"]),
+        "n_actions": int(info["n_actions"]),
+        "obs_shape": int(info["obs_shape"]),
+        "state_shape": int(info["state_shape"]),
+        "episode_limit": int(info["episode_limit"]),
+        "protocol": PROTOCOL_VERSION,
+    }
 
 
 def spec_mismatch(ours: dict, theirs: object) -> list[str]:
@@ -67,9 +74,19 @@ def _check_shapes(a: dict[str, np.ndarray], spec: dict, max_episodes: int) -> tu
     steps = int(lengths.sum(dtype=np.int64))
     rows = steps + k
     n, o, s, u = spec["n_agents"], spec["obs_shape"], spec["state_shape"], spec["n_actions"]
-    for name, shape in (("obs", (rows, n, o)), ("state", (rows, s)), ("avail", (rows, n, u)),
-                        ("actions", (rows, n)), ("probs", (rows, n)), ("version", (rows,)), ("epsilon", (rows,)),
-                        ("reward", (steps,)), ("terminated", (steps,)), ("truncated", (steps,)), ("won", (k,))):
+    for name, shape in (
+        ("obs", (rows, n, o)),
+        ("state", (rows, s)),
+        ("avail", (rows, n, u)),
+        ("actions", (rows, n)),
+        ("probs", (rows, n)),
+        ("version", (rows,)),
+        ("epsilon", (rows,)),
+        ("reward", (steps,)),
+        ("terminated", (steps,)),
+        ("truncated", (steps,)),
+        ("won", (k,)),
+    ):
         _expect(name, a[name], shape)
     return steps, rows
 
@@ -108,8 +125,7 @@ def unpack_episodes(msg: Message, spec: dict, current_version: int, max_episodes
     step_starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     returns = np.add.reduceat(a["reward"].astype(np.float64), step_starts)
     episodes = []
-    for j, (r0, s0, length) in enumerate(zip(row_starts.tolist(), step_starts.tolist(), lengths.tolist(),
-                                             strict=True)):
+    for j, (r0, s0, length) in enumerate(zip(row_starts.tolist(), step_starts.tolist(), lengths.tolist(), strict=True)):
         episode = {k: a[k][r0 : r0 + length + 1] for k in ROW_ARRAYS}
         episode.update({k: a[k][s0 : s0 + length] for k in STEP_ARRAYS})
         episode.update({"length": length, "return": float(returns[j]), "won": bool(a["won"][j])})

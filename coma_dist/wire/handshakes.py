@@ -20,8 +20,12 @@ import contextlib
 import zmq
 from zmq.utils.monitor import parse_monitor_message
 
-WATCHED = zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_AUTH | \
-    zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_SUCCEEDED
+WATCHED = (
+    zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+    | zmq.EVENT_HANDSHAKE_SUCCEEDED
+)
 FAILURE_REASONS = ("unknown_key", "plaintext", "wrong_server_key", "other")
 # the learner's log line for each failure it sees (an unknown key is named with the key itself)
 LEARNER_HINTS = {
@@ -77,11 +81,15 @@ def refusal_hint(reason: str, client_public: bytes | None) -> str:
     """The worker's line for a refused handshake: what the learner did and what to change."""
     key = client_public.decode() if client_public else "?"
     if reason == "unknown_key":
-        return (f"refused by the learner: this worker's public key {key} is not in its allow-list (add the "
-                "client's .key to the learner's allowed keys and restart it with --resume auto)")
+        return (
+            f"refused by the learner: this worker's public key {key} is not in its allow-list (add the "
+            "client's .key to the learner's allowed keys and restart it with --resume auto)"
+        )
     if reason == "wrong_server_key":
         return "CURVE handshake failed: this worker's server public key is not the learner's (copy its server.key)"
     if reason == "plaintext":
-        return ("CURVE handshake failed: one side uses CURVE and the other does not (give both keys, or neither "
-                "on loopback)")
+        return (
+            "CURVE handshake failed: one side uses CURVE and the other does not (give both keys, or neither "
+            "on loopback)"
+        )
     return "CURVE handshake with the learner failed"

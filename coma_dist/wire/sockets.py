@@ -84,13 +84,18 @@ def bind_learner(ctx: zmq.Context, ends: Endpoints, max_message_bytes: int, keys
     control.setsockopt(zmq.ROUTER_MANDATORY, 1)
     control.setsockopt(zmq.SNDHWM, 64)
     control.setsockopt(zmq.RCVHWM, 64)
-    bound = Endpoints(ends.host, _bind(episodes, ends.host, ends.episode_port),
-                      _bind(params, ends.host, ends.param_port), _bind(control, ends.host, ends.control_port))
+    bound = Endpoints(
+        ends.host,
+        _bind(episodes, ends.host, ends.episode_port),
+        _bind(params, ends.host, ends.param_port),
+        _bind(control, ends.host, ends.control_port),
+    )
     return LearnerSockets(episodes, params, control, bound)
 
 
-def connect_worker(ctx: zmq.Context, ends: Endpoints, identity: bytes, send_hwm: int, max_message_bytes: int,
-                   keys=None, watch=None) -> WorkerSockets:
+def connect_worker(
+    ctx: zmq.Context, ends: Endpoints, identity: bytes, send_hwm: int, max_message_bytes: int, keys=None, watch=None
+) -> WorkerSockets:
     """A worker's three sockets, connected; subscribe before asking for a snapshot (Clone pattern).
 
     ``watch(control_socket)`` runs before anything connects (to monitor its handshakes).
@@ -129,7 +134,9 @@ def is_loopback(host: str) -> bool:
 def check_exposure(c) -> None:
     """Refuse to listen beyond this machine in plaintext unless the operator said ``--insecure``."""
     if not is_loopback(c.host) and not c.curve and not c.insecure:
-        raise ValueError(f"refusing to bind {c.host} without CURVE: anyone who can reach ports "
-                         f"{c.episode_port}-{c.control_port} could join, send episodes and read the policy. "
-                         "Give keys (--keys-dir DIR from `coma keys DIR`), bind 127.0.0.1, or say --insecure "
-                         "(cluster.insecure=true) on a network you trust")
+        raise ValueError(
+            f"refusing to bind {c.host} without CURVE: anyone who can reach ports "
+            f"{c.episode_port}-{c.control_port} could join, send episodes and read the policy. "
+            "Give keys (--keys-dir DIR from `coma keys DIR`), bind 127.0.0.1, or say --insecure "
+            "(cluster.insecure=true) on a network you trust"
+        )

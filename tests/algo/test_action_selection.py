@@ -126,8 +126,9 @@ def test_loss_edges() -> None:
     """One valid entry is its own mean; the entropy bonus is off by default and scales with its coefficient."""
     log_pi, adv, ent = torch.tensor([[-1.0, -2.0]]), torch.tensor([[3.0, 5.0]]), torch.tensor([[0.5, 0.7]])
     one = torch.tensor([[1.0, 0.0]])
-    torch.testing.assert_close(critic_td_loss(torch.tensor([[2.0, 9.0]]), torch.tensor([[0.5, 0.0]]), one),
-                               torch.tensor(2.25))
+    torch.testing.assert_close(
+        critic_td_loss(torch.tensor([[2.0, 9.0]]), torch.tensor([[0.5, 0.0]]), one), torch.tensor(2.25)
+    )
     torch.testing.assert_close(coma_actor_loss(log_pi, adv, one, ent), torch.tensor(3.0))
     torch.testing.assert_close(coma_actor_loss(log_pi, adv, one, ent, entropy_coef=1.0), torch.tensor(2.5))
 

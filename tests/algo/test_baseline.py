@@ -69,8 +69,9 @@ def test_baseline_and_advantage_pin_the_counterfactual_value() -> None:
     wrong = {"zero": [], "max": [], "mean": [], "taken": []}  # |b - a wrong baseline| over all cases
     for joint in itertools.product(range(A), repeat=N):
         # the critic's per-agent output: Q with agent a's action varied, the others at the joint action
-        q_all = torch.stack([payoff[(slice(None), *joint[1:])], payoff[joint[0], :, joint[2]],
-                             payoff[(*joint[:2], slice(None))]])
+        q_all = torch.stack(
+            [payoff[(slice(None), *joint[1:])], payoff[joint[0], :, joint[2]], payoff[(*joint[:2], slice(None))]]
+        )
         b = counterfactual_baseline(q_all, pi)
         adv = coma_advantages(q_all, pi, torch.tensor(joint))
         for a in range(N):

@@ -64,8 +64,16 @@ def game_config(algo: str, actor_lr: float = 1e-2) -> Config:
         actor=replace(cfg.actor, hidden_dim=16),
         critic=replace(cfg.critic, hidden_dim=64),
         exploration=replace(cfg.exploration, epsilon_start=0.5, epsilon_finish=0.02, epsilon_anneal_time=2000),
-        learner=replace(cfg.learner, batch_episodes=BATCH, actor_lr=actor_lr, critic_lr=3e-3, optimizer="adam",
-                        critic_updates=4, target_update_interval=20, standardise_rewards=True),
+        learner=replace(
+            cfg.learner,
+            batch_episodes=BATCH,
+            actor_lr=actor_lr,
+            critic_lr=3e-3,
+            optimizer="adam",
+            critic_updates=4,
+            target_update_interval=20,
+            standardise_rewards=True,
+        ),
     )
 
 
@@ -73,8 +81,9 @@ def make_game(seed: int, luck: float = LUCK) -> LuckyHandsGame:
     return LuckyHandsGame(n_envs=BATCH, seed=seed, n_agents=N_AGENTS, n_actions=N_ACTIONS, luck=luck)
 
 
-def train(algo: str, seed: int, updates: int, actor_lr: float = 1e-2
-          ) -> tuple[ActorCriticLearner, LuckyHandsGame, RolloutCollector]:
+def train(
+    algo: str, seed: int, updates: int, actor_lr: float = 1e-2
+) -> tuple[ActorCriticLearner, LuckyHandsGame, RolloutCollector]:
     """``updates`` on-policy updates of ``BATCH`` episodes each, fully seeded."""
     torch.manual_seed(seed)
     cfg = game_config(algo, actor_lr)
@@ -93,8 +102,9 @@ def train(algo: str, seed: int, updates: int, actor_lr: float = 1e-2
 def greedy_score(learner: ActorCriticLearner, seed: int) -> float:
     """Greedy return / optimum on the luck-free game (same optimal policy, no luck noise)."""
     env = make_game(seed + 1000, luck=0.0)
-    collector = RolloutCollector(env, learner.actor, learner.cfg.actor, env.get_env_info(), CPU,
-                                 torch.Generator().manual_seed(0))
+    collector = RolloutCollector(
+        env, learner.actor, learner.cfg.actor, env.get_env_info(), CPU, torch.Generator().manual_seed(0)
+    )
     _, stats = collector.collect(0.0, record=False, greedy=True)
     return float(stats.returns.mean()) / env.optimal_return
 

@@ -33,16 +33,29 @@ def random_batch(seed: int = 0, lengths=(5, 3, 5, 2), ends=("term", "trunc", "tr
     actions = scores.argmax(-1) * live[:, :, None]
     obs = torch.randn(B, T + 1, N, O, generator=g) * live[:, :, None, None]
     state = torch.randn(B, T + 1, S, generator=g) * live[:, :, None]
-    return EpisodeBatch(obs=obs, state=state, avail_actions=avail, actions=actions,
-                        behaviour_probs=torch.full((B, T + 1, N), 0.5), reward=torch.randn(B, T, generator=g) * filled,
-                        terminated=term, truncated=trunc, filled=filled, epsilon=torch.full((B, T + 1), 0.1))
+    return EpisodeBatch(
+        obs=obs,
+        state=state,
+        avail_actions=avail,
+        actions=actions,
+        behaviour_probs=torch.full((B, T + 1, N), 0.5),
+        reward=torch.randn(B, T, generator=g) * filled,
+        terminated=term,
+        truncated=trunc,
+        filled=filled,
+        epsilon=torch.full((B, T + 1), 0.1),
+    )
 
 
 def config(algo: str = "coma", **learner) -> Config:
     """Small networks and one critic step per batch unless a test asks otherwise."""
     cfg = Config(algo=algo)
-    return replace(cfg, actor=replace(cfg.actor, hidden_dim=16), critic=replace(cfg.critic, hidden_dim=32),
-                   learner=replace(cfg.learner, **{"critic_updates": 1, **learner}))
+    return replace(
+        cfg,
+        actor=replace(cfg.actor, hidden_dim=16),
+        critic=replace(cfg.critic, hidden_dim=32),
+        learner=replace(cfg.learner, **{"critic_updates": 1, **learner}),
+    )
 
 
 def params(module) -> list[torch.Tensor]:
@@ -60,8 +73,19 @@ def test_one_step_changes_parameters_and_reports_stats(algo: str) -> None:
     actor0, critic0 = params(learner.actor), params(learner.critic)
     stats = learner.train(random_batch(), t_env=100, episode=4)
     assert not same(actor0, params(learner.actor)) and not same(critic0, params(learner.critic))
-    for key in ("critic_loss", "actor_loss", "td_error_abs", "q_taken_mean", "baseline_mean", "advantage_mean",
-                "advantage_std", "pi_max", "entropy", "critic_grad_norm", "actor_grad_norm"):
+    for key in (
+        "critic_loss",
+        "actor_loss",
+        "td_error_abs",
+        "q_taken_mean",
+        "baseline_mean",
+        "advantage_mean",
+        "advantage_std",
+        "pi_max",
+        "entropy",
+        "critic_grad_norm",
+        "actor_grad_norm",
+    ):
         assert torch.isfinite(torch.tensor(stats[key])), key
     assert stats["critic_steps"] == 1 and stats["nonfinite_skips"] == 0
 
@@ -107,8 +131,9 @@ def test_soft_target_update() -> None:
 @pytest.mark.parametrize("algo", ["coma", "central_qv"])
 def test_critic_loss_decreases_on_fixed_batch(mode: str, algo: str) -> None:
     torch.manual_seed(0)
-    learner = make_learner(config(algo, critic_train_mode=mode, target_update_interval=10**6, actor_lr=0.0,
-                                  critic_lr=3e-3), ENV_INFO)
+    learner = make_learner(
+        config(algo, critic_train_mode=mode, target_update_interval=10**6, actor_lr=0.0, critic_lr=3e-3), ENV_INFO
+    )
     batch = random_batch(1)
     first = learner.train(batch, 0, 0)
     for _ in range(25):
@@ -228,15 +253,32 @@ def test_optimizer_hyperparameters(name: str) -> None:
 
 def padded(batch: EpisodeBatch, extra: int) -> EpisodeBatch:
     """``batch`` with ``extra`` more padding rows (zeros, nothing available, not filled)."""
+
     def grow(x: torch.Tensor) -> torch.Tensor:
         return torch.cat([x, torch.zeros((x.shape[0], extra) + x.shape[2:], dtype=x.dtype)], 1)
-    return EpisodeBatch(**{f: grow(getattr(batch, f)) for f in ("obs", "state", "avail_actions", "actions",
-                                                               "behaviour_probs", "reward", "terminated",
-                                                               "truncated", "filled", "epsilon")})
+
+    return EpisodeBatch(
+        **{
+            f: grow(getattr(batch, f))
+            for f in (
+                "obs",
+                "state",
+                "avail_actions",
+                "actions",
+                "behaviour_probs",
+                "reward",
+                "terminated",
+                "truncated",
+                "filled",
+                "epsilon",
+            )
+        }
+    )
 
 
-@pytest.mark.parametrize(("algo", "mode"), [("coma", "batched"), ("coma", "sequential"), ("iac_v", "batched"),
-                                            ("central_v", "batched")])
+@pytest.mark.parametrize(
+    ("algo", "mode"), [("coma", "batched"), ("coma", "sequential"), ("iac_v", "batched"), ("central_v", "batched")]
+)
 def test_padding_after_the_longest_episode_changes_nothing(algo: str, mode: str) -> None:
     """A batch padded beyond its longest episode trains exactly as the batch itself (the learner cuts it)."""
     torch.manual_seed(0)
@@ -276,11 +318,20 @@ def test_stats_are_the_masked_means_of_the_pre_update_networks() -> None:
         u = torch.nn.functional.one_hot(batch.actions, A).float()
         inputs = learner.critic.build_inputs(batch.state, batch.obs, u)
         taken_hat = value_taken(learner.target_critic(inputs), batch.actions)
-        targets = td_lambda_targets(batch.reward, taken_hat, batch.terminated, batch.truncated, batch.filled,
-                                    lc.gamma, lc.td_lambda, lc.timeout_bootstrap)
+        targets = td_lambda_targets(
+            batch.reward,
+            taken_hat,
+            batch.terminated,
+            batch.truncated,
+            batch.filled,
+            lc.gamma,
+            lc.td_lambda,
+            lc.timeout_bootstrap,
+        )
         q = learner.critic(inputs).q[:, :T]
-        logits = learner.actor.unroll(build_actor_inputs(batch.obs[:, :T], shift_in_time(u)[:, :T], N,
-                                                         learner.cfg.actor))
+        logits = learner.actor.unroll(
+            build_actor_inputs(batch.obs[:, :T], shift_in_time(u)[:, :T], N, learner.cfg.actor)
+        )
         avail = batch.avail_actions[:, :T] | ~batch.filled[:, :, None, None]
         eps = batch.epsilon[:, :T, None, None]
         pi, log_pi = masked_policy(logits, avail, eps), masked_log_policy(logits, avail, eps)
@@ -289,12 +340,18 @@ def test_stats_are_the_masked_means_of_the_pre_update_networks() -> None:
     baseline = (pi * q).sum(-1)
     rho = pi.gather(-1, actions[..., None]).squeeze(-1) / batch.behaviour_probs[:, :T]
     m = batch.filled[:, :, None].expand(B, T, N)
-    want = {"td_error_abs": (q_taken - targets).abs()[m].mean(), "q_taken_mean": q_taken[m].mean(),
-            "baseline_mean": baseline[m].mean(), "advantage_mean": (q_taken - baseline)[m].mean(),
-            "advantage_std": (q_taken - baseline)[m].std(), "pi_max": pi.max(-1).values[m].mean(),
-            "entropy": entropy(pi, log_pi)[m].mean(), "is_ratio_mean": rho[m].mean(),
-            "is_ratio_truncated": (rho[m] > lc.is_rho_bar).float().mean(),
-            "is_ratio_far": ((rho[m] - 1).abs() > 0.2).float().mean()}
+    want = {
+        "td_error_abs": (q_taken - targets).abs()[m].mean(),
+        "q_taken_mean": q_taken[m].mean(),
+        "baseline_mean": baseline[m].mean(),
+        "advantage_mean": (q_taken - baseline)[m].mean(),
+        "advantage_std": (q_taken - baseline)[m].std(),
+        "pi_max": pi.max(-1).values[m].mean(),
+        "entropy": entropy(pi, log_pi)[m].mean(),
+        "is_ratio_mean": rho[m].mean(),
+        "is_ratio_truncated": (rho[m] > lc.is_rho_bar).float().mean(),
+        "is_ratio_far": ((rho[m] - 1).abs() > 0.2).float().mean(),
+    }
     stats = learner.train(batch, 0, 0)
     for key, value in want.items():
         assert stats[key] == pytest.approx(float(value), rel=1e-5, abs=1e-6), key

@@ -57,28 +57,52 @@ def tiny_batch() -> EpisodeBatch:
     avail = torch.ones(B, T + 1, N, A, dtype=torch.bool)
     avail[0, 1, 0, 2] = avail[0, 2, 1, 0] = avail[1, 0, 1, 1] = avail[0, 4, 0, 1] = False
     avail &= live[:, :, None, None]  # padding rows: nothing available
-    actions = torch.tensor([[[0, 1], [1, 2], [2, 1], [0, 0], [2, 2]],
-                            [[1, 0], [2, 2], [0, 1], [0, 0], [0, 0]]])
+    actions = torch.tensor([[[0, 1], [1, 2], [2, 1], [0, 0], [2, 2]], [[1, 0], [2, 2], [0, 1], [0, 0], [0, 0]]])
     assert avail.gather(-1, actions[..., None]).squeeze(-1)[live].all()
     obs = torch.randn(B, T + 1, N, O, generator=g, dtype=F64) * live[:, :, None, None]
     state = torch.randn(B, T + 1, S, generator=g, dtype=F64) * live[:, :, None]
     reward = torch.tensor([[0.5, -0.25, 1.0, 0.75], [1.5, 2.0, 0.0, 0.0]])  # exact in float32
     epsilon = torch.tensor([[0.3, 0.3, 0.2, 0.2, 0.2], [0.15, 0.15, 0.15, 0.0, 0.0]], dtype=F64)
-    return EpisodeBatch(obs=obs, state=state, avail_actions=avail, actions=actions,
-                        behaviour_probs=torch.full((B, T + 1, N), 0.5), reward=reward, terminated=terminated,
-                        truncated=truncated, filled=filled, epsilon=epsilon)
+    return EpisodeBatch(
+        obs=obs,
+        state=state,
+        avail_actions=avail,
+        actions=actions,
+        behaviour_probs=torch.full((B, T + 1, N), 0.5),
+        reward=reward,
+        terminated=terminated,
+        truncated=truncated,
+        filled=filled,
+        epsilon=epsilon,
+    )
 
 
 def config(algo: str, **learner) -> Config:
     cfg = Config(algo=algo)
-    plain = dict(gamma=GAMMA, td_lambda=LAMBDA, entropy_coef=ENTROPY, optimizer="rmsprop", optim_alpha=ALPHA,
-                 optim_eps=OPT_EPS, actor_lr=0.2, critic_lr=0.1, critic_updates=2, target_update_interval=10**6,
-                 grad_norm_clip=1.0, standardise_rewards=False)
-    return replace(cfg, actor=replace(cfg.actor, hidden_dim=4), critic=replace(cfg.critic, hidden_dim=5),
-                   learner=replace(cfg.learner, **{**plain, **learner}))
+    plain = dict(
+        gamma=GAMMA,
+        td_lambda=LAMBDA,
+        entropy_coef=ENTROPY,
+        optimizer="rmsprop",
+        optim_alpha=ALPHA,
+        optim_eps=OPT_EPS,
+        actor_lr=0.2,
+        critic_lr=0.1,
+        critic_updates=2,
+        target_update_interval=10**6,
+        grad_norm_clip=1.0,
+        standardise_rewards=False,
+    )
+    return replace(
+        cfg,
+        actor=replace(cfg.actor, hidden_dim=4),
+        critic=replace(cfg.critic, hidden_dim=5),
+        learner=replace(cfg.learner, **{**plain, **learner}),
+    )
 
 
 # ---------------------------------------------------------------- the reference's networks (functional)
+
 
 def linear(p: dict, name: str, x: torch.Tensor) -> torch.Tensor:
     return x @ p[f"{name}.weight"].T + p[f"{name}.bias"]
@@ -115,21 +139,34 @@ def onehot(u: torch.Tensor) -> torch.Tensor:
 
 def actor_inputs(batch: EpisodeBatch) -> torch.Tensor:
     """o^a_t || u^a_{t-1} (zeros at t = 0) || id(a), per (b, t, a): [B, T+1, N, O+A+N]."""
-    rows = [[[torch.cat([batch.obs[b, t, a], onehot(batch.actions[b, t - 1, a]) if t else torch.zeros(A),
-                         torch.eye(N)[a]]) for a in range(N)] for t in range(T + 1)] for b in range(B)]
+    rows = [
+        [
+            [
+                torch.cat(
+                    [batch.obs[b, t, a], onehot(batch.actions[b, t - 1, a]) if t else torch.zeros(A), torch.eye(N)[a]]
+                )
+                for a in range(N)
+            ]
+            for t in range(T + 1)
+        ]
+        for b in range(B)
+    ]
     return torch.stack([torch.stack([torch.stack(r) for r in ep]) for ep in rows])
 
 
 def critic_inputs(batch: EpisodeBatch, with_actions: bool) -> torch.Tensor:
     """s_t || o^a_t || u^{-a}_t (own block zero) || u_{t-1} (all agents) || id(a): [B, T+1, N, in]."""
+
     def one(b: int, t: int, a: int) -> torch.Tensor:
         blocks = [batch.state[b, t], batch.obs[b, t, a]]
         if with_actions:
             blocks += [torch.zeros(A) if j == a else onehot(batch.actions[b, t, j]) for j in range(N)]
         blocks += [onehot(batch.actions[b, t - 1, j]) if t else torch.zeros(A) for j in range(N)]
         return torch.cat(blocks + [torch.eye(N)[a]])
-    return torch.stack([torch.stack([torch.stack([one(b, t, a) for a in range(N)]) for t in range(T + 1)])
-                        for b in range(B)])
+
+    return torch.stack(
+        [torch.stack([torch.stack([one(b, t, a) for a in range(N)]) for t in range(T + 1)]) for b in range(B)]
+    )
 
 
 def critic_forward(algo: str, p: dict, batch: EpisodeBatch) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -146,16 +183,19 @@ def critic_forward(algo: str, p: dict, batch: EpisodeBatch) -> tuple[torch.Tenso
 
 # ---------------------------------------------------------------- the reference's maths
 
+
 def lambda_returns(rewards, q_hat, bootstrap: bool) -> torch.Tensor:
     """G^lambda_t = (1 - lambda) sum_{n < N_t} lambda^{n-1} G^(n)_t + lambda^{N_t - 1} G^(N_t)_t, N_t = L - t."""
     g = torch.zeros(B, T, N, dtype=F64)
     for b, length in enumerate(LENGTHS):
         boot = bootstrap and b == 0  # episode 0 timed out, episode 1 terminated
         for t in range(length):
+
             def nstep(n: int, b=b, t=t, length=length, boot=boot) -> torch.Tensor:
                 ret = sum(GAMMA**k * float(rewards[b, t + k]) for k in range(n))
                 end = t + n == length
                 return ret + (0.0 if end and not boot else GAMMA**n * q_hat[b, t + n])
+
             steps = length - t
             mix = sum((1 - LAMBDA) * LAMBDA ** (n - 1) * nstep(n) for n in range(1, steps))
             g[b, t] = mix + LAMBDA ** (steps - 1) * nstep(steps)
@@ -204,8 +244,9 @@ def leaf_params(module) -> dict:
     return {k: v.detach().clone().requires_grad_(True) for k, v in module.named_parameters()}
 
 
-def reference(algo: str, learner, batch: EpisodeBatch, mode: str, value_advantage: str, bootstrap: bool,
-              expected: bool = False) -> dict:
+def reference(
+    algo: str, learner, batch: EpisodeBatch, mode: str, value_advantage: str, bootstrap: bool, expected: bool = False
+) -> dict:
     cfg = learner.lcfg
     critic_p, target_p, actor_p = (leaf_params(m) for m in (learner.critic, learner.target_critic, learner.actor))
     rewards, actions = batch.reward.to(F64), batch.actions
@@ -240,8 +281,9 @@ def reference(algo: str, learner, batch: EpisodeBatch, mode: str, value_advantag
             q_rows[t] = q.detach()[:, t] if q is not None else None
             v_rows[t] = v.detach()[:, t] if v is not None else None
             if any(t < length for length in LENGTHS):
-                critic_opt.step(critic_loss(q[:, :T] if q is not None else None,
-                                            v[:, :T] if v is not None else None, rows={t}))
+                critic_opt.step(
+                    critic_loss(q[:, :T] if q is not None else None, v[:, :T] if v is not None else None, rows={t})
+                )
         q_rec = torch.stack([q_rows[t] for t in range(T)], 1) if q is not None else None
         v_rec = torch.stack([v_rows[t] for t in range(T)], 1) if v is not None else None
 
@@ -269,9 +311,14 @@ def reference(algo: str, learner, batch: EpisodeBatch, mode: str, value_advantag
     actor_loss = -filled_mean(surrogate + ENTROPY * h)
     actor_opt = Optimiser(actor_p, cfg.actor_lr, cfg.grad_norm_clip)
     actor_opt.step(actor_loss)
-    return {"critic": critic_opt.params, "actor": actor_opt.params, "target": target_p,
-            "actor_norm": actor_opt.norms[0], "critic_norms": critic_opt.norms,
-            "actor_loss": float(actor_loss.detach())}
+    return {
+        "critic": critic_opt.params,
+        "actor": actor_opt.params,
+        "target": target_p,
+        "actor_norm": actor_opt.norms[0],
+        "critic_norms": critic_opt.norms,
+        "actor_loss": float(actor_loss.detach()),
+    }
 
 
 def perturbed_learner(cfg: Config):
@@ -312,11 +359,19 @@ EXPECTED_CASES = [  # the expected actor gradient: (algo, critic mode, value adv
 ]
 
 
-@pytest.mark.parametrize(("algo", "mode", "value_advantage", "bootstrap", "clip", "gradient"),
-                         [(*c, "sampled") for c in CASES] + [(*c, "expected") for c in EXPECTED_CASES])
+@pytest.mark.parametrize(
+    ("algo", "mode", "value_advantage", "bootstrap", "clip", "gradient"),
+    [(*c, "sampled") for c in CASES] + [(*c, "expected") for c in EXPECTED_CASES],
+)
 def test_train_matches_the_hand_derived_update(algo, mode, value_advantage, bootstrap, clip, gradient) -> None:
-    cfg = config(algo, critic_train_mode=mode, value_advantage=value_advantage, timeout_bootstrap=bootstrap,
-                 grad_norm_clip=clip, actor_gradient=gradient)
+    cfg = config(
+        algo,
+        critic_train_mode=mode,
+        value_advantage=value_advantage,
+        timeout_bootstrap=bootstrap,
+        grad_norm_clip=clip,
+        actor_gradient=gradient,
+    )
     learner = perturbed_learner(cfg)
     batch = tiny_batch()
     want = reference(algo, learner, batch, mode, value_advantage, bootstrap, expected=gradient == "expected")
@@ -353,8 +408,16 @@ def test_learner_policy_equals_the_behaviour_with_its_recorded_epsilon() -> None
         for t in range(T + 1):
             for b in range(B):  # one battle at a time so each can use its own row epsilon
                 h = hidden.view(B, N, -1)[b]
-                u, p, h_new = act(learner.actor, learner.cfg.actor, batch.obs[b : b + 1, t], avail[b : b + 1, t],
-                                  last[b : b + 1], h, float(batch.epsilon[b, t]), g)
+                u, p, h_new = act(
+                    learner.actor,
+                    learner.cfg.actor,
+                    batch.obs[b : b + 1, t],
+                    avail[b : b + 1, t],
+                    last[b : b + 1],
+                    h,
+                    float(batch.epsilon[b, t]),
+                    g,
+                )
                 batch.actions[b, t], probs[b, t] = u[0], p[0]
                 hidden.view(B, N, -1)[b] = h_new
             last = F.one_hot(batch.actions[:, t], A).to(F64)
@@ -365,8 +428,20 @@ def test_learner_policy_equals_the_behaviour_with_its_recorded_epsilon() -> None
 
 
 def test_missing_epsilon_is_an_error() -> None:
-    fields = {k: getattr(tiny_batch(), k) for k in ("obs", "state", "avail_actions", "actions", "behaviour_probs",
-                                                    "reward", "terminated", "truncated", "filled")}
+    fields = {
+        k: getattr(tiny_batch(), k)
+        for k in (
+            "obs",
+            "state",
+            "avail_actions",
+            "actions",
+            "behaviour_probs",
+            "reward",
+            "terminated",
+            "truncated",
+            "filled",
+        )
+    }
     with pytest.raises(TypeError, match="epsilon"):
         EpisodeBatch(**fields)
     with pytest.raises(ValueError, match=r"epsilon must be a \[B, T\+1\]"):

@@ -115,8 +115,9 @@ def stepwise_lambda_return(rewards, target_q, term, trunc, filled, gamma, lam, b
 @pytest.mark.parametrize("lam", [0.0, 0.8, 1.0])
 def test_td_lambda_equals_the_stepwise_blend_in_float64(bootstrap: bool, lam: float) -> None:
     """Long, padded episodes: the same values as the step-by-step recurrence to float64 rounding."""
-    rewards, target_q, term, trunc, filled = make_episodes([60, 27, 1, 45], 64, ["trunc", "term", "term", "trunc"],
-                                                           n_agents=3, seed=7)
+    rewards, target_q, term, trunc, filled = make_episodes(
+        [60, 27, 1, 45], 64, ["trunc", "term", "term", "trunc"], n_agents=3, seed=7
+    )
     rewards, target_q = rewards.double(), target_q.double()
     got = td_lambda_targets(rewards, target_q, term, trunc, filled, 0.99, lam, bootstrap)
     want = stepwise_lambda_return(rewards, target_q, term, trunc, filled, 0.99, lam, bootstrap)

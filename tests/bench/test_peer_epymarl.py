@@ -12,14 +12,20 @@ from bench import peer_epymarl
 
 def test_equal_steps_takes_each_tools_last_evaluation_within_the_fewer_steps():
     ours = {"env_steps": 9000, "wall_s": 10.0, "peak_rss_bytes": 2**20, "curve": [(0, 0.1, 0.2), (5000, 0.5, 0.4)]}
-    theirs = {"env_steps": 6000, "wall_s": 12.0, "peak_rss_bytes": 3 * 2**20,
-              "curve": [(0, 0.0, None), (4000, 0.3, 0.25), (6000, 0.6, 0.5)]}
+    theirs = {
+        "env_steps": 6000,
+        "wall_s": 12.0,
+        "peak_rss_bytes": 3 * 2**20,
+        "curve": [(0, 0.0, None), (4000, 0.3, 0.25), (6000, 0.6, 0.5)],
+    }
     text = peer_epymarl.table({"lbforaging": {"coma-dist": ours, "EPyMARL": theirs}})
     rows = text.splitlines()[2:]
-    assert rows[0] == ("| Foraging-10x10-3p-3f-v3 | coma-dist | 900 | 1 MiB | 0.500 / 0.400 (at 5,000) | "
-                       "0.500 / 0.400 (at 5,000) |")
-    assert rows[1] == ("| Foraging-10x10-3p-3f-v3 | EPyMARL | 500 | 3 MiB | 0.600 / 0.500 (at 6,000) | "
-                       "0.600 / 0.500 (at 6,000) |")
+    assert rows[0] == (
+        "| Foraging-10x10-3p-3f-v3 | coma-dist | 900 | 1 MiB | 0.500 / 0.400 (at 5,000) | 0.500 / 0.400 (at 5,000) |"
+    )
+    assert rows[1] == (
+        "| Foraging-10x10-3p-3f-v3 | EPyMARL | 500 | 3 MiB | 0.600 / 0.500 (at 6,000) | 0.600 / 0.500 (at 6,000) |"
+    )
     assert peer_epymarl.fmt(peer_epymarl.at_steps(theirs["curve"], 3999)) == "0.000 / n/a (at 0)"
     assert peer_epymarl.fmt(None) == "no evaluation yet"
 

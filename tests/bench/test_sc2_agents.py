@@ -20,8 +20,10 @@ def fake_checkout(root):
         (root / "model" / algo / "3m").mkdir(parents=True)
         torch.save(TorchAgent(OBS_3M + A_3M + N_3M, 8, A_3M, seed).state_dict(), root / "model" / algo / "3m" / name)
     (root / "model" / "maven" / "3m").mkdir(parents=True)
-    torch.save({"fc.weight": torch.zeros(2, 2), "hyper_w.weight": torch.zeros(2, 2)},
-               root / "model" / "maven" / "3m" / "rnn_net_params.pkl")
+    torch.save(
+        {"fc.weight": torch.zeros(2, 2), "hyper_w.weight": torch.zeros(2, 2)},
+        root / "model" / "maven" / "3m" / "rnn_net_params.pkl",
+    )
     (root / "model" / "qmix" / "corridor").mkdir(parents=True)
     curves = root / "result" / "qmix" / "3m"
     curves.mkdir(parents=True)
@@ -34,8 +36,18 @@ def test_rows_skips_and_sc2_figures(tmp_path, capsys):
     checkout = fake_checkout(tmp_path / "marl")
     doc = tmp_path / "doc.md"
     doc.write_text(f"intro\n{sc2_agents.BEGIN}\nold table\n{sc2_agents.END}\nrest\n")
-    argv = [str(checkout), "--episodes", "6", "--final", "2", "--rules", "prefer_attackers,keep_in_reach",
-            "--json", "--write-doc", str(doc)]
+    argv = [
+        str(checkout),
+        "--episodes",
+        "6",
+        "--final",
+        "2",
+        "--rules",
+        "prefer_attackers,keep_in_reach",
+        "--json",
+        "--write-doc",
+        str(doc),
+    ]
     assert sc2_agents.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     rows = {row["algo"]: row for row in out["rows"]}

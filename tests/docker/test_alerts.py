@@ -62,11 +62,17 @@ def test_every_alert_has_a_severity_and_says_what_to_do():
 
 def test_the_brief_s_alerts_are_there():
     exprs = {rule["alert"]: rule["expr"] for rule in rules()}
-    for needle in ('up{job="coma-learner"} == 0', 'absent(up{job="coma-learner"})',
-                   "coma_learner_episodes_trained_total", 'coma_learner_episodes_dropped_total{reason="stale"}',
-                   "coma_learner_checkpoint_last_success_timestamp_seconds", "coma_learner_checkpoint_failures_total",
-                   "coma_learner_workers_expected", "coma_learner_auth_failures_total",
-                   "coma_learner_nonfinite_skips_total"):
+    for needle in (
+        'up{job="coma-learner"} == 0',
+        'absent(up{job="coma-learner"})',
+        "coma_learner_episodes_trained_total",
+        'coma_learner_episodes_dropped_total{reason="stale"}',
+        "coma_learner_checkpoint_last_success_timestamp_seconds",
+        "coma_learner_checkpoint_failures_total",
+        "coma_learner_workers_expected",
+        "coma_learner_auth_failures_total",
+        "coma_learner_nonfinite_skips_total",
+    ):
         assert any(needle in expr for expr in exprs.values()), needle
 
 

@@ -44,8 +44,22 @@ LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 COMA_UID = 10001
 # docker-compose refuses docker-compose.yml without the Grafana password (tested below); any value will do here
 COMPOSE_ENV = {**os.environ, "GRAFANA_ADMIN_PASSWORD": "test-only-password"}
-NOT_METRICS = {"by", "without", "on", "ignoring", "group_left", "group_right", "bool", "and", "or", "unless",
-               "offset", "le", "inf", "nan"}
+NOT_METRICS = {
+    "by",
+    "without",
+    "on",
+    "ignoring",
+    "group_left",
+    "group_right",
+    "bool",
+    "and",
+    "or",
+    "unless",
+    "offset",
+    "le",
+    "inf",
+    "nan",
+}
 
 
 # ------------------------------------------------------------------ daemon command lines (shared)
@@ -189,8 +203,9 @@ def mounts(service: dict) -> dict[str, tuple[str, str]]:
 
 
 def bind_mounts(service: dict, base: Path) -> dict[str, Path]:
-    return {target: (base / source).resolve() for target, (source, _) in mounts(service).items()
-            if source.startswith(".")}
+    return {
+        target: (base / source).resolve() for target, (source, _) in mounts(service).items() if source.startswith(".")
+    }
 
 
 def compose_config(*files: Path, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -198,8 +213,9 @@ def compose_config(*files: Path, env: dict | None = None) -> subprocess.Complete
     argv = [binary]
     for path in files:
         argv += ["-f", str(path)]
-    return subprocess.run([*argv, "config"], capture_output=True, text=True, timeout=60, cwd=REPO,
-                          env=COMPOSE_ENV if env is None else env)
+    return subprocess.run(
+        [*argv, "config"], capture_output=True, text=True, timeout=60, cwd=REPO, env=COMPOSE_ENV if env is None else env
+    )
 
 
 @pytest.fixture(scope="module")
@@ -233,8 +249,9 @@ def stack_daemons(stack) -> dict[str, Daemon]:
 # ------------------------------------------------------------------ every compose file
 
 
-@pytest.mark.parametrize("files", [(COMPOSE,), (COMPOSE, GPU_COMPOSE), (STACK,)],
-                         ids=["compose", "compose+gpu", "stack"])
+@pytest.mark.parametrize(
+    "files", [(COMPOSE,), (COMPOSE, GPU_COMPOSE), (STACK,)], ids=["compose", "compose+gpu", "stack"]
+)
 def test_docker_compose_accepts_the_file(files):
     run = compose_config(*files)
     assert run.returncode == 0, run.stderr
@@ -334,8 +351,10 @@ def test_compose_makes_the_keys_once_as_the_container_user(compose, daemons):
 
 def test_compose_healthchecks_use_coma_health_on_the_metrics_ports(compose, daemons):
     learner, worker = daemons["coma-learner"], daemons["coma-worker"]
-    for daemon, port, ready in ((learner, learner.cluster().metrics_port, True),
-                                (worker, worker.args.metrics_port, False)):
+    for daemon, port, ready in (
+        (learner, learner.cluster().metrics_port, True),
+        (worker, worker.args.metrics_port, False),
+    ):
         service = compose["services"][daemon.service]
         test = service["healthcheck"]["test"]
         assert test[0] == "CMD"
@@ -411,8 +430,10 @@ def test_stack_turns_curve_on_with_docker_secrets(stack, stack_daemons):
     learner, worker = stack_daemons["coma-learner"], stack_daemons["coma-worker"]
     cluster = learner.cluster()
     learner_secrets = secret_files(stack["services"][learner.service], str(COMA_UID))
-    assert learner_secrets == {cluster.server_key_file: "coma_server_key_secret",
-                               cluster.allowed_keys: "coma_allowed_keys"}
+    assert learner_secrets == {
+        cluster.server_key_file: "coma_server_key_secret",
+        cluster.allowed_keys: "coma_allowed_keys",
+    }
     worker_secrets = secret_files(stack["services"][worker.service], str(COMA_UID))
     assert worker_secrets == {worker.args.server_key: "coma_server_key", worker.args.client_key: "coma_client_key"}
     assert not cluster.keys_dir and not worker.args.keys_dir
@@ -475,7 +496,8 @@ def test_prometheus_scrapes_the_daemons_metrics_ports(compose, daemons, stack, s
         assert static == {f"{learner.service}:{learner.cluster().metrics_port}"}
         # Swarm names a service's tasks tasks.NAME; compose gives its worker containers the same alias
         assert [(sd["names"], sd["type"], sd["port"]) for sd in dns] == [
-            ([f"tasks.{worker.service}"], "A", worker.args.metrics_port)]
+            ([f"tasks.{worker.service}"], "A", worker.args.metrics_port)
+        ]
     worker = compose["services"][daemons["coma-worker"].service]
     assert f"tasks.{daemons['coma-worker'].service}" in worker["networks"]["default"]["aliases"]
 
@@ -509,7 +531,8 @@ def test_grafana_provisioning_points_at_prometheus_and_the_dashboards(compose):
     provider = yaml.safe_load((provisioning / "dashboards" / "dashboards.yml").read_text())["providers"][0]
     assert bound[provider["options"]["path"]] == DASHBOARD.parent
     uids = {t["datasource"]["uid"] for p in dashboard_panels() for t in p["targets"]} | {
-        p["datasource"]["uid"] for p in dashboard_panels()}
+        p["datasource"]["uid"] for p in dashboard_panels()
+    }
     assert uids == {source["uid"]}
 
 
@@ -554,7 +577,7 @@ def test_dockerfile_layers_dependencies_before_the_code():
     assert first("COPY", "pyproject.toml") < deps < first("COPY", "coma_dist")
     install = first("RUN", "pip install --no-deps /tmp/src")
     assert install > first("COPY", "learner") and "rm -rf /tmp/src" in dockerfile_instructions()[install][1]
-    for word, rest in dockerfile_instructions()[:first("COPY", "coma_dist")]:
+    for word, rest in dockerfile_instructions()[: first("COPY", "coma_dist")]:
         assert not (word == "COPY" and rest.split()[0] in ("coma_dist", "workers", "learner", "."))
 
 
@@ -591,10 +614,22 @@ def test_dockerfile_default_command_is_a_safe_learner():
 
 
 def test_dockerignore_keeps_secrets_and_local_state_out_but_not_the_sources():
-    patterns = [line.strip() for line in (REPO / ".dockerignore").read_text().splitlines()
-                if line.strip() and not line.startswith("#")]
-    for needed in (".git", ".venv*", "runs/", "**/__pycache__", "*.egg-info", "docs/", "bench/", "keys/",
-                   "**/*.key_secret"):
+    patterns = [
+        line.strip()
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    ]
+    for needed in (
+        ".git",
+        ".venv*",
+        "runs/",
+        "**/__pycache__",
+        "*.egg-info",
+        "docs/",
+        "bench/",
+        "keys/",
+        "**/*.key_secret",
+    ):
         assert needed in patterns, needed
 
     def ignored(path: str) -> bool:
@@ -630,7 +665,7 @@ def metric_names(expr: str) -> set[str]:
     expr = re.sub(r"\b(?:by|without|on|ignoring|group_left|group_right)\s*\([^)]*\)", "", expr)
     names = set()
     for match in re.finditer(r"(?<![\w.])[A-Za-z_:][\w:]*", expr):
-        calls = expr[match.end():].lstrip().startswith("(")
+        calls = expr[match.end() :].lstrip().startswith("(")
         if not calls and match.group().lower() not in NOT_METRICS:
             names.add(match.group())
     return names
@@ -659,12 +694,18 @@ def test_dashboard_queries_only_real_metrics():
 
 def test_dashboard_covers_the_essentials():
     used = " ".join(dashboard_exprs())
-    for needle in ("rate(coma_learner_env_steps_trained_total", "rate(coma_learner_env_steps_received_total",
-                   "coma_learner_test_win_ratio", "coma_learner_rolling_win_ratio",
-                   "histogram_quantile(0.5, sum by (le) (rate(coma_learner_policy_lag_versions_bucket",
-                   "histogram_quantile(0.95, sum by (le) (rate(coma_learner_policy_lag_versions_bucket",
-                   "coma_learner_intake_episodes", "coma_learner_workers_connected",
-                   "rate(coma_learner_busy_seconds_total", "rate(coma_learner_bad_messages_total"):
+    for needle in (
+        "rate(coma_learner_env_steps_trained_total",
+        "rate(coma_learner_env_steps_received_total",
+        "coma_learner_test_win_ratio",
+        "coma_learner_rolling_win_ratio",
+        "histogram_quantile(0.5, sum by (le) (rate(coma_learner_policy_lag_versions_bucket",
+        "histogram_quantile(0.95, sum by (le) (rate(coma_learner_policy_lag_versions_bucket",
+        "coma_learner_intake_episodes",
+        "coma_learner_workers_connected",
+        "rate(coma_learner_busy_seconds_total",
+        "rate(coma_learner_bad_messages_total",
+    ):
         assert needle in used, needle
 
 
@@ -734,10 +775,11 @@ def test_deploy_doc_commands_match_the_recipes(stack):
     assert {"coma", "coma-learner", "coma-worker", "docker-compose", "docker", "kubectl", "systemctl"} <= seen
     secrets = {argv[3]: argv[4] for argv in doc_commands() if argv[:3] == ["docker", "secret", "create"]}
     assert set(secrets) == set(stack["secrets"]), "the doc creates every secret the stack needs"
-    made = {argv[2]: argv[argv.index("--clients") + 1:] for argv in doc_commands() if argv[:2] == ["coma", "keys"]}
+    made = {argv[2]: argv[argv.index("--clients") + 1 :] for argv in doc_commands() if argv[:2] == ["coma", "keys"]}
     client = made["keys"][-1]  # the last `coma keys keys` is the Swarm's set: its one pair is coma_client_key
     assert secrets["coma_client_key"] == f"keys/clients/{client}.key_secret"
     generated = yaml.safe_load((DOCKER / "k8s" / "kustomization.yaml").read_text())["secretGenerator"]
     reads = {f.split("=", 1)[1] for g in generated for f in g["files"]}
     assert {f"keys/clients/{name}.key_secret" for name in made["docker/k8s/keys"]} == {
-        r for r in reads if r.startswith("keys/clients/")}
+        r for r in reads if r.startswith("keys/clients/")
+    }

@@ -125,8 +125,11 @@ def secret_mount(workload: dict, objects: list[dict]) -> tuple[str, dict]:
     """(mount path, the rendered Secret) of the workload's one secret volume."""
     spec = workload["spec"]["template"]["spec"]
     volumes = {v["name"]: v for v in spec["volumes"]}
-    found = [(m["mountPath"], volumes[m["name"]]["secret"], m) for m in main_container(workload)["volumeMounts"]
-             if "secret" in volumes.get(m["name"], {})]
+    found = [
+        (m["mountPath"], volumes[m["name"]]["secret"], m)
+        for m in main_container(workload)["volumeMounts"]
+        if "secret" in volumes.get(m["name"], {})
+    ]
     assert len(found) == 1
     path, source, mount = found[0]
     assert mount.get("readOnly") is True, "secrets are mounted read-only"
@@ -145,7 +148,8 @@ def test_kustomization_lists_every_manifest():
     assert kustomization["namespace"] == "coma"
     assert [(g["name"], sorted(f.split("=")[0] for f in g["files"])) for g in kustomization["secretGenerator"]] == [
         ("coma-learner-keys", ["allowed.keys", "server.key_secret"]),
-        ("coma-worker-keys", ["client.key_secret", "server.key"])]
+        ("coma-worker-keys", ["client.key_secret", "server.key"]),
+    ]
     for generator in kustomization["secretGenerator"]:
         for entry in generator["files"]:
             assert entry.split("=", 1)[1].startswith("keys/"), "keys come from the gitignored docker/k8s/keys/"
@@ -175,14 +179,18 @@ def test_every_object_is_in_the_namespace(objects):
 
 @pytest.mark.parametrize("version", KUBERNETES_VERSIONS)
 def test_kubernetes_validate_accepts_every_object(rendered_file, version):
-    run = run_tool([tool("kubernetes-validate"), "--strict", "--kubernetes-version", version, "--quiet",
-                    str(rendered_file)])
+    run = run_tool(
+        [tool("kubernetes-validate"), "--strict", "--kubernetes-version", version, "--quiet", str(rendered_file)]
+    )
     assert run.returncode == 0, run.stdout + run.stderr
 
 
 def checkov_failures(argv: list[str]) -> list[tuple[str, str, str]]:
-    run = run_tool([tool("checkov"), *argv, "-o", "json", "--skip-download", "--compact"], cwd=REPO,
-                   env={**os.environ, "BC_SKIP_MAPPING": "TRUE", "LOG_LEVEL": "ERROR"})
+    run = run_tool(
+        [tool("checkov"), *argv, "-o", "json", "--skip-download", "--compact"],
+        cwd=REPO,
+        env={**os.environ, "BC_SKIP_MAPPING": "TRUE", "LOG_LEVEL": "ERROR"},
+    )
     assert run.returncode in (0, 1), run.stderr[-2000:]
     reports = json.loads(run.stdout)
     reports = reports if isinstance(reports, list) else [reports]
@@ -256,13 +264,19 @@ def workloads(objects: list[dict]) -> list[dict]:
 
 
 def test_pods_are_hardened(objects):
-    numba_cache = re.search(r"NUMBA_CACHE_DIR=(\S+)", " ".join(
-        rest for word, rest in dockerfile_instructions() if word == "ENV")).group(1)
+    numba_cache = re.search(
+        r"NUMBA_CACHE_DIR=(\S+)", " ".join(rest for word, rest in dockerfile_instructions() if word == "ENV")
+    ).group(1)
     for workload in workloads(objects):
         spec = workload["spec"]["template"]["spec"]
         name = workload["metadata"]["name"]
-        assert spec["securityContext"] == {"runAsNonRoot": True, "runAsUser": COMA_UID, "runAsGroup": COMA_UID,
-                                           "fsGroup": COMA_UID, "seccompProfile": {"type": "RuntimeDefault"}}, name
+        assert spec["securityContext"] == {
+            "runAsNonRoot": True,
+            "runAsUser": COMA_UID,
+            "runAsGroup": COMA_UID,
+            "fsGroup": COMA_UID,
+            "seccompProfile": {"type": "RuntimeDefault"},
+        }, name
         assert spec["automountServiceAccountToken"] is False and spec["serviceAccountName"] == "coma"
         assert not spec.get("hostNetwork") and not spec.get("hostPID") and not spec.get("hostIPC")
         volumes = {v["name"]: v for v in spec["volumes"]}
@@ -302,8 +316,11 @@ def test_probes_and_scrape_annotations_use_the_metrics_port(objects):
         if "startupProbe" in container:
             assert container["startupProbe"]["httpGet"]["path"] == "/healthz"
         annotations = workload["spec"]["template"]["metadata"]["annotations"]
-        assert annotations == {"prometheus.io/scrape": "true", "prometheus.io/port": str(port),
-                               "prometheus.io/path": "/metrics"}
+        assert annotations == {
+            "prometheus.io/scrape": "true",
+            "prometheus.io/port": str(port),
+            "prometheus.io/path": "/metrics",
+        }
 
 
 def test_learner_service_is_cluster_internal_and_matches_the_ports(objects, learner):
@@ -317,7 +334,8 @@ def test_learner_service_is_cluster_internal_and_matches_the_ports(objects, lear
     named = {p["name"]: p["containerPort"] for p in main_container(learner)["ports"]}
     cluster = daemon_of(learner).cluster()
     assert {p["port"]: named[p["targetPort"]] for p in service["spec"]["ports"]} == {
-        port: port for port in (*learner_ports(cluster).values(), cluster.metrics_port)}
+        port: port for port in (*learner_ports(cluster).values(), cluster.metrics_port)
+    }
 
 
 # ------------------------------------------------------------------ network policies
@@ -325,13 +343,15 @@ def test_learner_service_is_cluster_internal_and_matches_the_ports(objects, lear
 
 def selects(selector: dict, labels: dict) -> bool:
     return all(labels.get(k) == v for k, v in selector.get("matchLabels", {}).items()) and not selector.get(
-        "matchExpressions")
+        "matchExpressions"
+    )
 
 
 def allowed(policies: list[dict], source: dict, target: dict, port: int) -> bool:
     """Would NetworkPolicy let a pod labelled ``source`` (any namespace: ``ns`` key) reach ``target`` on ``port``?"""
-    applying = [p for p in policies if selects(p["spec"]["podSelector"], target)
-                and "Ingress" in p["spec"]["policyTypes"]]
+    applying = [
+        p for p in policies if selects(p["spec"]["podSelector"], target) and "Ingress" in p["spec"]["policyTypes"]
+    ]
     if not applying:
         return True
     for policy in applying:
@@ -351,11 +371,13 @@ def test_network_policies_let_only_workers_reach_zmq_and_only_prometheus_reach_m
     policies = kind(objects, "NetworkPolicy")
     learner_labels = learner["spec"]["template"]["metadata"]["labels"]
     worker_labels = worker["spec"]["template"]["metadata"]["labels"]
-    pods = {"worker": {"ns": "coma", "labels": worker_labels},
-            "learner": {"ns": "coma", "labels": learner_labels},
-            "prometheus": {"ns": "monitoring", "labels": PROMETHEUS_LABELS},
-            "other pod here": {"ns": "coma", "labels": {"app": "debug"}},
-            "other namespace": {"ns": "default", "labels": worker_labels}}
+    pods = {
+        "worker": {"ns": "coma", "labels": worker_labels},
+        "learner": {"ns": "coma", "labels": learner_labels},
+        "prometheus": {"ns": "monitoring", "labels": PROMETHEUS_LABELS},
+        "other pod here": {"ns": "coma", "labels": {"app": "debug"}},
+        "other namespace": {"ns": "default", "labels": worker_labels},
+    }
     learner_metrics, worker_metrics = metrics_port_of(learner), metrics_port_of(worker)
     for name, source in pods.items():
         for port in LEARNER_ZMQ_PORTS:

@@ -31,10 +31,20 @@ WORKER = UNITS / "coma-worker@.service"
 INSTALL_BIN = "/opt/coma-dist/.venv/bin/"
 INSTANCE = "9101"
 WORKER_ENV = {"COMA_LEARNER": "gpu-box"}  # what /etc/coma/worker.env must set
-HARDENING = {"NoNewPrivileges": "yes", "ProtectSystem": "strict", "ProtectHome": "yes", "PrivateTmp": "yes",
-             "PrivateDevices": "yes", "ProtectKernelTunables": "yes", "ProtectKernelModules": "yes",
-             "ProtectControlGroups": "yes", "RestrictSUIDSGID": "yes", "LockPersonality": "yes",
-             "CapabilityBoundingSet": "", "UMask": "0077"}
+HARDENING = {
+    "NoNewPrivileges": "yes",
+    "ProtectSystem": "strict",
+    "ProtectHome": "yes",
+    "PrivateTmp": "yes",
+    "PrivateDevices": "yes",
+    "ProtectKernelTunables": "yes",
+    "ProtectKernelModules": "yes",
+    "ProtectControlGroups": "yes",
+    "RestrictSUIDSGID": "yes",
+    "LockPersonality": "yes",
+    "CapabilityBoundingSet": "",
+    "UMask": "0077",
+}
 
 
 def read_unit(path: Path) -> dict[str, list[tuple[str, str]]]:
@@ -119,7 +129,8 @@ def test_learner_unit(learner_unit):
     cluster = check_learner(daemon)
     credential_dir = "/run/credentials/coma-learner.service"
     assert {cluster.server_key_file, cluster.allowed_keys} == {
-        f"{credential_dir}/{name}" for name in credentials(learner_unit)}
+        f"{credential_dir}/{name}" for name in credentials(learner_unit)
+    }
     run_dir = daemon.config().run_dir
     service = dict(learner_unit["Service"])
     writable = ["/var/lib/" + service["StateDirectory"], *service["ReadWritePaths"].split()]
@@ -131,12 +142,12 @@ def test_learner_unit(learner_unit):
 
 def test_worker_unit(worker_unit):
     check_common(worker_unit, "on-failure")  # a worker exits 0 only when the run has finished
-    daemon = parse_daemon("coma-worker@.service", exec_argv(worker_unit, f"coma-worker@{INSTANCE}.service",
-                                                              WORKER_ENV))
+    daemon = parse_daemon("coma-worker@.service", exec_argv(worker_unit, f"coma-worker@{INSTANCE}.service", WORKER_ENV))
     check_worker(daemon)
     credential_dir = f"/run/credentials/coma-worker@{INSTANCE}.service"
     assert {daemon.args.server_key, daemon.args.client_key} == {
-        f"{credential_dir}/{name}" for name in credentials(worker_unit)}
+        f"{credential_dir}/{name}" for name in credentials(worker_unit)
+    }
     assert daemon.args.metrics_port == int(INSTANCE), "the instance is the worker's metrics port"
     assert daemon.args.learner == WORKER_ENV["COMA_LEARNER"] and daemon.args.threads == 1
     assert "/etc/coma/worker.env" in values(worker_unit, "Service", "EnvironmentFile")
@@ -150,8 +161,16 @@ def test_systemd_analyze_verifies_the_units(tmp_path):
         text = unit.read_text().replace(INSTALL_BIN, f"{bin_dir}/")
         (tmp_path / unit.name).write_text(text)
         names.append(unit.name.replace("@.", f"@{INSTANCE}."))
-    run = subprocess.run([binary, "verify", *(str(tmp_path / n) for n in names)], capture_output=True, text=True,
-                         timeout=60, cwd=tmp_path)
-    ours = [line for line in (run.stdout + run.stderr).splitlines()
-            if str(tmp_path) in line or any(n.split("@")[0] in line for n in names)]
+    run = subprocess.run(
+        [binary, "verify", *(str(tmp_path / n) for n in names)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
+    ours = [
+        line
+        for line in (run.stdout + run.stderr).splitlines()
+        if str(tmp_path) in line or any(n.split("@")[0] in line for n in names)
+    ]
     assert run.returncode == 0 and ours == [], run.stdout + run.stderr

@@ -22,11 +22,19 @@ class LBFBatched:
     episode lasts ``length`` steps.
     """
 
-    def __init__(self, n_envs: int = 4, seed: int = 0, length: int = 2, faults: dict | None = None,
-                 info: dict | None = None) -> None:
+    def __init__(
+        self, n_envs: int = 4, seed: int = 0, length: int = 2, faults: dict | None = None, info: dict | None = None
+    ) -> None:
         self.n_envs, self.length, self.faults = n_envs, length, faults or {}
-        self.info = {"n_agents": 2, "n_actions": 6, "obs_shape": 23, "state_shape": 46, "episode_limit": 50,
-                     "n_envs": n_envs, **(info or {})}
+        self.info = {
+            "n_agents": 2,
+            "n_actions": 6,
+            "obs_shape": 23,
+            "state_shape": 46,
+            "episode_limit": 50,
+            "n_envs": n_envs,
+            **(info or {}),
+        }
         self.t = np.zeros(n_envs, np.int64)
         self.done = np.zeros(n_envs, bool)
 
@@ -46,9 +54,15 @@ class LBFBatched:
         ended = active & (self.t >= self.length)
         self.done |= ended
         b = self.n_envs
-        fields = {"reward": np.where(active, 1.0, 0.0).astype(np.float32), "terminated": ended,
-                  "truncated": np.zeros(b, bool), "battle_won": np.zeros(b, bool),
-                  "dead_allies": np.zeros(b, np.int64), "dead_enemies": np.zeros(b, np.int64), "active": active}
+        fields = {
+            "reward": np.where(active, 1.0, 0.0).astype(np.float32),
+            "terminated": ended,
+            "truncated": np.zeros(b, bool),
+            "battle_won": np.zeros(b, bool),
+            "dead_allies": np.zeros(b, np.int64),
+            "dead_enemies": np.zeros(b, np.int64),
+            "active": active,
+        }
         return StepResult(**{k: self._out(k, v) for k, v in fields.items()})
 
     def get_obs(self):
@@ -75,29 +89,54 @@ def step(env: CheckedEnv) -> StepResult:
 
 def test_the_issue_example_message():
     env = checked(faults={"get_obs": lambda o: o[:, :, :22].astype(np.float64)})
-    expected = ("LBFBatched.get_obs() returned float64 [4, 2, 22]; expected float32 [4, 2, 23] "
-                "(obs_shape from get_env_info)")
+    expected = (
+        "LBFBatched.get_obs() returned float64 [4, 2, 22]; expected float32 [4, 2, 23] (obs_shape from get_env_info)"
+    )
     with pytest.raises(EnvCheckError, match=re.escape(expected)):
         env.get_obs()
 
 
-@pytest.mark.parametrize(("fault", "call", "message"), [
-    ({"get_state": lambda s: s[:, :40]}, "get_state",
-     "LBFBatched.get_state() returned float32 [4, 40]; expected float32 [4, 46] (state_shape from get_env_info)"),
-    ({"get_avail_actions": lambda a: a.astype(np.int64) * 2}, "get_avail_actions",
-     "LBFBatched.get_avail_actions() returned int64 [4, 2, 6] with values other than 0/1; expected bool"),
-    ({"get_avail_actions": lambda a: a & (np.arange(2) == 0)[None, :, None]}, "get_avail_actions",
-     "LBFBatched.get_avail_actions() gives agent 1 of copy 0 no available action"),
-    ({"get_obs": lambda o: np.where(np.arange(23) == 5, np.nan, o).astype(np.float32)}, "get_obs",
-     "LBFBatched.get_obs() returned a non-finite value nan at [0, 0, 5]"),
-    ({"reward": lambda r: r[:, None]}, "step",
-     "LBFBatched.step() returned reward float32 [4, 1]; expected float32 [4] (n_envs from get_env_info)"),
-    ({"terminated": lambda t: t.astype(np.float32) + 0.5}, "step",
-     "LBFBatched.step() returned terminated float32 [4] with values other than 0/1; expected bool [4]"),
-    ({"reward": lambda r: np.ones_like(r)}, "step",
-     "LBFBatched.step() returned reward 1.0 for copy 0, which was already done; expected 0"),
-    ({"get_obs": lambda o: "not an array"}, "get_obs", "LBFBatched.get_obs() returned str (not a numeric array)"),
-])
+@pytest.mark.parametrize(
+    ("fault", "call", "message"),
+    [
+        (
+            {"get_state": lambda s: s[:, :40]},
+            "get_state",
+            "LBFBatched.get_state() returned float32 [4, 40]; expected float32 [4, 46] (state_shape from get_env_info)",
+        ),
+        (
+            {"get_avail_actions": lambda a: a.astype(np.int64) * 2},
+            "get_avail_actions",
+            "LBFBatched.get_avail_actions() returned int64 [4, 2, 6] with values other than 0/1; expected bool",
+        ),
+        (
+            {"get_avail_actions": lambda a: a & (np.arange(2) == 0)[None, :, None]},
+            "get_avail_actions",
+            "LBFBatched.get_avail_actions() gives agent 1 of copy 0 no available action",
+        ),
+        (
+            {"get_obs": lambda o: np.where(np.arange(23) == 5, np.nan, o).astype(np.float32)},
+            "get_obs",
+            "LBFBatched.get_obs() returned a non-finite value nan at [0, 0, 5]",
+        ),
+        (
+            {"reward": lambda r: r[:, None]},
+            "step",
+            "LBFBatched.step() returned reward float32 [4, 1]; expected float32 [4] (n_envs from get_env_info)",
+        ),
+        (
+            {"terminated": lambda t: t.astype(np.float32) + 0.5},
+            "step",
+            "LBFBatched.step() returned terminated float32 [4] with values other than 0/1; expected bool [4]",
+        ),
+        (
+            {"reward": lambda r: np.ones_like(r)},
+            "step",
+            "LBFBatched.step() returned reward 1.0 for copy 0, which was already done; expected 0",
+        ),
+        ({"get_obs": lambda o: "not an array"}, "get_obs", "LBFBatched.get_obs() returned str (not a numeric array)"),
+    ],
+)
 def test_each_check_names_the_field_what_was_expected_and_what_came(fault, call, message):
     env = checked(faults=fault, length=1)
     with pytest.raises(EnvCheckError, match=re.escape(message)):
@@ -108,8 +147,9 @@ def test_each_check_names_the_field_what_was_expected_and_what_came(fault, call,
 
 
 def test_convertible_outputs_are_converted_with_one_warning():
-    env = checked(faults={"get_obs": lambda o: o.astype(np.float64),
-                          "get_avail_actions": lambda a: a.astype(np.float32)})
+    env = checked(
+        faults={"get_obs": lambda o: o.astype(np.float64), "get_avail_actions": lambda a: a.astype(np.float32)}
+    )
     with pytest.warns(EnvOutputWarning, match=r"get_obs\(\) returned float64 \[4, 2, 23\]; converting to float32"):
         assert env.get_obs().dtype == np.float32
     with pytest.warns(EnvOutputWarning, match="get_avail_actions"):
@@ -122,8 +162,10 @@ def test_convertible_outputs_are_converted_with_one_warning():
 
 def test_first_mode_stops_checking_but_keeps_converting():
     state = {"bad": False}
-    env = checked(length=1, faults={"get_obs": lambda o: o.astype(np.float64),
-                                    "get_state": lambda s: s[:, :3] if state["bad"] else s})
+    env = checked(
+        length=1,
+        faults={"get_obs": lambda o: o.astype(np.float64), "get_state": lambda s: s[:, :3] if state["bad"] else s},
+    )
     with pytest.warns(EnvOutputWarning):
         env.get_obs()
     for _ in range(FIRST_EPISODES):
@@ -140,11 +182,14 @@ def test_first_mode_stops_checking_but_keeps_converting():
         always.get_state()
 
 
-@pytest.mark.parametrize(("info", "message"), [
-    ({"obs_shape": "23"}, "LBFBatched.get_env_info() returned obs_shape='23' (str); expected a positive int"),
-    ({"n_envs": 8}, "LBFBatched.get_env_info() returned n_envs=8; expected 4 (the env's n_envs attribute)"),
-    ({"n_actions": 0}, "returned n_actions=0 (int); expected a positive int"),
-])
+@pytest.mark.parametrize(
+    ("info", "message"),
+    [
+        ({"obs_shape": "23"}, "LBFBatched.get_env_info() returned obs_shape='23' (str); expected a positive int"),
+        ({"n_envs": 8}, "LBFBatched.get_env_info() returned n_envs=8; expected 4 (the env's n_envs attribute)"),
+        ({"n_actions": 0}, "returned n_actions=0 (int); expected a positive int"),
+    ],
+)
 def test_env_info_is_checked_at_start_up(info, message):
     with pytest.raises(EnvCheckError, match=re.escape(message)):
         CheckedEnv(LBFBatched(info=info))

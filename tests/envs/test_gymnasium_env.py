@@ -58,8 +58,14 @@ def fake(n_envs: int = 2, seed: int = 0, **args):
 
 def test_env_info_state_and_label():
     env = fake()
-    assert env.get_env_info() == {"n_agents": 2, "n_actions": 4, "obs_shape": 3, "state_shape": 6,
-                                  "episode_limit": 5, "n_envs": 2}
+    assert env.get_env_info() == {
+        "n_agents": 2,
+        "n_actions": 4,
+        "obs_shape": 3,
+        "state_shape": 6,
+        "episode_limit": 5,
+        "n_envs": 2,
+    }
     assert env.label == "gymnasium_CoMaFakeTeam-v0"
     env.reset()
     obs, state = env.get_obs(), env.get_state()
@@ -175,8 +181,12 @@ def test_lbforaging_masks_are_its_valid_actions():
     for _ in range(200):
         for a, player in enumerate(raw.players):
             r, c = player.position
-            free = [r > 0 and raw.field[r - 1, c] == 0, r < raw.rows - 1 and raw.field[r + 1, c] == 0,
-                    c > 0 and raw.field[r, c - 1] == 0, c < raw.cols - 1 and raw.field[r, c + 1] == 0]
+            free = [
+                r > 0 and raw.field[r - 1, c] == 0,
+                r < raw.rows - 1 and raw.field[r + 1, c] == 0,
+                c > 0 and raw.field[r, c - 1] == 0,
+                c < raw.cols - 1 and raw.field[r, c + 1] == 0,
+            ]
             assert avail[a].tolist() == [True, *free, raw.adjacent_food(r, c) > 0]
             loads += int(avail[a, 5])
         _, _, avail, out = copy.step((rng.random(avail.shape) * avail).argmax(-1))
@@ -198,6 +208,7 @@ def _rware_effective(raw, agent: int, action: int, stop_at_first: bool, seen: di
 
     ``seen`` memoises outcomes by joint action for one warehouse state (the NOOP joints recur).
     """
+
     def outcome(joint: list[int]) -> tuple:
         key = tuple(joint)
         if key not in seen:

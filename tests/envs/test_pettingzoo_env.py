@@ -69,15 +69,21 @@ def fake_factory(**kwargs) -> FakeParallel:
 
 
 def fake(n_envs: int = 2, seed: int = 0, **args):
-    return make_env(EnvConfig(name="pettingzoo", n_envs=n_envs,
-                              args={"id": f"{__name__}:fake_factory", **args}), seed=seed)
+    return make_env(
+        EnvConfig(name="pettingzoo", n_envs=n_envs, args={"id": f"{__name__}:fake_factory", **args}), seed=seed
+    )
 
 
 def test_agents_in_order_masks_state_and_rewards():
     env = fake()
     info = env.get_env_info()
-    assert (info["n_agents"], info["n_actions"], info["obs_shape"], info["state_shape"], info["episode_limit"]) == \
-        (3, 2, 2, 2, 4)
+    assert (info["n_agents"], info["n_actions"], info["obs_shape"], info["state_shape"], info["episode_limit"]) == (
+        3,
+        2,
+        2,
+        2,
+        4,
+    )
     assert env.label == "pettingzoo_fake_factory"
     env.reset()
     assert env.get_obs()[0, :, 1].tolist() == [0.0, 1.0, 2.0]  # a, b, c in possible_agents order
@@ -151,8 +157,13 @@ def test_mpe2_simple_spread_through_the_adapter():
     need("mpe2")
     env = make_env(EnvConfig(name="pettingzoo", n_envs=2, args={"id": "mpe2.simple_spread_v3"}), seed=0)
     info = env.get_env_info()
-    assert (info["n_agents"], info["n_actions"], info["obs_shape"], info["state_shape"], info["episode_limit"]) == \
-        (3, 5, 18, 54, 25)
+    assert (info["n_agents"], info["n_actions"], info["obs_shape"], info["state_shape"], info["episode_limit"]) == (
+        3,
+        5,
+        18,
+        54,
+        25,
+    )
     env.reset()
     rng = np.random.default_rng(0)
     for t in range(1, 26):

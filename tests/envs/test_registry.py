@@ -49,8 +49,10 @@ class Exploding:
 def test_user_env_constructor_failure_is_one_line_with_its_context():
     with pytest.raises(EnvError) as info:
         make_env(EnvConfig(name=f"{__name__}:Exploding", args={"size": 7}), seed=3, n_envs=2)
-    assert str(info.value) == (f"env {__name__}:Exploding: {__name__}.Exploding.__init__(n_envs=2, seed=3, size=7) "
-                               "failed: KeyError: 'size 7 is not a board'")
+    assert str(info.value) == (
+        f"env {__name__}:Exploding: {__name__}.Exploding.__init__(n_envs=2, seed=3, size=7) "
+        "failed: KeyError: 'size 7 is not a board'"
+    )
 
 
 def test_unknown_names_list_the_valid_ones():

@@ -58,8 +58,12 @@ class Incomplete:
 
 
 def fake(n_envs: int = 2, seed: int = 0, cls: str = "FakeSmac", **args):
-    return make_env(EnvConfig(name="smac_api", n_envs=n_envs,
-                              args={"cls": f"{__name__}:{cls}", "kwargs": {"map_name": "2x"}, **args}), seed=seed)
+    return make_env(
+        EnvConfig(
+            name="smac_api", n_envs=n_envs, args={"cls": f"{__name__}:{cls}", "kwargs": {"map_name": "2x"}, **args}
+        ),
+        seed=seed,
+    )
 
 
 def test_info_label_and_the_seed_of_each_copy():

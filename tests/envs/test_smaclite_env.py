@@ -23,8 +23,17 @@ from coma_dist.sim.maps import get_scenario
 from tests.helpers import fake_smaclite
 
 REAL = os.environ.get("COMA_REAL_SMACLITE") == "1"
-TINY = ["--inline", "--quiet", "--json", "t_max=120", "env.n_envs=2", "learner.batch_episodes=2",
-        "eval.episodes=2", "eval.final_episodes=2", "eval.interval=0"]
+TINY = [
+    "--inline",
+    "--quiet",
+    "--json",
+    "t_max=120",
+    "env.n_envs=2",
+    "learner.batch_episodes=2",
+    "eval.episodes=2",
+    "eval.final_episodes=2",
+    "eval.interval=0",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -57,10 +66,24 @@ def test_smaclite_presets_and_a_map_file(tmp_path):
     assert env("2s3z").get_env_info()["n_agents"] == 5
     assert env("2s3z").get_env_info()["episode_limit"] == SMAC_LIMITS["2s3z"] == 120
     path = tmp_path / "my_5m.json"
-    path.write_text(json.dumps({"name": "my_5m", "num_allied_units": 5, "num_enemy_units": 5, "groups": [
-        {"x": 9, "y": 16, "faction": "ALLY", "units": {"MARINE": 5}},
-        {"x": 23, "y": 16, "faction": "ENEMY", "units": {"MARINE": 5}}], "attack_point": [9, 16],
-        "terrain_preset": "SIMPLE", "num_unit_types": 1, "ally_has_shields": False, "enemy_has_shields": False}))
+    path.write_text(
+        json.dumps(
+            {
+                "name": "my_5m",
+                "num_allied_units": 5,
+                "num_enemy_units": 5,
+                "groups": [
+                    {"x": 9, "y": 16, "faction": "ALLY", "units": {"MARINE": 5}},
+                    {"x": 23, "y": 16, "faction": "ENEMY", "units": {"MARINE": 5}},
+                ],
+                "attack_point": [9, 16],
+                "terrain_preset": "SIMPLE",
+                "num_unit_types": 1,
+                "ally_has_shields": False,
+                "enemy_has_shields": False,
+            }
+        )
+    )
     with pytest.raises(EnvError, match="'my_5m' has no SMAC episode limit; set env.args.time_limit"):
         env(str(path))
     e = env(str(path), time_limit=7)
@@ -114,11 +137,17 @@ def test_dead_agents_have_only_the_no_op_and_are_counted():
     assert (e.get_avail_actions()[0] == np.eye(9, dtype=bool)[0]).all()
 
 
-@pytest.mark.parametrize("args, expected", [
-    ({"map_name": "3m"}, "'map_name' is not an option of env 'smaclite'; its options: time_limit, use_cpp_rvo2"),
-    ({"use_cpp_rvo2": "yes"}, "use_cpp_rvo2 must be auto, true or false, got 'yes'"),
-    ({"time_limit": "long"}, "env.args.time_limit must be an integer >= 0 (0: SMAC's limit for the map), got 'long'"),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        ({"map_name": "3m"}, "'map_name' is not an option of env 'smaclite'; its options: time_limit, use_cpp_rvo2"),
+        ({"use_cpp_rvo2": "yes"}, "use_cpp_rvo2 must be auto, true or false, got 'yes'"),
+        (
+            {"time_limit": "long"},
+            "env.args.time_limit must be an integer >= 0 (0: SMAC's limit for the map), got 'long'",
+        ),
+    ],
+)
 def test_options_are_checked_not_swallowed(args, expected):
     problems = check_env(EnvConfig(name="smaclite", map="3m", args=args))
     if problems:
@@ -141,8 +170,11 @@ def test_constructor_failure_names_env_class_method_and_arguments(tmp_path):
     with pytest.raises(EnvError) as info:
         env(str(bad), time_limit=10)
     message = str(info.value)
-    assert re.match(r"env smaclite: [\w.]+\.SMACliteEnv\.__init__\(map_file='.*bad\.json', seed=5, "
-                    r"use_cpp_rvo2=False\) failed: KeyError: 'groups'$", message), message
+    assert re.match(
+        r"env smaclite: [\w.]+\.SMACliteEnv\.__init__\(map_file='.*bad\.json', seed=5, "
+        r"use_cpp_rvo2=False\) failed: KeyError: 'groups'$",
+        message,
+    ), message
 
 
 def test_readme_line_trains_names_the_run_and_draws_curves(tmp_path, monkeypatch, capsys):
@@ -155,10 +187,13 @@ def test_readme_line_trains_names_the_run_and_draws_curves(tmp_path, monkeypatch
     assert (run / "curves.png").stat().st_size > 0
 
 
-@pytest.mark.parametrize("overrides, expected", [
-    (["env.map=nosuch"], "'nosuch' is not a SMAClite map"),
-    (["env.map=3m", "env.args.map_name=3m"], "'map_name' is not an option of env 'smaclite'"),
-])
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        (["env.map=nosuch"], "'nosuch' is not a SMAClite map"),
+        (["env.map=3m", "env.args.map_name=3m"], "'map_name' is not an option of env 'smaclite'"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2_and_no_run_dir(overrides, expected, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["train", *TINY, "env.name=smaclite", *overrides]) == 2

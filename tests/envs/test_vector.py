@@ -102,10 +102,13 @@ def test_subprocess_equals_sync_step_for_step():
         sub.close()
 
 
-@pytest.mark.parametrize(("fault", "breaker", "message"), [
-    ({"crash_on": 2}, (3, 0), r"counter: env copy 3 failed in its worker process: RuntimeError: boom"),
-    ({"exit_on": 2}, (0, 0), r"env copies 0\.\.1 died \(exit code 3\)"),
-])
+@pytest.mark.parametrize(
+    ("fault", "breaker", "message"),
+    [
+        ({"crash_on": 2}, (3, 0), r"counter: env copy 3 failed in its worker process: RuntimeError: boom"),
+        ({"exit_on": 2}, (0, 0), r"env copies 0\.\.1 died \(exit code 3\)"),
+    ],
+)
 def test_a_failing_copy_or_dead_worker_is_named(fault, breaker, message):
     env = make(n_envs=4, vector="subprocess", **fault)
     env.reset()

@@ -35,8 +35,14 @@ CONFIG = "configs/3m.yaml"
 HEARTBEAT_S, LIVENESS = 0.2, 10
 LIVENESS_S = HEARTBEAT_S * LIVENESS
 SMALL = [
-    "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=0", "eval.final_episodes=4", "eval.episodes=4",
-    "cluster.metrics_port=0", "cluster.worker_metrics_port=0", f"cluster.heartbeat_interval_s={HEARTBEAT_S}",
+    "env.n_envs=4",
+    "learner.batch_episodes=4",
+    "eval.interval=0",
+    "eval.final_episodes=4",
+    "eval.episodes=4",
+    "cluster.metrics_port=0",
+    "cluster.worker_metrics_port=0",
+    f"cluster.heartbeat_interval_s={HEARTBEAT_S}",
     f"cluster.liveness={LIVENESS}",
 ]
 
@@ -74,7 +80,6 @@ def fork_server() -> ForkServer:
     return _fork_server
 
 
-
 class Daemon:
     """One subprocess with its output in files."""
 
@@ -90,8 +95,9 @@ class Daemon:
             self.proc = fork_server().start(module, argv[3:], daemon_env(), REPO, self.out_path, self.err_path)
             return
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
-            self.proc = subprocess.Popen(argv, cwd=REPO, env=env or daemon_env(), stdout=out, stderr=err,
-                                         stdin=subprocess.DEVNULL)
+            self.proc = subprocess.Popen(
+                argv, cwd=REPO, env=env or daemon_env(), stdout=out, stderr=err, stdin=subprocess.DEVNULL
+            )
 
     @property
     def pid(self) -> int:
@@ -118,8 +124,9 @@ class Daemon:
         try:
             return self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"{self.name} (pid {self.pid}) still running after {timeout_s}s\n"
-                                 f"{self.tail()}") from None
+            raise AssertionError(
+                f"{self.name} (pid {self.pid}) still running after {timeout_s}s\n{self.tail()}"
+            ) from None
 
     def stdout(self) -> str:
         return self.out_path.read_text(errors="replace") if self.out_path.exists() else ""
@@ -129,8 +136,10 @@ class Daemon:
 
     def tail(self, chars: int = 2000) -> str:
         state = "running" if self.alive() else f"exited {self.returncode()}"
-        return (f"--- {self.name} pid {self.pid} ({state}) stdout tail:\n{self.stdout()[-chars:]}\n"
-                f"--- {self.name} stderr tail:\n{self.stderr()[-chars:]}")
+        return (
+            f"--- {self.name} pid {self.pid} ({state}) stdout tail:\n{self.stdout()[-chars:]}\n"
+            f"--- {self.name} stderr tail:\n{self.stderr()[-chars:]}"
+        )
 
 
 class Learner(Daemon):
@@ -206,9 +215,19 @@ class Daemons:
     def tails(self) -> str:
         return "\n".join(d.tail() for d in self.started)
 
-    def learner(self, *overrides: str, name: str = "learner", run_dir: Path | None = None, t_max: int = 3000,
-                ports: tuple[int, int, int] = (0, 0, 0), extra: Iterable[str] = (), small: bool = True,
-                wait: bool = True, config: str = CONFIG, quiet: bool = True) -> Learner:
+    def learner(
+        self,
+        *overrides: str,
+        name: str = "learner",
+        run_dir: Path | None = None,
+        t_max: int = 3000,
+        ports: tuple[int, int, int] = (0, 0, 0),
+        extra: Iterable[str] = (),
+        small: bool = True,
+        wait: bool = True,
+        config: str = CONFIG,
+        quiet: bool = True,
+    ) -> Learner:
         """``coma-learner`` on loopback; ports 0 pick free ones (read them from ``.endpoints``).
 
         ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout.
@@ -216,24 +235,67 @@ class Daemons:
         run_dir = Path(run_dir) if run_dir is not None else self.tmp / "run"
         ends = self.tmp / f"{name}.endpoints.json"
         ends.unlink(missing_ok=True)
-        argv = [sys.executable, "-m", "coma_dist.learner.cli", config, *(SMALL if small else []), f"t_max={t_max}",
-                f"run_dir={run_dir}", *overrides, "--episode-port", str(ports[0]), "--param-port", str(ports[1]),
-                "--control-port", str(ports[2]), "--endpoints-file", str(ends), "--threads", "1",
-                *(["--quiet"] if quiet else []), *extra]
+        argv = [
+            sys.executable,
+            "-m",
+            "coma_dist.learner.cli",
+            config,
+            *(SMALL if small else []),
+            f"t_max={t_max}",
+            f"run_dir={run_dir}",
+            *overrides,
+            "--episode-port",
+            str(ports[0]),
+            "--param-port",
+            str(ports[1]),
+            "--control-port",
+            str(ports[2]),
+            "--endpoints-file",
+            str(ends),
+            "--threads",
+            "1",
+            *(["--quiet"] if quiet else []),
+            *extra,
+        ]
         learner = Learner(name, argv, self.logs, ends, run_dir)
         self.track(learner)
         if wait:
             learner.wait_listening()
         return learner
 
-    def worker(self, learner: Learner | tuple[int, int, int], *extra: str, name: str = "worker", seed: int | None = 0,
-               envs: int = 4, metrics_port: int = 0, quiet: bool = False) -> Daemon:
+    def worker(
+        self,
+        learner: Learner | tuple[int, int, int],
+        *extra: str,
+        name: str = "worker",
+        seed: int | None = 0,
+        envs: int = 4,
+        metrics_port: int = 0,
+        quiet: bool = False,
+    ) -> Daemon:
         """``coma-worker`` against a learner (or explicit episode/param/control ports)."""
         ports = learner.ports if isinstance(learner, Learner) else learner
-        argv = [sys.executable, "-m", "coma_dist.workers.cli", "--learner", "127.0.0.1",
-                "--episode-port", str(ports[0]), "--param-port", str(ports[1]), "--control-port", str(ports[2]),
-                "--envs", str(envs),
-                *([] if seed is None else ["--seed", str(seed)]), "--threads", "1", "--id", name, *extra]
+        argv = [
+            sys.executable,
+            "-m",
+            "coma_dist.workers.cli",
+            "--learner",
+            "127.0.0.1",
+            "--episode-port",
+            str(ports[0]),
+            "--param-port",
+            str(ports[1]),
+            "--control-port",
+            str(ports[2]),
+            "--envs",
+            str(envs),
+            *([] if seed is None else ["--seed", str(seed)]),
+            "--threads",
+            "1",
+            "--id",
+            name,
+            *extra,
+        ]
         if metrics_port:
             argv += ["--metrics-port", str(metrics_port)]
         if quiet:
@@ -283,8 +345,14 @@ def metric_sum(metrics: dict[str, float], name: str, **labels: str) -> float:
 # ---------------------------------------------------------------- waiting
 
 
-def wait_until(predicate: Callable[[], object], timeout_s: float, what: str, daemons: Daemons | None = None,
-               interval_s: float = 0.1, watch: Iterable[Daemon] = ()) -> object:
+def wait_until(
+    predicate: Callable[[], object],
+    timeout_s: float,
+    what: str,
+    daemons: Daemons | None = None,
+    interval_s: float = 0.1,
+    watch: Iterable[Daemon] = (),
+) -> object:
     """Poll ``predicate`` until it returns something truthy (returned); else fail naming ``what``.
 
     A predicate that raises ``OSError`` (a daemon not listening yet) counts as false. A daemon
@@ -309,8 +377,9 @@ def wait_until(predicate: Callable[[], object], timeout_s: float, what: str, dae
         time.sleep(interval_s)
 
 
-def metric_reaches(target: Learner | int, name: str, at_least: float, labels: dict | None = None
-                   ) -> Callable[[], float | bool]:
+def metric_reaches(
+    target: Learner | int, name: str, at_least: float, labels: dict | None = None
+) -> Callable[[], float | bool]:
     """A predicate for :func:`wait_until`: the series' value once it is >= ``at_least``, else False."""
 
     def check() -> float | bool:

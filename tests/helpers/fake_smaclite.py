@@ -48,8 +48,15 @@ class MapPreset(Enum):
 
 
 class SMACliteEnv:
-    def __init__(self, map_info: MapInfo | None = None, map_file: str | None = None, seed=None,
-                 use_cpp_rvo2: bool = False, render_mode: str = "human", **kwargs) -> None:
+    def __init__(
+        self,
+        map_info: MapInfo | None = None,
+        map_file: str | None = None,
+        seed=None,
+        use_cpp_rvo2: bool = False,
+        render_mode: str = "human",
+        **kwargs,
+    ) -> None:
         if map_info is None and map_file is None:
             raise ValueError("Either map_info or map_file must be provided.")
         if use_cpp_rvo2:
@@ -73,13 +80,17 @@ class SMACliteEnv:
 
     def get_obs(self) -> tuple:
         enemy_hp = [self.enemies.get(j, 0) / ENEMY_HP for j in range(self.n_enemies)]
-        return tuple(np.array([*enemy_hp, self.agents.get(i, 0) / ALLY_HP], np.float32)
-                     for i in range(self.n_agents))
+        return tuple(np.array([*enemy_hp, self.agents.get(i, 0) / ALLY_HP], np.float32) for i in range(self.n_agents))
 
     def get_state(self) -> np.ndarray:
         allies = [v / ALLY_HP for v in self.agents.values()]  # fails before reset: agents is still a list
-        return np.array([*allies, *(0.0 for _ in range(self.n_agents - len(allies))),
-                         *(self.enemies.get(j, 0) / ENEMY_HP for j in range(self.n_enemies))])
+        return np.array(
+            [
+                *allies,
+                *(0.0 for _ in range(self.n_agents - len(allies))),
+                *(self.enemies.get(j, 0) / ENEMY_HP for j in range(self.n_enemies)),
+            ]
+        )
 
     def get_avail_actions(self) -> list:
         dead = np.zeros(self.n_actions)
@@ -122,7 +133,10 @@ def install(monkeypatch) -> None:
     env.SMACliteEnv = SMACliteEnv
     maps = types.ModuleType("smaclite.env.maps.map")
     maps.MapPreset, maps.MapInfo = MapPreset, MapInfo
-    for name, module in {"smaclite": types.ModuleType("smaclite"), "smaclite.env": env,
-                         "smaclite.env.maps": types.ModuleType("smaclite.env.maps"),
-                         "smaclite.env.maps.map": maps}.items():
+    for name, module in {
+        "smaclite": types.ModuleType("smaclite"),
+        "smaclite.env": env,
+        "smaclite.env.maps": types.ModuleType("smaclite.env.maps"),
+        "smaclite.env.maps.map": maps,
+    }.items():
         monkeypatch.setitem(sys.modules, name, module)

@@ -275,8 +275,13 @@ class _Connection(threading.Thread):
 class FaultProxy:
     """One link: a loopback listening port per upstream port, and the faults it injects (module docstring)."""
 
-    def __init__(self, upstream_ports: Sequence[int], latency_ms: float = 0.0, bandwidth: float | None = None,
-                 listen_ports: Sequence[int] | None = None) -> None:
+    def __init__(
+        self,
+        upstream_ports: Sequence[int],
+        latency_ms: float = 0.0,
+        bandwidth: float | None = None,
+        listen_ports: Sequence[int] | None = None,
+    ) -> None:
         self.upstream_ports = tuple(int(p) for p in upstream_ports)
         self.latency_ms = float(latency_ms)
         self.bandwidth = bandwidth

@@ -28,8 +28,16 @@ import threading
 from pathlib import Path
 
 # torch._dynamo: building the first optimizer imports it (torch's _disable_dynamo wrapper), about 1 s per learner
-PRELOAD = ("torch", "torch._dynamo", "numpy", "zmq", "coma_dist.learner.service", "coma_dist.workers.worker",
-           "coma_dist.cli", "coma_dist.train.inline")
+PRELOAD = (
+    "torch",
+    "torch._dynamo",
+    "numpy",
+    "zmq",
+    "coma_dist.learner.service",
+    "coma_dist.workers.worker",
+    "coma_dist.cli",
+    "coma_dist.train.inline",
+)
 
 
 def _status_code(status: int) -> int:
@@ -130,8 +138,7 @@ class ForkedProcess:
 
     def wait(self, timeout: float | None = None) -> int:
         with self.server.changed:
-            if not self.server.changed.wait_for(lambda: self.pid in self.server.exits or self.server.dead,
-                                                timeout):
+            if not self.server.changed.wait_for(lambda: self.pid in self.server.exits or self.server.dead, timeout):
                 raise subprocess.TimeoutExpired(str(self.pid), timeout)
         if self.pid not in self.server.exits:
             raise RuntimeError("the fork server died; the daemon's status is unknown")
@@ -150,8 +157,14 @@ class ForkServer:
     """The client end: one server per test process, started on first use."""
 
     def __init__(self, repo: Path, env: dict[str, str]) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "tests.helpers.forkserver"], cwd=repo, env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=None)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "tests.helpers.forkserver"],
+            cwd=repo,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=None,
+        )
         self.exits: dict[int, int] = {}
         self.pids: dict[int, int] = {}
         self.dead = False
@@ -173,13 +186,28 @@ class ForkServer:
             self.dead = True
             self.changed.notify_all()
 
-    def start(self, module: str, argv: list[str], env: dict[str, str], cwd: Path, stdout: Path,
-              stderr: Path, timeout_s: float = 30.0) -> ForkedProcess:
+    def start(
+        self,
+        module: str,
+        argv: list[str],
+        env: dict[str, str],
+        cwd: Path,
+        stdout: Path,
+        stderr: Path,
+        timeout_s: float = 30.0,
+    ) -> ForkedProcess:
         with self.lock:
             self.next_id += 1
             rid = self.next_id
-            req = {"id": rid, "module": module, "argv": argv, "env": env, "cwd": str(cwd), "stdout": str(stdout),
-                   "stderr": str(stderr)}
+            req = {
+                "id": rid,
+                "module": module,
+                "argv": argv,
+                "env": env,
+                "cwd": str(cwd),
+                "stdout": str(stdout),
+                "stderr": str(stderr),
+            }
             self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()
         with self.changed:

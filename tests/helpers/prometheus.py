@@ -50,15 +50,22 @@ def scrape_config(targets: dict[str, list[str]], scrape_interval: str) -> dict:
             if not target.startswith(tuple(h + ":" for h in LOOPBACK_HOSTS)):
                 raise ValueError(f"job {job!r}: target {target!r} is not on loopback")
     jobs = [{"job_name": job, "static_configs": [{"targets": list(hosts)}]} for job, hosts in targets.items()]
-    return {"global": {"scrape_interval": scrape_interval, "evaluation_interval": scrape_interval},
-            "scrape_configs": jobs}
+    return {
+        "global": {"scrape_interval": scrape_interval, "evaluation_interval": scrape_interval},
+        "scrape_configs": jobs,
+    }
 
 
 class PrometheusServer:
     """``with PrometheusServer({"learner": ["127.0.0.1:9100"]}) as prom: prom.query("up")``."""
 
-    def __init__(self, targets: dict[str, list[str]], binary: str = PROMETHEUS, scrape_interval: str = "1s",
-                 ready_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        targets: dict[str, list[str]],
+        binary: str = PROMETHEUS,
+        scrape_interval: str = "1s",
+        ready_timeout_s: float = 30.0,
+    ) -> None:
         self.config = scrape_config(targets, scrape_interval)
         self.binary = binary
         self.ready_timeout_s = ready_timeout_s
@@ -86,8 +93,13 @@ class PrometheusServer:
         root = Path(self._dir.name)
         (root / "prometheus.yml").write_text(yaml.safe_dump(self.config))
         self.port = free_port()
-        args = [self.binary, f"--config.file={root / 'prometheus.yml'}", f"--storage.tsdb.path={root / 'data'}",
-                f"--web.listen-address=127.0.0.1:{self.port}", "--log.level=warn"]
+        args = [
+            self.binary,
+            f"--config.file={root / 'prometheus.yml'}",
+            f"--storage.tsdb.path={root / 'data'}",
+            f"--web.listen-address=127.0.0.1:{self.port}",
+            "--log.level=warn",
+        ]
         with open(root / "prometheus.log", "wb") as log:
             self._proc = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self._wait_ready()
@@ -133,8 +145,9 @@ class PrometheusServer:
             if predicate(result):
                 return result
             time.sleep(0.25)
-        raise AssertionError(f"{expr!r} did not satisfy the predicate in {timeout_s}s; last result {result!r}\n"
-                             f"{self.log_tail()}")
+        raise AssertionError(
+            f"{expr!r} did not satisfy the predicate in {timeout_s}s; last result {result!r}\n{self.log_tail()}"
+        )
 
     def stop(self) -> None:
         if self._proc is not None and self._proc.poll() is None:

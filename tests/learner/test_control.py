@@ -20,16 +20,36 @@ class Plane:
         self.clock, self.outbox, self.said, self.logged = Clock(), [], [], []
         self.metrics = LearnerMetrics()
         snap = Snapshot(np.zeros(3, np.float32), 0, 0.5, {}, {})
-        self.plane = ControlPlane(self.cfg, session, {}, self._send, self.metrics, lambda: snap, self.said.append,
-                                  lambda key, text: self.logged.append(text), clock=self.clock)
+        self.plane = ControlPlane(
+            self.cfg,
+            session,
+            {},
+            self._send,
+            self.metrics,
+            lambda: snap,
+            self.said.append,
+            lambda key, text: self.logged.append(text),
+            clock=self.clock,
+        )
 
     def _send(self, identity: bytes, msg: m.Message) -> bool:
         self.outbox.append((identity, msg))
         return True
 
     def hello(self, identity: bytes, seed: int | None = None, envs: int = 8) -> m.Message:
-        self.plane.on_message(identity, m.make(m.HELLO, sender=identity.decode(), worker=identity.decode(), pid=1,
-                                               host="h", spec=None, envs=envs, seed=seed))
+        self.plane.on_message(
+            identity,
+            m.make(
+                m.HELLO,
+                sender=identity.decode(),
+                worker=identity.decode(),
+                pid=1,
+                host="h",
+                spec=None,
+                envs=envs,
+                seed=seed,
+            ),
+        )
         return self.sent(identity, m.WELCOME)[-1]
 
     def sent(self, identity: bytes, type_: str) -> list[m.Message]:
@@ -120,12 +140,18 @@ def test_heartbeat_stats_are_kept_and_summed_with_those_of_workers_that_left():
     for who in (b"a", b"b"):
         p.plane.on_message(who, m.make(m.HEARTBEAT, sender="x", version=0, session="s1", stats=beat))
     p.plane.on_message(b"a", m.make(m.BYE, sender="a", reason="stopping"))
-    assert p.plane.worker_totals() == {"cpu_s": 4.0, "env_cpu_s": 1.0, "env_steps": 2000.0, "credit_wait_s": 0.0,
-                                       "send_wait_s": 0.0}
+    assert p.plane.worker_totals() == {
+        "cpu_s": 4.0,
+        "env_cpu_s": 1.0,
+        "env_steps": 2000.0,
+        "credit_wait_s": 0.0,
+        "send_wait_s": 0.0,
+    }
 
 
-@pytest.mark.parametrize("stats", [{"cpu_s": -1.0}, {"cpu_s": float("nan")}, {"rss": 1.0}, {"cpu_s": "1"},
-                                   {"env_steps": True}])
+@pytest.mark.parametrize(
+    "stats", [{"cpu_s": -1.0}, {"cpu_s": float("nan")}, {"rss": 1.0}, {"cpu_s": "1"}, {"env_steps": True}]
+)
 def test_bad_heartbeat_stats_are_counted_and_ignored(stats):
     p = Plane()
     p.hello(b"a")
@@ -145,7 +171,6 @@ def test_an_unknown_worker_is_told_to_say_hello_and_learner_only_types_are_refus
 
 def test_hellos_asking_for_impossible_battle_counts_are_refused():
     p = Plane()
-    p.plane.on_message(b"a", m.make(m.HELLO, sender="a", worker="a", pid=1, host="h", spec=None, envs=70000,
-                                    seed=None))
+    p.plane.on_message(b"a", m.make(m.HELLO, sender="a", worker="a", pid=1, host="h", spec=None, envs=70000, seed=None))
     assert p.sent(b"a", m.REFUSE) and not p.plane.roster.workers
     assert p.metric("coma_learner_workers_refused_total", reason="envs") == 1

@@ -38,8 +38,13 @@ def simulate(rule: CreditRule, n: int, ticks: int, take: int, produce: int = 1) 
         worst_queue = max(worst_queue, queued)
         if queued >= take:
             queued -= take
-    return {"worst_queue": worst_queue, "over_budget": worst_budget, "idle_with_room": idle,
-            "min_holders": min(holders[5:]), "max_holders": max(holders)}
+    return {
+        "worst_queue": worst_queue,
+        "over_budget": worst_budget,
+        "idle_with_room": idle,
+        "min_holders": min(holders[5:]),
+        "max_holders": max(holders),
+    }
 
 
 def test_every_one_of_64_workers_holds_credit_when_the_batch_grows_with_their_battles():

@@ -8,8 +8,16 @@ from tests.helpers.daemons import Daemons, metric_reaches, read_jsonl, wait_unti
 
 # a long liveness window keeps the frozen worker on the roster, so it is handed a fitness task
 # it never answers; the short task timeout re-sends that task to the other worker
-DE_SETTINGS = ["algo=de_coma", "de.interval=1000", "de.np=4", "de.rounds=1", "de.episodes=4",
-               "cluster.heartbeat_interval_s=0.5", "cluster.liveness=20", "cluster.eval_task_timeout_s=2"]
+DE_SETTINGS = [
+    "algo=de_coma",
+    "de.interval=1000",
+    "de.np=4",
+    "de.rounds=1",
+    "de.episodes=4",
+    "cluster.heartbeat_interval_s=0.5",
+    "cluster.liveness=20",
+    "cluster.eval_task_timeout_s=2",
+]
 
 
 def test_every_member_gets_a_fitness_when_a_worker_dies_mid_evaluation(tmp_path):
@@ -25,8 +33,12 @@ def test_every_member_gets_a_fitness_when_a_worker_dies_mid_evaluation(tmp_path)
         wait_until(lambda: "connected to" in frozen.stdout(), 60, "the frozen worker ready", d)
         frozen.send(signal.SIGSTOP)
         # a fitness task went to the frozen worker and came back to the queue after the timeout
-        wait_until(metric_reaches(learner, "coma_learner_eval_tasks_total", 1, {"event": "resent"}), 60,
-                   "a fitness task re-sent", d)
+        wait_until(
+            metric_reaches(learner, "coma_learner_eval_tasks_total", 1, {"event": "resent"}),
+            60,
+            "a fitness task re-sent",
+            d,
+        )
         frozen.send(signal.SIGCONT)
         frozen.kill()
         wait_until(metric_reaches(learner, "coma_learner_de_generation", 1), 90, "a DE generation", d)

@@ -256,8 +256,11 @@ def test_reset_sends_rst_to_both_sides_and_new_connections_work(echo, proxy):
 def test_an_upstream_that_is_not_listening_refuses_the_client():
     port = free_port()
     # the reset may come as the answer to connect() itself on a loaded machine, or to the first read
-    with FaultProxy([port]) as p, contextlib.suppress(ConnectionResetError), \
-            socket.create_connection(("127.0.0.1", p.ports[0]), timeout=3) as s:
+    with (
+        FaultProxy([port]) as p,
+        contextlib.suppress(ConnectionResetError),
+        socket.create_connection(("127.0.0.1", p.ports[0]), timeout=3) as s,
+    ):
         assert s.recv(1) == b""  # the proxy closed it (a timeout here would mean a held connection)
 
 
@@ -331,8 +334,9 @@ def test_training_completes_through_50ms_of_latency(tmp_path):
         learner = d.learner(t_max=800, quiet=False)
         with FaultProxy(learner.ports, latency_ms=50) as p0, FaultProxy(learner.ports, latency_ms=50) as p1:
             workers = [d.worker(p.ports, name=f"w{i}", seed=i) for i, p in enumerate((p0, p1))]
-            wait_until(connected_is(learner, 2), 30, "both workers connected through the proxies", d,
-                       watch=[learner, *workers])
+            wait_until(
+                connected_is(learner, 2), 30, "both workers connected through the proxies", d, watch=[learner, *workers]
+            )
             last = last_metrics_while_alive(learner)
             assert learner.wait(60) == 0, learner.tail()
             codes = [w.wait(15) for w in workers]
@@ -365,14 +369,18 @@ def test_a_blackholed_worker_is_declared_dead_and_rejoins_when_the_link_heals(tm
 
             link.blackhole(True)
             cut = link.bytes_up, link.bytes_down
-            wait_until(metric_reaches(learner, TIMEOUTS, 1), 10, "the blackholed worker timed out", d,
-                       watch=everyone)
+            wait_until(metric_reaches(learner, TIMEOUTS, 1), 10, "the blackholed worker timed out", d, watch=everyone)
             assert learner.metric(CONNECTED) == 1
             wait_until(lambda: "worker linked timed out" in learner.stdout(), 15, "the timeout in the log", d)
             # its credit went back to the budget: the direct worker alone keeps the learner training
             before = learner.metric(UPDATES)
-            wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on without the linked worker", d,
-                       watch=everyone)
+            wait_until(
+                metric_reaches(learner, UPDATES, before + 3),
+                20,
+                "training on without the linked worker",
+                d,
+                watch=everyone,
+            )
             assert (link.bytes_up, link.bytes_down) == cut  # the outage let nothing through
             assert joins(learner, "linked") == 1
 
@@ -380,16 +388,26 @@ def test_a_blackholed_worker_is_declared_dead_and_rejoins_when_the_link_heals(tm
             wait_until(connected_is(learner, 2), 20, "the linked worker rejoined after the heal", d, watch=everyone)
             assert joins(learner, "linked") == 2  # a new hello, a new welcome
             assert learner.metric(TIMEOUTS) == 1
-            wait_until(lambda: "connected to" in linked.stdout().split("lost the learner", 1)[-1], 10,
-                       "the linked worker's new session", d, watch=everyone)
+            wait_until(
+                lambda: "connected to" in linked.stdout().split("lost the learner", 1)[-1],
+                10,
+                "the linked worker's new session",
+                d,
+                watch=everyone,
+            )
             # with the direct worker gone (a clean goodbye), only the linked worker's episodes can train
             direct.send(signal.SIGTERM)
             assert direct.wait(20) == 0, direct.tail()
             wait_until(connected_is(learner, 1), 10, "the direct worker left", d, watch=[learner, linked])
             dropped = metric_sum(learner.metrics(), DROPPED, reason="no_credit")
             before = learner.metric(UPDATES)
-            wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on the rejoined worker's episodes",
-                       d, watch=[learner, linked])
+            wait_until(
+                metric_reaches(learner, UPDATES, before + 3),
+                20,
+                "training on the rejoined worker's episodes",
+                d,
+                watch=[learner, linked],
+            )
             now = learner.metrics()
             assert metric_sum(now, DROPPED, reason="no_credit") == dropped  # its new episodes are all accepted
             assert metric_sum(now, BAD) == 0  # the held streams resumed intact: not one malformed message
@@ -413,12 +431,14 @@ def test_a_worker_frozen_past_the_liveness_window_rejoins_cleanly_after_sigcont(
 
         frozen.send(signal.SIGSTOP)
         try:
-            wait_until(metric_reaches(learner, TIMEOUTS, 1), 10, "the frozen worker timed out", d,
-                       watch=[learner, direct])
+            wait_until(
+                metric_reaches(learner, TIMEOUTS, 1), 10, "the frozen worker timed out", d, watch=[learner, direct]
+            )
             assert learner.metric(CONNECTED) == 1
             before = learner.metric(UPDATES)
-            wait_until(metric_reaches(learner, UPDATES, before + 2), 20, "training on without it", d,
-                       watch=[learner, direct])
+            wait_until(
+                metric_reaches(learner, UPDATES, before + 2), 20, "training on without it", d, watch=[learner, direct]
+            )
         finally:
             frozen.send(signal.SIGCONT)
         assert "worker frozen timed out" in learner.stdout()
@@ -429,8 +449,13 @@ def test_a_worker_frozen_past_the_liveness_window_rejoins_cleanly_after_sigcont(
         assert direct.wait(20) == 0, direct.tail()
         wait_until(connected_is(learner, 1), 10, "the direct worker left", d, watch=[learner, frozen])
         before = learner.metric(UPDATES)
-        wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on the thawed worker's episodes", d,
-                   watch=[learner, frozen])
+        wait_until(
+            metric_reaches(learner, UPDATES, before + 3),
+            20,
+            "training on the thawed worker's episodes",
+            d,
+            watch=[learner, frozen],
+        )
         now = learner.metrics()
         assert metric_value(now, TIMEOUTS) == 1
         assert metric_sum(now, BAD) == metric_sum(before_freeze, BAD) == 0
@@ -460,12 +485,17 @@ def test_a_connection_reset_mid_run_is_survived_without_an_operator(tmp_path):
             before = learner.metric(UPDATES)
             assert link.reset() == 3  # its episodes, params and control connections
             wait_until(lambda: link.accepted >= accepted + 3, 15, "the three sockets reconnected", d, watch=everyone)
-            wait_until(metric_reaches(learner, UPDATES, before + 5), 15, "training after the reset", d,
-                       watch=everyone)
+            wait_until(metric_reaches(learner, UPDATES, before + 5), 15, "training after the reset", d, watch=everyone)
             # (whether the worker kept its session over libzmq's reconnection or started a new one)
-            wait_until(lambda: learner.metric(CONNECTED) == 1 and
-                       metric_value(scrape(port), "coma_worker_learner_connected") == 1, 10,
-                       "the worker in a session again", d, watch=everyone)
+            wait_until(
+                lambda: (
+                    learner.metric(CONNECTED) == 1 and metric_value(scrape(port), "coma_worker_learner_connected") == 1
+                ),
+                10,
+                "the worker in a session again",
+                d,
+                watch=everyone,
+            )
             before = learner.metric(UPDATES)
             wait_until(metric_reaches(learner, UPDATES, before + 3), 15, "training on", d, watch=everyone)
             now, mine = learner.metrics(), scrape(port)
@@ -489,14 +519,20 @@ def test_a_reset_that_loses_messages_in_flight_does_not_stall_training(tmp_path)
             link.blackhole(True)
             held_from = metric_value(scrape(port), blocked)
             # it has spent its credit (into the dark link) and now waits for more
-            wait_until(lambda: metric_value(scrape(port), blocked) > held_from + 1.0, 10,
-                       "the worker out of credit behind the outage", d, watch=everyone)
+            wait_until(
+                lambda: metric_value(scrape(port), blocked) > held_from + 1.0,
+                10,
+                "the worker out of credit behind the outage",
+                d,
+                watch=everyone,
+            )
             sent = metric_value(scrape(port), "coma_worker_messages_sent_total")
             link.reset()  # what was held is lost; both sides reconnect
             link.blackhole(False)
             before = learner.metric(UPDATES)
-            wait_until(metric_reaches(learner, UPDATES, before + 3), 10, "training after the lossy reset", d,
-                       watch=everyone)
+            wait_until(
+                metric_reaches(learner, UPDATES, before + 3), 10, "training after the lossy reset", d, watch=everyone
+            )
             now = learner.metrics()
             assert metric_value(now, TIMEOUTS) == 0  # no session was lost: the outage was inside the liveness
             assert metric_value(now, REVOKED) == 0  # nor was it the 30 s credit revocation that got it going

@@ -38,8 +38,21 @@ def http_status(port: int, path: str) -> int:
 
 
 def learner_cli(d: Daemons, name: str, run_dir: Path, *args: str):
-    argv = [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml", *SMALL, f"run_dir={run_dir}",
-            "--episode-port", "0", "--param-port", "0", "--control-port", "0", *args]
+    argv = [
+        sys.executable,
+        "-m",
+        "coma_dist.learner.cli",
+        "configs/3m.yaml",
+        *SMALL,
+        f"run_dir={run_dir}",
+        "--episode-port",
+        "0",
+        "--param-port",
+        "0",
+        "--control-port",
+        "0",
+        *args,
+    ]
     return d.process(name, argv)
 
 
@@ -61,8 +74,13 @@ def test_metrics_and_probes_listen_on_loopback_by_default(tmp_path):
     with Daemons(tmp_path) as d:
         learner = d.learner(t_max=10**7)
         worker = d.worker(learner, metrics_port=(port := _free()))
-        wait_until(lambda: http_status(port, "/readyz") == 200, 60, "the worker in a session (ready)", d,
-                   watch=[learner, worker])
+        wait_until(
+            lambda: http_status(port, "/readyz") == 200,
+            60,
+            "the worker in a session (ready)",
+            d,
+            watch=[learner, worker],
+        )
         for daemon_port in (learner.endpoints["metrics_port"], port):
             assert _listeners(daemon_port) == {"127.0.0.1"}, daemon_port
             assert http_status(daemon_port, "/healthz") == 200
@@ -92,7 +110,7 @@ def _listeners(port: int) -> set[str]:
         local, state = line.split()[1], line.split()[3]
         addr, p = local.split(":")
         if state == "0A" and int(p, 16) == port:  # LISTEN
-            found.add(".".join(str(int(addr[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+            found.add(".".join(str(int(addr[i : i + 2], 16)) for i in (6, 4, 2, 0)))
     return found
 
 
@@ -116,15 +134,26 @@ def test_a_refused_worker_is_counted_and_named_on_both_sides(tmp_path, keys):
             assert before[f'{AUTH_FAILURES}{{reason="{reason}"}}'] == 0
         stranger = d.worker(learner, "--keys-dir", str(keys), "--client-name", "revoked", name="revoked")
         plain = d.worker(learner, name="plain")
-        wait_until(metric_reaches(learner, AUTH_FAILURES, 1, {"reason": "unknown_key"}), 30,
-                   "the revoked key counted", d, watch=[learner, stranger])
+        wait_until(
+            metric_reaches(learner, AUTH_FAILURES, 1, {"reason": "unknown_key"}),
+            30,
+            "the revoked key counted",
+            d,
+            watch=[learner, stranger],
+        )
         # libzmq reports a plaintext peer as a mechanism mismatch, now and then as a failed decryption
-        wait_until(lambda: sum(learner.metric(AUTH_FAILURES, {"reason": r}) for r in ("plaintext", "wrong_server_key"))
-                   >= 1, 30, "the plaintext worker counted", d, watch=[learner, plain])
+        wait_until(
+            lambda: sum(learner.metric(AUTH_FAILURES, {"reason": r}) for r in ("plaintext", "wrong_server_key")) >= 1,
+            30,
+            "the plaintext worker counted",
+            d,
+            watch=[learner, plain],
+        )
         wait_until(lambda: revoked_key in learner.stderr(), 10, "the learner naming the refused key", d)
         for w in (stranger, plain):
-            wait_until(lambda w=w: "retrying" in w.stdout() + w.stderr(), 30, "a worker saying why it retries", d,
-                       watch=[w])
+            wait_until(
+                lambda w=w: "retrying" in w.stdout() + w.stderr(), 30, "a worker saying why it retries", d, watch=[w]
+            )
         assert "not in its allow-list" in stranger.stdout() + stranger.stderr()
         assert revoked_key in stranger.stdout() + stranger.stderr()
         assert learner.metric(CONNECTED) == 0
@@ -132,8 +161,9 @@ def test_a_refused_worker_is_counted_and_named_on_both_sides(tmp_path, keys):
         lines = [line for line in learner.stderr().splitlines() if revoked_key in line]
         assert 1 <= len(lines) <= 3, lines  # rate-limited: the worker retries many times a second
         good = d.worker(learner, "--keys-dir", str(keys), "--client-name", "good", name="good")
-        wait_until(metric_reaches(learner, UPDATES, 2), 60, "training with the allowed worker", d,
-                   watch=[learner, good])
+        wait_until(
+            metric_reaches(learner, UPDATES, 2), 60, "training with the allowed worker", d, watch=[learner, good]
+        )
 
 
 def test_a_worker_given_several_client_keys_and_no_name_exits_2_naming_the_flag(tmp_path, keys):
@@ -151,13 +181,23 @@ def test_keys_given_as_single_secret_files(tmp_path, keys):
     shutil.copy(keys / "server.key", secrets / "coma_server_key")
     shutil.copy(keys / "clients" / "good.key_secret", secrets / "coma_client_key")
     with Daemons(tmp_path) as d:
-        learner = d.learner(t_max=10**7, extra=["--bind", "127.0.0.1", "--server-key",
-                                                str(secrets / "coma_server_key_secret"),
-                                                "--allowed", str(secrets / "coma_allowed_keys")])
-        w = d.worker(learner, "--client-key", str(secrets / "coma_client_key"),
-                     "--server-key", str(secrets / "coma_server_key"))
-        wait_until(metric_reaches(learner, UPDATES, 2), 60, "training with keys from secret files", d,
-                   watch=[learner, w])
+        learner = d.learner(
+            t_max=10**7,
+            extra=[
+                "--bind",
+                "127.0.0.1",
+                "--server-key",
+                str(secrets / "coma_server_key_secret"),
+                "--allowed",
+                str(secrets / "coma_allowed_keys"),
+            ],
+        )
+        w = d.worker(
+            learner, "--client-key", str(secrets / "coma_client_key"), "--server-key", str(secrets / "coma_server_key")
+        )
+        wait_until(
+            metric_reaches(learner, UPDATES, 2), 60, "training with keys from secret files", d, watch=[learner, w]
+        )
 
 
 # ---------------------------------------------------------------- self-healing learner
@@ -167,8 +207,15 @@ def test_a_restart_policy_brings_the_learner_back_with_resume_auto(tmp_path):
     """A supervising loop as compose's ``restart: on-failure`` or systemd's ``Restart=on-failure``."""
     run = tmp_path / "run"
     ends = tmp_path / "ends.json"
-    args = ["logging.checkpoint_interval=300", "t_max=2400", "--resume", "auto", "--endpoints-file", str(ends),
-            "--quiet"]
+    args = [
+        "logging.checkpoint_interval=300",
+        "t_max=2400",
+        "--resume",
+        "auto",
+        "--endpoints-file",
+        str(ends),
+        "--quiet",
+    ]
     ports = (_free(), _free(), _free())
     port_args = ["--episode-port", str(ports[0]), "--param-port", str(ports[1]), "--control-port", str(ports[2])]
     with Daemons(tmp_path) as d:
@@ -177,11 +224,27 @@ def test_a_restart_policy_brings_the_learner_back_with_resume_auto(tmp_path):
         while rc != 0 and starts < 4:
             starts += 1
             ends.unlink(missing_ok=True)
-            learner = d.process(f"learner{starts}", [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml",
-                                                     *SMALL, f"run_dir={run}", *args, *port_args])
+            learner = d.process(
+                f"learner{starts}",
+                [
+                    sys.executable,
+                    "-m",
+                    "coma_dist.learner.cli",
+                    "configs/3m.yaml",
+                    *SMALL,
+                    f"run_dir={run}",
+                    *args,
+                    *port_args,
+                ],
+            )
             if starts == 1:  # kill the first one once it has a checkpoint beyond the first
-                wait_until(lambda: len(list((run / "checkpoints").glob("ckpt_*.pt"))) >= 1
-                           and _newest(run) >= 600, 90, "a checkpoint to resume", d, watch=[learner, worker])
+                wait_until(
+                    lambda: len(list((run / "checkpoints").glob("ckpt_*.pt"))) >= 1 and _newest(run) >= 600,
+                    90,
+                    "a checkpoint to resume",
+                    d,
+                    watch=[learner, worker],
+                )
                 killed_at = _newest(run)
                 learner.send(signal.SIGKILL)
             rc = learner.wait(120)
@@ -192,8 +255,19 @@ def test_a_restart_policy_brings_the_learner_back_with_resume_auto(tmp_path):
         trains = [r["t_env"] for r in read_jsonl(run / "metrics.jsonl") if r.get("kind") == "train"]
         assert trains == sorted(trains) and trains[0] < killed_at < trains[-1]  # continued, not from zero
         # and one more restart of a finished run is a no-op that exits 0 at once, keeping its final test
-        again = d.process("learner-after", [sys.executable, "-m", "coma_dist.learner.cli", "configs/3m.yaml", *SMALL,
-                                            f"run_dir={run}", *args, *port_args])
+        again = d.process(
+            "learner-after",
+            [
+                sys.executable,
+                "-m",
+                "coma_dist.learner.cli",
+                "configs/3m.yaml",
+                *SMALL,
+                f"run_dir={run}",
+                *args,
+                *port_args,
+            ],
+        )
         assert again.wait(60) == 0, again.tail()
         assert json.loads((run / "summary.json").read_text())["final_win_rate"] == summary["final_win_rate"]
 
@@ -223,8 +297,14 @@ def test_a_finished_run_resumed_without_workers_keeps_its_final_test(tmp_path):
         w.wait(30)
         first = json.loads((run / "summary.json").read_text())
         assert first["interrupted"] is False and first["final_evaluation"] is True
-        resumed = d.learner("eval.final_episodes=8", "cluster.eval_task_timeout_s=1", t_max=1200, run_dir=run,
-                            name="resumed", extra=["--resume"])
+        resumed = d.learner(
+            "eval.final_episodes=8",
+            "cluster.eval_task_timeout_s=1",
+            t_max=1200,
+            run_dir=run,
+            name="resumed",
+            extra=["--resume"],
+        )
         assert resumed.wait(60) == 0, resumed.tail()
         after = json.loads((run / "summary.json").read_text())
         assert after["final_win_rate"] == first["final_win_rate"] and after["interrupted"] is False
@@ -257,9 +337,23 @@ def test_a_local_cluster_with_no_worker_left_exits_non_zero(tmp_path, keys):
     run = tmp_path / "run"
     with Daemons(tmp_path) as d:
         # every worker is given the key folder with two client pairs and no name: each exits 2 at once
-        proc = d.process("coma-train", [sys.executable, "-m", "coma_dist.cli", "train", "configs/3m.yaml",
-                                        "workers=2", *SMALL, f"run_dir={run}", "t_max=1000000", "cluster.curve=true",
-                                        f"cluster.keys_dir={keys}", "--quiet"])
+        proc = d.process(
+            "coma-train",
+            [
+                sys.executable,
+                "-m",
+                "coma_dist.cli",
+                "train",
+                "configs/3m.yaml",
+                "workers=2",
+                *SMALL,
+                f"run_dir={run}",
+                "t_max=1000000",
+                "cluster.curve=true",
+                f"cluster.keys_dir={keys}",
+                "--quiet",
+            ],
+        )
         assert proc.wait(120) == 1, proc.tail()
         assert "every worker is gone for good" in proc.stderr()
         summary = json.loads((run / "summary.json").read_text())

@@ -16,8 +16,13 @@ def test_prometheus_reads_learner_and_worker_progress(tmp_path):
         learner = d.learner(t_max=10**7)
         port = free_port()
         worker = d.worker(learner, metrics_port=port)
-        wait_until(metric_reaches(learner, "coma_learner_updates_total", 1), 30, "training under way", d,
-                   watch=[learner, worker])
+        wait_until(
+            metric_reaches(learner, "coma_learner_updates_total", 1),
+            30,
+            "training under way",
+            d,
+            watch=[learner, worker],
+        )
         targets = {"learner": [f"127.0.0.1:{learner.endpoints['metrics_port']}"], "worker": [f"127.0.0.1:{port}"]}
         with PrometheusServer(targets, binary=binary, scrape_interval="1s") as prom:
             up = prom.wait_for("up", lambda r: len(r) == 2 and all(s["value"][1] == "1" for s in r), 30)

@@ -71,8 +71,7 @@ def short_run(tmp_path_factory):
         workers = [d.worker(learner, name=f"w{i}", seed=i) for i in range(2)]
         wait_until(connected_is(learner, 2), 30, "both workers connected", d, watch=[learner, *workers])
         seen["connected"] = 2
-        first = wait_until(lambda: learner.metrics() if learner.metric(UPDATES) >= 1 else None, 30,
-                           "a first update", d)
+        first = wait_until(lambda: learner.metrics() if learner.metric(UPDATES) >= 1 else None, 30, "a first update", d)
         seen["first"] = first
         last = first
         while learner.alive():  # the last scrape before the learner finishes
@@ -125,8 +124,9 @@ def test_goodbye_is_not_held_back_by_the_end_of_run_paperwork(tmp_path):
     workers. 0.5 s, not less: a shorter one lets a busy last update or checkpoint fsync on a loaded 2-core CI machine
     make a worker judge the learner lost just before the goodbye (seen once at 0.3 s)."""
     with Daemons(tmp_path) as d:
-        learner = d.learner("cluster.heartbeat_interval_s=0.1", "cluster.liveness=5", "eval.final_episodes=1",
-                            t_max=600)
+        learner = d.learner(
+            "cluster.heartbeat_interval_s=0.1", "cluster.liveness=5", "eval.final_episodes=1", t_max=600
+        )
         workers = [d.worker(learner, name=f"w{i}", seed=i) for i in range(2)]
         assert learner.wait(60) == 0, learner.tail()
         # generous (4 s flaked on a loaded machine): a worker that missed the goodbye retries, it never exits 0
@@ -150,8 +150,9 @@ def test_killed_worker_is_declared_dead_and_a_new_one_rejoins(tmp_path):
         w1 = d.worker(learner, name="w1", seed=1)
         wait_until(connected_is(learner, 2), 30, "two workers connected", d, watch=[learner, w0, w1])
         # both have built their battles (until then a worker has the 30 s join grace, learner/roster.py)
-        wait_until(lambda: all("connected to" in w.stdout() for w in (w0, w1)), 30, "both workers stepping", d,
-                   watch=[w0, w1])
+        wait_until(
+            lambda: all("connected to" in w.stdout() for w in (w0, w1)), 30, "both workers stepping", d, watch=[w0, w1]
+        )
         wait_until(metric_reaches(learner, UPDATES, 2), 30, "training under way", d, watch=[learner])
         assert learner.metric(TIMEOUTS) == 0
 
@@ -160,14 +161,16 @@ def test_killed_worker_is_declared_dead_and_a_new_one_rejoins(tmp_path):
         wait_until(metric_reaches(learner, TIMEOUTS, 1), 10, "the killed worker timed out", d, watch=[learner])
         assert learner.metric(CONNECTED) == 1
         before = learner.metric(UPDATES)
-        wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on with one worker", d,
-                   watch=[learner, w0])
+        wait_until(
+            metric_reaches(learner, UPDATES, before + 3), 20, "training on with one worker", d, watch=[learner, w0]
+        )
 
         w2 = d.worker(learner, name="w1", seed=2)  # the same name, a new process (and a new identity)
         wait_until(connected_is(learner, 2), 30, "the new worker connected", d, watch=[learner, w0, w2])
         before = learner.metric(UPDATES)
-        wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training on with two workers", d,
-                   watch=[learner, w0, w2])
+        wait_until(
+            metric_reaches(learner, UPDATES, before + 3), 20, "training on with two workers", d, watch=[learner, w0, w2]
+        )
         assert learner.metric(TIMEOUTS) == 1  # nobody else was lost on the way
 
         learner.send(signal.SIGTERM)
@@ -210,10 +213,16 @@ def test_learner_resumes_on_the_same_ports_after_sigterm_and_sigkill(tmp_path):
         # two new ones join too
         assert all(w.alive() for w in first)
         workers = [*first, *(d.worker(resumed, name=f"n{i}", seed=10 + i) for i in range(2))]
-        wait_until(connected_is(resumed, len(workers)), 60, "all four workers on the resumed learner", d,
-                   watch=[resumed, *workers])
-        wait_until(metric_reaches(resumed, VERSION, before_version + 3), 30, "training after the resume", d,
-                   watch=[resumed])
+        wait_until(
+            connected_is(resumed, len(workers)),
+            60,
+            "all four workers on the resumed learner",
+            d,
+            watch=[resumed, *workers],
+        )
+        wait_until(
+            metric_reaches(resumed, VERSION, before_version + 3), 30, "training after the resume", d, watch=[resumed]
+        )
         records = train_records(run)
         t_envs = [r["t_env"] for r in records]
         assert t_envs == sorted(t_envs) and t_envs[-1] > steps[-1]  # continued, not restarted from zero
@@ -221,8 +230,13 @@ def test_learner_resumes_on_the_same_ports_after_sigterm_and_sigkill(tmp_path):
         assert next(r for r in records if r["t_env"] > steps[-1])["version"] == before_version + 1
 
         # SIGKILL: no goodbye and no last checkpoint; the resume loses at most what followed the newest one
-        wait_until(lambda: checkpoint_steps(run)[-1] >= steps[-1] + 400, 60, "a checkpoint after the resume", d,
-                   watch=[resumed])
+        wait_until(
+            lambda: checkpoint_steps(run)[-1] >= steps[-1] + 400,
+            60,
+            "a checkpoint after the resume",
+            d,
+            watch=[resumed],
+        )
         n_workers = len(workers)
         resumed.send(signal.SIGKILL)
         assert resumed.wait(10) == -signal.SIGKILL
@@ -230,8 +244,9 @@ def test_learner_resumes_on_the_same_ports_after_sigterm_and_sigkill(tmp_path):
         version_kept = max(r["version"] for r in train_records(run) if r["t_env"] <= kept)
         again = d.learner(ckpt, name="again", t_max=10**7, ports=ports, extra=["--resume"])
         # nobody told the workers anything: they notice the silence and reconnect by themselves
-        wait_until(connected_is(again, n_workers), 30, "the same workers rejoined after SIGKILL", d,
-                   watch=[again, *workers])
+        wait_until(
+            connected_is(again, n_workers), 30, "the same workers rejoined after SIGKILL", d, watch=[again, *workers]
+        )
         wait_until(metric_reaches(again, UPDATES, 2), 30, "training after the second resume", d, watch=[again])
         again.send(signal.SIGTERM)
         assert again.wait(30) == 0, again.tail()
@@ -252,8 +267,7 @@ def test_workers_stay_up_through_a_learner_sigterm_and_rejoin_the_resumed_learne
         wait_until(metric_reaches(learner, UPDATES, 2), 30, "training under way", d, watch=[learner, worker])
         learner.send(signal.SIGTERM)
         assert learner.wait(30) == 0, learner.tail()
-        resumed = d.learner("cluster.liveness=15", name="resumed", t_max=10**7, ports=learner.ports,
-                            extra=["--resume"])
+        resumed = d.learner("cluster.liveness=15", name="resumed", t_max=10**7, ports=learner.ports, extra=["--resume"])
         wait_until(connected_is(resumed, 1), 20, "the worker rejoined", d, watch=[resumed, worker])
 
 
@@ -288,19 +302,27 @@ def with_protocol(frames: list, protocol: int) -> list:
     return [msgpack.packb(head, use_bin_type=True), *frames[1:]]
 
 
-def episodes_message(spec: dict, session: str, sender: str, k: int = 2, length: int = 3,
-                     obs_extra: int = 0) -> m.Message:
+def episodes_message(
+    spec: dict, session: str, sender: str, k: int = 2, length: int = 3, obs_extra: int = 0
+) -> m.Message:
     """K episodes of ``length`` steps shaped for ``spec`` (``obs_extra`` > 0 widens obs: a wrong shape)."""
     n, o, s, u = spec["n_agents"], spec["obs_shape"], spec["state_shape"], spec["n_actions"]
     steps, rows = k * length, k * (length + 1)
     done = np.zeros(steps, bool)
     done[length - 1 :: length] = True
     arrays = {
-        "obs": np.zeros((rows, n, o + obs_extra), np.float32), "state": np.zeros((rows, s), np.float32),
-        "avail": np.ones((rows, n, u), bool), "actions": np.zeros((rows, n), np.int64),
-        "probs": np.full((rows, n), 0.5, np.float32), "version": np.zeros(rows, np.int64),
-        "epsilon": np.full(rows, 0.1, np.float32), "reward": np.zeros(steps, np.float32), "terminated": done,
-        "truncated": np.zeros(steps, bool), "lengths": np.full(k, length, np.int32), "won": np.zeros(k, bool),
+        "obs": np.zeros((rows, n, o + obs_extra), np.float32),
+        "state": np.zeros((rows, s), np.float32),
+        "avail": np.ones((rows, n, u), bool),
+        "actions": np.zeros((rows, n), np.int64),
+        "probs": np.full((rows, n), 0.5, np.float32),
+        "version": np.zeros(rows, np.int64),
+        "epsilon": np.full(rows, 0.1, np.float32),
+        "reward": np.zeros(steps, np.float32),
+        "terminated": done,
+        "truncated": np.zeros(steps, bool),
+        "lengths": np.full(k, length, np.int32),
+        "won": np.zeros(k, bool),
     }
     return m.make(m.EPISODES, sender=sender, arrays=arrays, session=session)
 
@@ -309,16 +331,20 @@ def hello(spec: dict | None, name: str = "probe") -> m.Message:
     return m.make(m.HELLO, sender=name, worker=name, pid=1, host="test", spec=spec, envs=0, seed=0)
 
 
-def wait_for_increments(learner, before: dict[str, float], expected: dict[str, float], d: Daemons,
-                        timeout_s: float = 10, tick=lambda: None) -> None:
+def wait_for_increments(
+    learner, before: dict[str, float], expected: dict[str, float], d: Daemons, timeout_s: float = 10, tick=lambda: None
+) -> None:
     """Every series in ``expected`` has grown by at least that much since ``before`` (``tick()`` each poll)."""
     short: list[str] = []
 
     def all_risen() -> bool:
         tick()
         now = learner.metrics()
-        short[:] = [f"{key}: {metric_value(before, key)} -> {metric_value(now, key)} (expected +{delta})"
-                    for key, delta in expected.items() if metric_value(now, key) - metric_value(before, key) < delta]
+        short[:] = [
+            f"{key}: {metric_value(before, key)} -> {metric_value(now, key)} (expected +{delta})"
+            for key, delta in expected.items()
+            if metric_value(now, key) - metric_value(before, key) < delta
+        ]
         return not short
 
     try:
@@ -362,11 +388,19 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             monitor = big.get_monitor_socket(zmq.EVENT_DISCONNECTED)
             big.connect(learner.url("episode"))
             big.send(b"\0" * (2 * 1048576))  # over ZMQ_MAXMSGSIZE: libzmq drops this peer
-            wait_for_increments(learner, before, {
-                **{series_key(BAD, {"socket": "episodes", "reason": reason}): 1
-                   for reason in ("garbage", "frames", "size", "version", "shape")},
-                series_key(DROPPED, {"reason": "session"}): 2,
-            }, d, tick=lambda: probe.send_multipart(beat))
+            wait_for_increments(
+                learner,
+                before,
+                {
+                    **{
+                        series_key(BAD, {"socket": "episodes", "reason": reason}): 1
+                        for reason in ("garbage", "frames", "size", "version", "shape")
+                    },
+                    series_key(DROPPED, {"reason": "session"}): 2,
+                },
+                d,
+                tick=lambda: probe.send_multipart(beat),
+            )
             probe.send_multipart(encode(m.make(m.BYE, sender="probe", reason="done")))  # its credit was needed
             assert monitor.poll(5000, zmq.POLLIN), "the learner kept the peer that sent an oversized message"
             assert recv_monitor_message(monitor)["event"] == zmq.EVENT_DISCONNECTED
@@ -376,8 +410,9 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             junk = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"junk-0001")
             junk.send(b"\xc1 garbage")
             stranger = raw_socket(ctx, zmq.DEALER, learner.url("control"), b"stranger-0001")
-            stranger.send_multipart(encode(m.make(m.HEARTBEAT, sender="stranger", version=0, session=session,
-                                                  stats={})))
+            stranger.send_multipart(
+                encode(m.make(m.HEARTBEAT, sender="stranger", version=0, session=session, stats={}))
+            )
             bye = recv_message(stranger, 10)
             assert bye is not None and bye.type == m.BYE and "unknown" in bye.body.reason
             wrong = dict(spec, n_agents=spec["n_agents"] + 1, map="8m")
@@ -391,12 +426,17 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
             old.send_multipart(with_protocol(encode(hello(None, "old")), PROTOCOL_VERSION + 1))
             refuse = recv_message(old, 10)
             assert refuse is not None and refuse.type == m.REFUSE and "protocol" in refuse.body.reason
-            wait_for_increments(learner, before, {
-                series_key(BAD, {"socket": "control", "reason": "garbage"}): 1,
-                series_key(BAD, {"socket": "control", "reason": "version"}): 1,
-                series_key(REFUSED, {"reason": "spec"}): 1,
-                series_key(REFUSED, {"reason": "protocol"}): 1,
-            }, d)
+            wait_for_increments(
+                learner,
+                before,
+                {
+                    series_key(BAD, {"socket": "control", "reason": "garbage"}): 1,
+                    series_key(BAD, {"socket": "control", "reason": "version"}): 1,
+                    series_key(REFUSED, {"reason": "spec"}): 1,
+                    series_key(REFUSED, {"reason": "protocol"}): 1,
+                },
+                d,
+            )
             now = learner.metrics()
             assert metric_sum(now, BAD, socket="episodes", reason="internal") == 0
             assert metric_sum(now, BAD, socket="control", reason="internal") == 0
@@ -405,8 +445,9 @@ def test_bad_input_on_every_socket_is_counted_and_training_goes_on(tmp_path):
 
         # the daemon is still up, still has its worker and still trains
         before = learner.metric(UPDATES)
-        wait_until(metric_reaches(learner, UPDATES, before + 3), 20, "training after the bad input", d,
-                   watch=[learner, worker])
+        wait_until(
+            metric_reaches(learner, UPDATES, before + 3), 20, "training after the bad input", d, watch=[learner, worker]
+        )
         assert learner.metric(CONNECTED) >= 1
 
         # a worker with another map's config is refused at hello: status 2 and the reason on its output
@@ -465,8 +506,11 @@ class Intruder:
 
     def attempt(self) -> None:
         """A hello, junk and an episodes message of another session (each would be counted if it were read)."""
-        attempts = [("control", encode(hello(None, "intruder"))), ("episode", [b"\xc1 junk"]),
-                    ("episode", encode(episodes_message(FAKE_SPEC, "x", "intruder")))]
+        attempts = [
+            ("control", encode(hello(None, "intruder"))),
+            ("episode", [b"\xc1 junk"]),
+            ("episode", encode(episodes_message(FAKE_SPEC, "x", "intruder"))),
+        ]
         for socks in self.sockets:
             for name, frames in attempts:
                 with contextlib.suppress(zmq.Again):  # no handshake, no pipe: nothing to queue on
@@ -515,10 +559,16 @@ def test_curve_worker_trains_while_the_intruder_still_gets_nothing(tmp_path, cur
             intruder.attempt()
             worker = d.worker(learner, "--keys-dir", str(curve_keys["worker"]))
             wait_until(connected_is(learner, 1), 30, "the CURVE worker connected", d, watch=[learner, worker])
-            wait_until(metric_reaches(learner, "coma_learner_wire_received_bytes_total", 1, {"socket": "episodes"}),
-                       8, "episodes from the CURVE worker", d, watch=[learner, worker])
-            wait_until(metric_reaches(learner, UPDATES, 3), 30, "training with the CURVE worker", d,
-                       watch=[learner, worker])
+            wait_until(
+                metric_reaches(learner, "coma_learner_wire_received_bytes_total", 1, {"socket": "episodes"}),
+                8,
+                "episodes from the CURVE worker",
+                d,
+                watch=[learner, worker],
+            )
+            wait_until(
+                metric_reaches(learner, UPDATES, 3), 30, "training with the CURVE worker", d, watch=[learner, worker]
+            )
             intruder.keep_trying(1.5)  # parameters are being published all the while
             now = learner.metrics()
         finally:
@@ -560,8 +610,9 @@ def test_a_stalled_learner_holds_the_worker_back_without_growing_its_memory(tmp_
         assert worker.alive()
 
         updates = learner.metric(UPDATES)
-        wait_until(metric_reaches(learner, UPDATES, updates + 3), 20, "training after SIGCONT", d,
-                   watch=[learner, worker])
+        wait_until(
+            metric_reaches(learner, UPDATES, updates + 3), 20, "training after SIGCONT", d, watch=[learner, worker]
+        )
         after = scrape(port)
         assert metric_value(after, "coma_worker_reconnects_total") == 0
         assert metric_value(after, "coma_worker_learner_connected") == 1
@@ -572,8 +623,19 @@ def test_a_stalled_learner_holds_the_worker_back_without_growing_its_memory(tmp_
 
 def coma_train(d: Daemons, run_dir: Path, *overrides: str, name: str = "coma-train"):
     # liveness 3 s: the workers never give up on the learner before its goodbye
-    argv = [sys.executable, "-m", "coma_dist.cli", "train", "configs/3m.yaml", "workers=2", *SMALL,
-            "cluster.liveness=15", f"run_dir={run_dir}", *overrides, "--quiet"]
+    argv = [
+        sys.executable,
+        "-m",
+        "coma_dist.cli",
+        "train",
+        "configs/3m.yaml",
+        "workers=2",
+        *SMALL,
+        "cluster.liveness=15",
+        f"run_dir={run_dir}",
+        *overrides,
+        "--quiet",
+    ]
     return d.process(name, argv)
 
 
@@ -605,8 +667,12 @@ def test_ctrl_c_on_coma_train_stops_every_process_and_leaves_a_checkpoint(tmp_pa
         run = tmp_path / "run"
         proc = coma_train(d, run, "t_max=10000000")
         ends = run / "endpoints.json"
-        wait_until(lambda: ends.exists() and json.loads(ends.read_text() or "{}").get("metrics_port"), 60,
-                   "the local cluster's learner listening", watch=[proc])
+        wait_until(
+            lambda: ends.exists() and json.loads(ends.read_text() or "{}").get("metrics_port"),
+            60,
+            "the local cluster's learner listening",
+            watch=[proc],
+        )
         info = json.loads(ends.read_text())
         wait_until(metric_reaches(info["metrics_port"], UPDATES, 2), 60, "training under way", watch=[proc])
         kids = children(proc.pid)

@@ -39,8 +39,16 @@ def collect(svc: LearnerService, want: int, timeout_s: float) -> dict[str, list[
 
 
 def test_two_workers_started_without_a_seed_play_different_battles(tmp_path):
-    cfg = load_config(None, [*SMALL, f"run_dir={tmp_path / 'run'}", "cluster.episode_port=0",
-                             "cluster.param_port=0", "cluster.control_port=0"])
+    cfg = load_config(
+        None,
+        [
+            *SMALL,
+            f"run_dir={tmp_path / 'run'}",
+            "cluster.episode_port=0",
+            "cluster.param_port=0",
+            "cluster.control_port=0",
+        ],
+    )
     svc = LearnerService(cfg, quiet=True)
     svc.bind()
     ends = svc.endpoint.sockets.endpoints
@@ -53,8 +61,11 @@ def test_two_workers_started_without_a_seed_play_different_battles(tmp_path):
         seeds = sorted(w.seed for w in svc.roster.workers.values())
         assert len(set(seeds)) == 2  # both derived by the learner, and distinct
         first, second = got["w0"][:8], got["w1"][:8]
-        same = sum(np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["actions"], b["actions"])
-                   for a in first for b in second)
+        same = sum(
+            np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["actions"], b["actions"])
+            for a in first
+            for b in second
+        )
         assert same == 0  # with the old default (both seeded 0) every episode had a twin
     finally:
         svc.close()

@@ -71,8 +71,16 @@ def test_flat_parameters_order_and_round_trip() -> None:
     torch.manual_seed(0)
     actor = RNNActor(7, 16, 5)
     names = [n for n, _ in parameter_layout(actor)]
-    assert names == ["fc1.weight", "fc1.bias", "rnn.weight_ih", "rnn.weight_hh", "rnn.bias_ih", "rnn.bias_hh",
-                     "fc2.weight", "fc2.bias"]
+    assert names == [
+        "fc1.weight",
+        "fc1.bias",
+        "rnn.weight_ih",
+        "rnn.weight_hh",
+        "rnn.bias_ih",
+        "rnn.bias_hh",
+        "fc2.weight",
+        "fc2.bias",
+    ]
     vec = flat_parameters(actor)
     assert vec.shape == (sum(p.numel() for p in actor.parameters()),)
     torch.testing.assert_close(vec[: 16 * 7], actor.fc1.weight.reshape(-1))

@@ -29,8 +29,16 @@ def test_registry_names_and_unknown() -> None:
         make_critic("comaa", ENV_INFO, Config())
 
 
-@pytest.mark.parametrize("name,q,v", [("coma", True, False), ("central_v", False, True),
-                                      ("central_qv", True, True), ("iac_v", False, True), ("iac_q", True, False)])
+@pytest.mark.parametrize(
+    "name,q,v",
+    [
+        ("coma", True, False),
+        ("central_v", False, True),
+        ("central_qv", True, True),
+        ("iac_v", False, True),
+        ("iac_q", True, False),
+    ],
+)
 def test_output_shapes(name: str, q: bool, v: bool) -> None:
     out = run(make_critic(name, ENV_INFO, Config()), *data())
     assert (out.q is not None) == q and (out.v is not None) == v

@@ -124,8 +124,9 @@ def test_sampling_follows_the_masked_softmax(tmp_path):
     np.testing.assert_allclose(counts / counts.sum(), p, atol=0.035)
 
 
-@pytest.mark.parametrize("prefix,name", [("", "rnn_net_params.pkl"), ("module.", "rnn_params.pkl"),
-                                         ("agent.", "agent.th")])
+@pytest.mark.parametrize(
+    "prefix,name", [("", "rnn_net_params.pkl"), ("module.", "rnn_params.pkl"), ("agent.", "agent.th")]
+)
 def test_both_projects_key_layouts_load(tmp_path, prefix, name):
     net = TorchAgent(42, 8, 9, seed=2)
     w = load_rnn_agent(save(tmp_path, net, name, prefix))
@@ -144,8 +145,11 @@ def test_wrong_input_size_is_one_error_naming_both_sizes(tmp_path):
 def test_layout_option_that_does_not_match_names_the_fitting_one(tmp_path):
     sim = BatchedSim("3m", n_envs=2)
     path = save(tmp_path, TorchAgent(OBS_3M + A_3M + N_3M, 8, A_3M))
-    with pytest.raises(AgentFileError, match=r"takes 42 inputs.*last_action=0, agent_id=1 gives 33 "
-                                             r"\(obs 30 \+ agent id 3\); the file fits last_action=1&agent_id=1"):
+    with pytest.raises(
+        AgentFileError,
+        match=r"takes 42 inputs.*last_action=0, agent_id=1 gives 33 "
+        r"\(obs 30 \+ agent id 3\); the file fits last_action=1&agent_id=1",
+    ):
         make_policy(f"rnn:{path}?last_action=0", sim)
     no_id = save(tmp_path, TorchAgent(OBS_3M + A_3M, 8, A_3M), "no_id.pkl")
     policy = make_policy(f"rnn:{no_id}?agent_id=0", sim)  # a layout that fits plays
@@ -190,8 +194,15 @@ def test_cli_reports_win_rate_and_return(tmp_path, capsys):
     path = save(tmp_path, TorchAgent(OBS_3M + A_3M + N_3M, 8, A_3M))
     r = run_json(["play", "3m", "--policy", f"rnn:{path}", "--episodes", "6", "--envs", "3"], capsys)
     assert r["episodes"] == 6 and 0.0 <= r["win_rate"] <= 1.0 and np.isfinite(r["mean_return"])
-    assert r["agent"] == {"file": path, "hidden": 8, "inputs": 42, "greedy": True, "epsilon": 0.0,
-                          "last_action": True, "agent_id": True}
+    assert r["agent"] == {
+        "file": path,
+        "hidden": 8,
+        "inputs": 42,
+        "greedy": True,
+        "epsilon": 0.0,
+        "last_action": True,
+        "agent_id": True,
+    }
     code, out, _ = run(["play", "3m", "--policy", f"rnn:{path}?greedy=0", "--episodes", "2"], capsys)
     assert code == 0 and "win_rate:" in out and "mean_return:" in out
 

@@ -87,12 +87,25 @@ def test_the_note_is_said_at_start_even_when_quiet(monkeypatch, capsys):
 
 def test_the_bench_pairs_each_run_with_the_workers_1_run_of_its_repetition():
     def row(rep, n, rate, w_us, l_ms):
-        return {"rep": rep, "workers": n, "asked": n, "env_steps_per_s": rate, "steady_steps_per_s": None,
-                "worker_cpu_us_per_step": w_us, "learner_cpu_ms_per_update": l_ms, "cpu_us_per_step": None,
-                "dropped_stale": 0, "episodes": 100}
+        return {
+            "rep": rep,
+            "workers": n,
+            "asked": n,
+            "env_steps_per_s": rate,
+            "steady_steps_per_s": None,
+            "worker_cpu_us_per_step": w_us,
+            "learner_cpu_ms_per_update": l_ms,
+            "cpu_us_per_step": None,
+            "dropped_stale": 0,
+            "episodes": 100,
+        }
 
-    rows = [row(0, 1, 100.0, 30.0, 20.0), row(0, 2, 80.0, 60.0, 30.0),
-            row(1, 1, 50.0, 30.0, 20.0), row(1, 2, 45.0, 45.0, 20.0)]
+    rows = [
+        row(0, 1, 100.0, 30.0, 20.0),
+        row(0, 2, 80.0, 60.0, 30.0),
+        row(1, 1, 50.0, 30.0, 20.0),
+        row(1, 2, 45.0, 45.0, 20.0),
+    ]
     cluster_speed.add_ratios(rows)
     assert [r["x_w1"] for r in rows] == [1.0, 0.8, 1.0, 0.9]  # against its own repetition, not the first
     assert [r["worker_cpu_x_w1"] for r in rows] == [1.0, 2.0, 1.0, 1.5]

@@ -38,8 +38,9 @@ SPLASH_MAPS = {
         60,
         attack_point=(9, 16),
     ),
-    "splash_lings": map_text("splash_lings", [("colossus", 1, (9, 16)), ("baneling", 1, (9, 12))],
-                             [("zergling", 3, (23, 16))], 40),
+    "splash_lings": map_text(
+        "splash_lings", [("colossus", 1, (9, 16)), ("baneling", 1, (9, 12))], [("zergling", 3, (23, 16))], 40
+    ),
 }
 
 OPTION_VARIANTS = {
@@ -47,8 +48,14 @@ OPTION_VARIANTS = {
     "spawn_order": {"ally_order": "spawn"},
     "can_damage": {"attack_avail": "can_damage"},
     "coma": {"reward_kind": "coma", "reward_sparse": True},
-    "flags": {"obs_last_action": True, "obs_pathing_grid": True, "obs_terrain_height": True,
-              "obs_timestep_number": True, "state_timestep_number": True, "reward_only_positive": False},
+    "flags": {
+        "obs_last_action": True,
+        "obs_pathing_grid": True,
+        "obs_terrain_height": True,
+        "obs_timestep_number": True,
+        "state_timestep_number": True,
+        "reward_only_positive": False,
+    },
     "obs_state": {"obs_instead_of_state": True, "reward_scale": False},
     "keep_in_reach": {"enemy_targeting": "keep_in_reach"},
 }
@@ -65,8 +72,11 @@ def traces() -> list[tuple[str, str, int, dict, str, int]]:
         for name, opts in OPTION_VARIANTS.items():
             out.append((f"{m}/B5/{name}", m, 5, opts, "random", 80))
         out.append((f"{m}/B5/noop", m, 5, {"invalid_action": "noop"}, "any", 80))
-    for policy, maps in {"attack_nearest": ("MMM", "3s5z", "bw_5w"), "focus_fire": ("8m", "2s3z"),
-                         "alternate": ("2s_vs_1sc", "3s_vs_5z")}.items():
+    for policy, maps in {
+        "attack_nearest": ("MMM", "3s5z", "bw_5w"),
+        "focus_fire": ("8m", "2s3z"),
+        "alternate": ("2s_vs_1sc", "3s_vs_5z"),
+    }.items():
         for m in maps:
             out.append((f"{m}/B4/{policy}", m, 4, {}, policy, 100))
     for m in SPLASH_MAPS:
@@ -83,8 +93,7 @@ def _digest(h, *arrays) -> None:
         h.update(a.tobytes())
 
 
-def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: int, map_dir: Path,
-              **extra) -> str:
+def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: int, map_dir: Path, **extra) -> str:
     """The trace's blake2b digest (hex, 16 bytes)."""
     scenario = load_map_file(map_dir / f"{map_name}.yaml") if map_name in SPLASH_MAPS else map_name
     sim = BatchedSim(scenario, n_envs=n_envs, seed=7, **{**options, **extra})
@@ -101,8 +110,17 @@ def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: in
         else:
             a = (rng.random(avail.shape, dtype=np.float32) + avail).argmax(-1).astype(np.int64)
         res = sim.step(a)
-        _digest(h, res.reward, res.terminated, res.truncated, res.battle_won, res.dead_allies, res.dead_enemies,
-                res.active, *(getattr(sim.state, f.name) for f in fields(sim.state)))
+        _digest(
+            h,
+            res.reward,
+            res.terminated,
+            res.truncated,
+            res.battle_won,
+            res.dead_allies,
+            res.dead_enemies,
+            res.active,
+            *(getattr(sim.state, f.name) for f in fields(sim.state)),
+        )
         done = sim.state.done
         if done.any():
             sim.reset(done)
@@ -114,15 +132,23 @@ def compute(only: set[str] | None = None, **extra) -> dict[str, str]:
         map_dir = Path(tmp)
         for name, text in SPLASH_MAPS.items():
             (map_dir / f"{name}.yaml").write_text(text)
-        return {name: run_trace(m, b, opts, acts, steps, map_dir, **extra)
-                for name, m, b, opts, acts, steps in traces() if only is None or name in only}
+        return {
+            name: run_trace(m, b, opts, acts, steps, map_dir, **extra)
+            for name, m, b, opts, acts, steps in traces()
+            if only is None or name in only
+        }
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--write", action="store_true", help="rewrite the stored hashes")
-    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                        help="an extra simulator option for every trace (e.g. spawn_jitter=0.0: traces then differ)")
+    parser.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an extra simulator option for every trace (e.g. spawn_jitter=0.0: traces then differ)",
+    )
     args = parser.parse_args(argv)
     extra = {key: yaml.safe_load(value) for key, value in (kv.split("=", 1) for kv in args.option)}
     got = compute(**extra)

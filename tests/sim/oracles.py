@@ -70,8 +70,9 @@ def separate(k, x: np.ndarray, y: np.ndarray, live: np.ndarray, anchored: np.nda
     return settle(k, x, y, x + push_x.astype(np.float32), y + push_y.astype(np.float32))
 
 
-def spawn_positions(k, layout: np.ndarray, seed: np.ndarray, episode: np.ndarray, jitter: float,
-                    order_keys: np.ndarray) -> np.ndarray:
+def spawn_positions(
+    k, layout: np.ndarray, seed: np.ndarray, episode: np.ndarray, jitter: float, order_keys: np.ndarray
+) -> np.ndarray:
     """[K, U, 2]: the layout moved by a uniform +-jitter per (seed, episode, slot) where it lands on a walkable
     cell (flyers anywhere), then same-type ally slots sorted by (x, y) when ``order_keys`` is given."""
     pos = np.broadcast_to(layout, (seed.size, k.u, 2)).copy()

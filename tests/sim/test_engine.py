@@ -31,8 +31,14 @@ def kill(sim: BatchedSim, b: int, slots: list[int]) -> None:
 
 def test_env_info_and_factory() -> None:
     sim = make_smac_sim("3m", n_envs=2, seed=3, state_last_action=True)  # SMAC's state
-    assert sim.get_env_info() == {"n_agents": 3, "n_actions": 9, "obs_shape": 30, "state_shape": 48,
-                                  "episode_limit": 60, "n_envs": 2}
+    assert sim.get_env_info() == {
+        "n_agents": 3,
+        "n_actions": 9,
+        "obs_shape": 30,
+        "state_shape": 48,
+        "episode_limit": 60,
+        "n_envs": 2,
+    }
     assert sim.state.env_seed.tolist() == [3, 4]
     assert sim.get_obs().shape == (2, 3, 30) and sim.get_state().shape == (2, 48)
     # for training the factory leaves the last actions (3 x 9) out: the critics add u_{t-1} themselves

@@ -345,8 +345,9 @@ def test_state_positions_use_the_playable_area_and_heights_the_map():
     import dataclasses
 
     base = marines(3)
-    t = dataclasses.replace(base, playable_area=(0.0, 8.0, 32.0, 24.0),
-                            terrain_height=np.full((32, 32), 0.25, np.float32))
+    t = dataclasses.replace(
+        base, playable_area=(0.0, 8.0, 32.0, 24.0), terrain_height=np.full((32, 32), 0.25, np.float32)
+    )
     pos = [(10, 16), (12, 20), (1, 16), (16, 16), (20, 12), (24, 8)]
     s = make_state(t, pos)
     sb = offsets(builder(t).layout_state())

@@ -21,8 +21,15 @@ from tests.sim import oracles
 def test_a_step_compiles_nothing_after_the_warm_up() -> None:
     """warm_up passes the engine's dtypes and layouts: a step with others would compile mid-run (seconds)."""
     sim = BatchedSim("MMM", n_envs=4)
-    jitted = (combat._shots, enemy_ai._midstep, enemy_ai._enemy_ai, movement._separate, movement._orders,
-              movement._move, spawn._spawn)
+    jitted = (
+        combat._shots,
+        enemy_ai._midstep,
+        enemy_ai._enemy_ai,
+        movement._separate,
+        movement._orders,
+        movement._move,
+        spawn._spawn,
+    )
     if not hasattr(jitted[0], "signatures"):
         pytest.skip("NUMBA_DISABLE_JIT=1: nothing is compiled")
     before = [len(f.signatures) for f in jitted]
@@ -56,8 +63,9 @@ def _pushed(scenario, xy: np.ndarray, walls: bool = True) -> tuple[np.ndarray, t
     sim.state.unit_pos[:, :3] = xy
     st = sim.state
     live = st.unit_alive.copy()
-    want = oracles.separate(sim.k.move, st.unit_pos[..., 0].copy(), st.unit_pos[..., 1].copy(), live,
-                            np.zeros_like(live))
+    want = oracles.separate(
+        sim.k.move, st.unit_pos[..., 0].copy(), st.unit_pos[..., 1].copy(), live, np.zeros_like(live)
+    )
     sim.step(np.ones((xy.shape[0], 3), np.int64))
     return sim.state.unit_pos[:, :3], want
 
@@ -88,8 +96,11 @@ def _spawns(scenario, **options) -> tuple[np.ndarray, np.ndarray]:
     got, want = [], []
     for _ in range(3):
         st = sim.state
-        want.append(oracles.spawn_positions(sim.k.move, sim.spawn, st.env_seed, st.episode_index - 1,
-                                            sim.options.spawn_jitter, sim._order_keys))
+        want.append(
+            oracles.spawn_positions(
+                sim.k.move, sim.spawn, st.env_seed, st.episode_index - 1, sim.options.spawn_jitter, sim._order_keys
+            )
+        )
         got.append(st.unit_pos.copy())
         sim.reset()
     return np.stack(got), np.stack(want)

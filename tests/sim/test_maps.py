@@ -24,8 +24,17 @@ SMAC = {
     "8m_vs_9m": (8, 9, 120, 0, 15, 695),
     "27m_vs_30m": (27, 30, 180, 0, 36, None),
 }
-SIZES = {"3m": (30, 48), "8m": (80, 168), "2s3z": (80, 120), "3s5z": (128, 216), "2s_vs_1sc": (17, 27),
-         "3s_vs_5z": (48, 68), "MMM": (160, 290), "5m_vs_6m": (55, 98), "8m_vs_9m": (85, 179)}
+SIZES = {
+    "3m": (30, 48),
+    "8m": (80, 168),
+    "2s3z": (80, 120),
+    "3s5z": (128, 216),
+    "2s_vs_1sc": (17, 27),
+    "3s_vs_5z": (48, 68),
+    "MMM": (160, 290),
+    "5m_vs_6m": (55, 98),
+    "8m_vs_9m": (85, 179),
+}
 BW = {"bw_3m": 4.8, "bw_5m": 4.8, "bw_5w": 6.3, "bw_2d_3z": 5.2}  # the first ally's range + 2 radii + 0.1
 
 
@@ -137,8 +146,9 @@ def _mmm_map(tmp_path, **changes) -> str:
 def test_playable_area_and_terrain_height(tmp_path) -> None:
     sc = get_scenario("3m")
     assert (sc.playable_area, sc.terrain_height) == (None, 1.0)  # SMAC maps: the whole 32 x 32 map, flat
-    sc = load_map_file(_map(tmp_path, **{"sight_range: 9": "sight_range: 9\nplayable_area: [0, 8, 32, 24]\n"
-                                         "terrain_height: 0.5"}))
+    sc = load_map_file(
+        _map(tmp_path, **{"sight_range: 9": "sight_range: 9\nplayable_area: [0, 8, 32, 24]\nterrain_height: 0.5"})
+    )
     assert (sc.playable_area, sc.terrain_height) == ((0.0, 8.0, 32.0, 24.0), 0.5)
     t = build_tables(sc)
     assert t.playable_area == (0.0, 8.0, 32.0, 24.0) and t.terrain_height.shape == (32, 32)
@@ -152,10 +162,12 @@ def test_playable_area_and_terrain_height(tmp_path) -> None:
 
 
 def test_ally_groups_must_follow_the_type_order(tmp_path) -> None:
-    swapped = {"  - {unit: marauder, count: 2, at: [9, 16]}\n  - {unit: marine, count: 7, at: [9, 16]}":
-               "  - {unit: marine, count: 7, at: [9, 16]}\n  - {unit: marauder, count: 2, at: [9, 16]}"}
+    marauders_first = "  - {unit: marauder, count: 2, at: [9, 16]}\n  - {unit: marine, count: 7, at: [9, 16]}"
+    marines_first = "  - {unit: marine, count: 7, at: [9, 16]}\n  - {unit: marauder, count: 2, at: [9, 16]}"
+    swapped = {marauders_first: marines_first}
     with pytest.raises(DataError, match=r"mmm\.yaml: allies: groups must follow unit_type_order"):
         load_map_file(_mmm_map(tmp_path, **swapped))
-    enemies = {"  - {unit: marauder, count: 2, at: [23, 16]}\n  - {unit: marine, count: 7, at: [23, 16]}":
-               "  - {unit: marine, count: 7, at: [23, 16]}\n  - {unit: marauder, count: 2, at: [23, 16]}"}
+    enemy_marauders_first = "  - {unit: marauder, count: 2, at: [23, 16]}\n  - {unit: marine, count: 7, at: [23, 16]}"
+    enemy_marines_first = "  - {unit: marine, count: 7, at: [23, 16]}\n  - {unit: marauder, count: 2, at: [23, 16]}"
+    enemies = {enemy_marauders_first: enemy_marines_first}
     assert load_map_file(_mmm_map(tmp_path, **enemies)).enemy_units[0] == "marine"  # enemies keep spawn order

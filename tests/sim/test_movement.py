@@ -37,8 +37,9 @@ def test_pathing_blocks_and_slides() -> None:
     nx[0, :3] = (11.0, 10.0, 12.0)
     ny[0, :3] = (7.5, 7.9, 9.0)
     for i in range(6):
-        nx[0, i], ny[0, i] = settle(ox[0, i], oy[0, i], nx[0, i], ny[0, i], k.x_max, k.y_max, True, k.any_blocked,
-                                    k.pathable, k.width)
+        nx[0, i], ny[0, i] = settle(
+            ox[0, i], oy[0, i], nx[0, i], ny[0, i], k.x_max, k.y_max, True, k.any_blocked, k.pathable, k.width
+        )
     # unit 0 slides along x (keeps y), unit 1 has nowhere to go and stays, unit 2 moves freely
     np.testing.assert_allclose(nx[0, :3], [11.0, 10.0, 12.0])
     np.testing.assert_allclose(ny[0, :3], [8.5, 8.5, 9.0])

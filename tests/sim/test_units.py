@@ -9,8 +9,18 @@ from coma_dist.sim.maps import get_scenario
 from coma_dist.sim.tables import build_tables
 from coma_dist.sim.units import DataError, get_unit, load_roster, load_roster_file
 
-SC2 = ["marine", "marauder", "medivac", "stalker", "zealot", "colossus", "zergling", "baneling", "hydralisk",
-       "spine_crawler"]
+SC2 = [
+    "marine",
+    "marauder",
+    "medivac",
+    "stalker",
+    "zealot",
+    "colossus",
+    "zergling",
+    "baneling",
+    "hydralisk",
+    "spine_crawler",
+]
 
 
 def test_rosters_hold_every_unit() -> None:
@@ -64,7 +74,7 @@ def test_tables_damage_matrix() -> None:
     assert (t.damage[n - 1] == 0).all()  # medivac row
     assert t.damage[0, 2 * n - 1] == 0  # marauder vs enemy medivac
     assert t.damage[0, n] == 20 and t.damage[2, 2 * n - 1] == 6
-    assert t.heal_mask[n - 1, :n - 1].all() and not t.heal_mask[n - 1, n - 1] and not t.heal_mask[n - 1, n:].any()
+    assert t.heal_mask[n - 1, : n - 1].all() and not t.heal_mask[n - 1, n - 1] and not t.heal_mask[n - 1, n:].any()
     assert t.damage.dtype == np.float32 and t.hits[2] == 1
 
 

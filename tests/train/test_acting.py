@@ -37,8 +37,9 @@ def test_same_actions_probabilities_hidden_and_generator_as_act(cfg):
         obs, avail = random_step(rng, density=[0.1, 0.5, 0.9][step % 3])
         epsilon = [0.5, 0.0, 1.0, 0.05, 0.3][step % 5]
         with torch.inference_mode():
-            u_ref, p_ref, h_ref = act(actor, cfg, torch.from_numpy(obs), torch.from_numpy(avail), last, h_ref,
-                                      epsilon, g_ref)
+            u_ref, p_ref, h_ref = act(
+                actor, cfg, torch.from_numpy(obs), torch.from_numpy(avail), last, h_ref, epsilon, g_ref
+            )
         u_new, p_new, h_new = acting(obs, avail, h_new, epsilon, g_new)
         np.testing.assert_array_equal(u_new, u_ref.numpy())
         assert u_new.dtype == np.int64 and p_new.dtype == np.float32
@@ -68,8 +69,16 @@ def test_an_agent_without_available_actions_is_refused_like_the_reference():
     obs, avail = random_step(np.random.default_rng(2), 0.5)
     avail[1, 2] = False
     with pytest.raises(ValueError, match="no available action"), torch.inference_mode():
-        act(actor, ActorConfig(), torch.from_numpy(obs), torch.from_numpy(avail), torch.zeros(B, N, A),
-            actor.init_hidden(B * N), 0.2, None)
+        act(
+            actor,
+            ActorConfig(),
+            torch.from_numpy(obs),
+            torch.from_numpy(avail),
+            torch.zeros(B, N, A),
+            actor.init_hidden(B * N),
+            0.2,
+            None,
+        )
     with pytest.raises(ValueError, match="no available action"), np.errstate(divide="ignore", invalid="ignore"):
         acting(obs, avail, actor.init_hidden(B * N), 0.2, None)
 

@@ -158,9 +158,17 @@ def test_a_real_file_size_limit_is_survived(tmp_path, capsys):
 
 # ------------------------------------------------------------------ the inline trainer, end to end
 
-TINY = ["map=3m", "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=0", "eval.episodes=4",
-        "eval.final_episodes=4", "logging.checkpoint_interval=100", "logging.progress_interval_s=0",
-        "logging.keep_checkpoints=1"]
+TINY = [
+    "map=3m",
+    "env.n_envs=4",
+    "learner.batch_episodes=4",
+    "eval.interval=0",
+    "eval.episodes=4",
+    "eval.final_episodes=4",
+    "logging.checkpoint_interval=100",
+    "logging.progress_interval_s=0",
+    "logging.keep_checkpoints=1",
+]
 
 
 def test_inline_training_goes_on_through_failed_checkpoints(tmp_path, monkeypatch, capsys):
@@ -181,5 +189,5 @@ def test_checkpoint_timings_are_reported(tmp_path):
     trainer = TinyTrainer(tmp_path / "run")
     started = time.perf_counter()
     trainer.save_checkpoint()
-    (outcome, seconds), = trainer.outcomes
+    ((outcome, seconds),) = trainer.outcomes
     assert outcome == "ok" and 0 <= seconds <= time.perf_counter() - started

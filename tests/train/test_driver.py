@@ -13,8 +13,17 @@ from coma_dist.train.farm import JobResult
 from coma_dist.train.inline import InlineTrainer
 from coma_dist.train.run_dir import load_checkpoint
 
-MATRIX = ["env.name=matrix_game", "env.args.n_agents=2", "env.args.n_rounds=5", "env.args.luck=0", "env.n_envs=4",
-          "learner.batch_episodes=4", "eval.episodes=4", "eval.final_episodes=8", "logging.progress_interval_s=0"]
+MATRIX = [
+    "env.name=matrix_game",
+    "env.args.n_agents=2",
+    "env.args.n_rounds=5",
+    "env.args.luck=0",
+    "env.n_envs=4",
+    "learner.batch_episodes=4",
+    "eval.episodes=4",
+    "eval.final_episodes=8",
+    "logging.progress_interval_s=0",
+]
 
 
 def trainer(tmp_path, *extra: str) -> InlineTrainer:
@@ -82,8 +91,18 @@ def test_a_resumed_finished_run_keeps_its_final_test(tmp_path):
 
 def test_de_fitness_counts_in_the_budget_only_when_asked(tmp_path):
     for count, name in ((True, "in"), (False, "out")):
-        t = trainer(tmp_path / name, "algo=de_coma", "t_max=200", "eval.interval=0", "de.interval=40", "de.np=4",
-                    "de.rounds=1", "de.episodes=4", "de.validate_episodes=4", f"de.count_in_budget={count}")
+        t = trainer(
+            tmp_path / name,
+            "algo=de_coma",
+            "t_max=200",
+            "eval.interval=0",
+            "de.interval=40",
+            "de.np=4",
+            "de.rounds=1",
+            "de.episodes=4",
+            "de.validate_episodes=4",
+            f"de.count_in_budget={count}",
+        )
         t.train()
         assert t.de_env_steps > 0
         assert (t.t_env + t.de_env_steps >= 200) and (t.t_env < 200 if count else t.t_env >= 200)
@@ -100,12 +119,25 @@ def test_a_fitness_result_no_invocation_owns_is_late_and_changes_nothing(tmp_pat
 
 def test_the_eval_row_has_every_mode_and_the_job_s_counts():
     figures = {"win_rate": 0.5, "mean_return": 3.0, "mean_length": 7.0, "episodes": 4, "env_steps": 28}
-    result = JobResult("j", "final", 9, {"t_env": 100, "episodes": 12}, {"greedy": figures, "sampled": figures},
-                       np.zeros(8))
+    result = JobResult(
+        "j", "final", 9, {"t_env": 100, "episodes": 12}, {"greedy": figures, "sampled": figures}, np.zeros(8)
+    )
     row = eval_record(result)
-    assert row == {"kind": "eval", "t_env": 100, "episodes": 12, "final": True, "version": 9,
-                   "greedy_win_rate": 0.5, "greedy_return": 3.0, "greedy_length": 7.0, "greedy_episodes": 4,
-                   "sampled_win_rate": 0.5, "sampled_return": 3.0, "sampled_length": 7.0, "sampled_episodes": 4}
+    assert row == {
+        "kind": "eval",
+        "t_env": 100,
+        "episodes": 12,
+        "final": True,
+        "version": 9,
+        "greedy_win_rate": 0.5,
+        "greedy_return": 3.0,
+        "greedy_length": 7.0,
+        "greedy_episodes": 4,
+        "sampled_win_rate": 0.5,
+        "sampled_return": 3.0,
+        "sampled_length": 7.0,
+        "sampled_episodes": 4,
+    }
     assert result.env_steps == 56
 
 

@@ -13,9 +13,16 @@ from coma_dist.train.inline import InlineTrainer, train_inline
 from coma_dist.train.run_dir import load_checkpoint
 from tests.helpers.optional import need
 
-TINY = ["map=3m", "env.n_envs=4", "learner.batch_episodes=4", "eval.interval=400", "eval.episodes=4",
-        "eval.final_episodes=6",
-        "logging.checkpoint_interval=400", "logging.progress_interval_s=0"]
+TINY = [
+    "map=3m",
+    "env.n_envs=4",
+    "learner.batch_episodes=4",
+    "eval.interval=400",
+    "eval.episodes=4",
+    "eval.final_episodes=6",
+    "logging.checkpoint_interval=400",
+    "logging.progress_interval_s=0",
+]
 
 
 def tiny_cfg(tmp_path, *extra):
@@ -67,16 +74,18 @@ def test_same_seed_same_run_and_resume_is_bit_exact(tmp_path):
     assert (resumed.t_env, resumed.updates, resumed.episodes) == (first.t_env, first.updates, first.episodes)
     resumed.train()
     assert resumed.t_env == full.t_env and resumed.episodes == full.episodes
-    for (name, p_full), (_, p_res) in zip(full.learner.actor.state_dict().items(),
-                                          resumed.learner.actor.state_dict().items(), strict=True):
+    for (name, p_full), (_, p_res) in zip(
+        full.learner.actor.state_dict().items(), resumed.learner.actor.state_dict().items(), strict=True
+    ):
         assert torch.equal(p_full, p_res), name
     for p_full, p_res in zip(full.learner.critic.parameters(), resumed.learner.critic.parameters(), strict=True):
         assert torch.equal(p_full, p_res)
     train_a = [r for r in full.run.read_metrics() if r["kind"] == "train"]
     train_b = [r for r in resumed.run.read_metrics() if r["kind"] == "train"]
     drop = ("steps_per_s",)
-    assert [{k: v for k, v in r.items() if k not in drop} for r in train_a] == \
-           [{k: v for k, v in r.items() if k not in drop} for r in train_b]
+    assert [{k: v for k, v in r.items() if k not in drop} for r in train_a] == [
+        {k: v for k, v in r.items() if k not in drop} for r in train_b
+    ]
 
 
 def test_ctrl_c_saves_a_checkpoint(tmp_path, monkeypatch):
@@ -156,10 +165,17 @@ def test_resume_with_a_third_party_env_continues_its_episode_counters(tmp_path):
 def test_summary_line_shows_the_return_for_envs_without_wins():
     from coma_dist.train.summary import summary_line
 
-    base = {"env_steps": 3287, "wall_s": 2.0, "env_steps_per_s": 1445.0, "curve_mode": "greedy",
-            "final_win_rate": 0.0, "run_dir": "runs/x"}
+    base = {
+        "env_steps": 3287,
+        "wall_s": 2.0,
+        "env_steps_per_s": 1445.0,
+        "curve_mode": "greedy",
+        "final_win_rate": 0.0,
+        "run_dir": "runs/x",
+    }
     assert summary_line({**base, "final_return": 0.0551}) == (
-        "done: 3,287 env steps in 2s (1,445/s); final greedy win rate 0.0, return 0.055; run dir runs/x")
+        "done: 3,287 env steps in 2s (1,445/s); final greedy win rate 0.0, return 0.055; run dir runs/x"
+    )
     assert ", return" not in summary_line({**base, "final_return": None})
 
 

@@ -24,20 +24,39 @@ from coma_dist.train.run_dir import (
     load_checkpoint,
 )
 
-TINY = ["--inline", "--quiet", "--json", "t_max=200", "env.n_envs=4", "learner.batch_episodes=4",
-        "eval.episodes=4", "eval.final_episodes=4", "eval.interval=0"]
+TINY = [
+    "--inline",
+    "--quiet",
+    "--json",
+    "t_max=200",
+    "env.n_envs=4",
+    "learner.batch_episodes=4",
+    "eval.episodes=4",
+    "eval.final_episodes=4",
+    "eval.interval=0",
+]
 
 
 def test_env_label_names_the_env_not_the_default_map():
     assert env_label(EnvConfig(name="smac_sim", map="8m")) == "8m"
-    assert env_label(EnvConfig(name="gymnasium", args={"id": "Foraging-10x10-3p-3f-v3"})) == \
-        "gymnasium_Foraging-10x10-3p-3f-v3"
-    assert env_label(EnvConfig(name="pettingzoo", args={"id": "mpe2.simple_spread_v3"})) == \
-        "pettingzoo_mpe2.simple_spread_v3"
-    assert env_label(EnvConfig(name="smac_api", map="", args={"cls": "smac.env:StarCraft2Env"})) == \
-        "smac_api_StarCraft2Env"
-    assert env_label(load_config(None, ["env.name=smac_api", "env.args.cls=json:JSONDecoder",
-                                        "env.args.kwargs.map_name=3m"]).env) == "smac_api_JSONDecoder_3m"
+    assert (
+        env_label(EnvConfig(name="gymnasium", args={"id": "Foraging-10x10-3p-3f-v3"}))
+        == "gymnasium_Foraging-10x10-3p-3f-v3"
+    )
+    assert (
+        env_label(EnvConfig(name="pettingzoo", args={"id": "mpe2.simple_spread_v3"}))
+        == "pettingzoo_mpe2.simple_spread_v3"
+    )
+    assert (
+        env_label(EnvConfig(name="smac_api", map="", args={"cls": "smac.env:StarCraft2Env"}))
+        == "smac_api_StarCraft2Env"
+    )
+    assert (
+        env_label(
+            load_config(None, ["env.name=smac_api", "env.args.cls=json:JSONDecoder", "env.args.kwargs.map_name=3m"]).env
+        )
+        == "smac_api_JSONDecoder_3m"
+    )
     assert env_label(EnvConfig(name="smaclite", map="3m")) == "smaclite_3m"
     assert load_config(None, ["env.name=matrix_game"]).env.map == ""  # not the simulator's default map
     assert env_label(EnvConfig(name="smaclite", map="maps/my_5m.json")) == "smaclite_my_5m"

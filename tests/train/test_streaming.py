@@ -17,8 +17,7 @@ def make_collector(n_envs: int = 4, seed: int = 0, map_name: str = "3m") -> Stre
     info = env.get_env_info()
     torch.manual_seed(0)
     actor = RNNActor(actor_input_dim(info, ActorConfig()), 16, info["n_actions"])
-    return StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"),
-                              torch.Generator().manual_seed(seed))
+    return StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"), torch.Generator().manual_seed(seed))
 
 
 def test_batches_are_complete_and_padded():
@@ -77,8 +76,9 @@ def test_fewer_episodes_per_batch_than_battles():
     env = make_env(EnvConfig(map="3m", n_envs=6), seed=1)
     info = env.get_env_info()
     actor = RNNActor(actor_input_dim(info, ActorConfig()), 16, info["n_actions"])
-    collector = StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"),
-                                   torch.Generator().manual_seed(1), batch_episodes=2)
+    collector = StreamingCollector(
+        env, actor, ActorConfig(), info, torch.device("cpu"), torch.Generator().manual_seed(1), batch_episodes=2
+    )
     for _ in range(5):
         batch, stats = collector.collect(0.5)
         assert batch.batch_size == 2 and len(stats.lengths) == 2

@@ -38,8 +38,16 @@ class Reference:
     def step(self, epsilon: float) -> int:
         env, buf, b, n = self.env, self.buf, self.b, self.n
         obs, avail = env.get_obs(), env.get_avail_actions()
-        actions_t, chosen, self.hidden = act(self.actor, self.cfg, torch.from_numpy(obs), torch.from_numpy(avail),
-                                             self.last, self.hidden, epsilon, self.generator)
+        actions_t, chosen, self.hidden = act(
+            self.actor,
+            self.cfg,
+            torch.from_numpy(obs),
+            torch.from_numpy(avail),
+            self.last,
+            self.hidden,
+            epsilon,
+            self.generator,
+        )
         actions, rows, envs = actions_t.numpy(), self.t, np.arange(b)
         buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
         buf["state"][envs, rows], buf["probs"][envs, rows] = env.get_state(), chosen.numpy()
@@ -81,8 +89,9 @@ def pair(n_envs: int, cfg: ActorConfig, trainable: bool) -> tuple[StreamingColle
             actor.eval().requires_grad_(False)
         made.append((env, actor, info))
     (env, actor, info), (env_r, actor_r, info_r) = made
-    collector = StreamingCollector(env, actor, cfg, info, torch.device("cpu"), torch.Generator().manual_seed(3),
-                                   batch_episodes=1)
+    collector = StreamingCollector(
+        env, actor, cfg, info, torch.device("cpu"), torch.Generator().manual_seed(3), batch_episodes=1
+    )
     return collector, Reference(env_r, actor_r, cfg, info_r, torch.Generator().manual_seed(3))
 
 
@@ -95,12 +104,15 @@ def same_episode(a: dict, b: dict) -> None:
             assert type(v) is type(b[k]) and v == b[k], k
 
 
-@pytest.mark.parametrize(("n_envs", "cfg", "trainable"), [
-    (8, ActorConfig(hidden_dim=16), False),
-    (5, ActorConfig(hidden_dim=16), True),
-    (3, ActorConfig(hidden_dim=8, obs_last_action=False), False),
-    (4, ActorConfig(hidden_dim=8, obs_agent_id=False), False),
-])
+@pytest.mark.parametrize(
+    ("n_envs", "cfg", "trainable"),
+    [
+        (8, ActorConfig(hidden_dim=16), False),
+        (5, ActorConfig(hidden_dim=16), True),
+        (3, ActorConfig(hidden_dim=8, obs_last_action=False), False),
+        (4, ActorConfig(hidden_dim=8, obs_agent_id=False), False),
+    ],
+)
 def test_episodes_and_state_are_those_of_the_reference(n_envs, cfg, trainable):
     collector, ref = pair(n_envs, cfg, trainable)
     for s in range(160):

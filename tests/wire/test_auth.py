@@ -296,11 +296,14 @@ def test_several_client_keys_need_a_name_and_the_message_names_the_flag(tmp_path
     assert load_client_keys(root, "a").client_public == (root / "clients/a.key").read_text().split('"')[1].encode()
 
 
-@pytest.mark.parametrize("content, match", [
-    ('public-key = "tooshort"\n', "malformed key"),
-    ("nothing here\n", "no client public keys"),
-    (b"\xff\xfe\x00", "cannot read client allow-list"),
-])
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        ('public-key = "tooshort"\n', "malformed key"),
+        ("nothing here\n", "no client public keys"),
+        (b"\xff\xfe\x00", "cannot read client allow-list"),
+    ],
+)
 def test_a_bad_allow_list_file_is_one_clear_error_naming_it(tmp_path, content, match):
     path = tmp_path / "allowed.keys"
     path.write_bytes(content if isinstance(content, bytes) else content.encode())

@@ -15,19 +15,42 @@ from coma_dist.wire import messages as m
 from coma_dist.wire.base import DTYPES, PROTOCOL_VERSION, Limits, Message, WireError
 from coma_dist.wire.codec import decode, decode_single, encode, encode_single
 
-SPEC = {"env": "smac_sim", "map": "3m", "n_agents": 3, "n_actions": 9, "obs_shape": 30, "state_shape": 48,
-        "episode_limit": 60, "protocol": PROTOCOL_VERSION}
+SPEC = {
+    "env": "smac_sim",
+    "map": "3m",
+    "n_agents": 3,
+    "n_actions": 9,
+    "obs_shape": 30,
+    "state_shape": 48,
+    "episode_limit": 60,
+    "protocol": PROTOCOL_VERSION,
+}
 BODY = {
     m.HELLO: {"worker": "w1", "pid": 4242, "host": "node-7", "spec": SPEC, "envs": 8, "seed": 11},
-    m.WELCOME: {"session": "5eed", "version": 3, "epsilon": 0.25, "config": {"t_max": 1000, "env": {"map": "3m"}},
-                "spec": SPEC, "heartbeat_s": 1.0, "liveness": 5, "worker_index": 2, "seed": 123456},
+    m.WELCOME: {
+        "session": "5eed",
+        "version": 3,
+        "epsilon": 0.25,
+        "config": {"t_max": 1000, "env": {"map": "3m"}},
+        "spec": SPEC,
+        "heartbeat_s": 1.0,
+        "liveness": 5,
+        "worker_index": 2,
+        "seed": 123456,
+    },
     m.REFUSE: {"reason": "env spec differs"},
     m.HEARTBEAT: {"version": 7, "session": "5eed", "stats": {"cpu_s": 1.5, "env_steps": 800}},
     "credit": {"episodes": 8, "session": "5eed", "revoke": False},
     m.PARAMS: {"session": "5eed", "version": 8, "epsilon": 0.125},
     m.EPISODES: {"session": "5eed"},
-    m.EVAL_TASK: {"task": "eval-0.greedy.0", "session": "5eed", "version": 8, "episodes": 32, "seed": 99,
-                  "greedy": True},
+    m.EVAL_TASK: {
+        "task": "eval-0.greedy.0",
+        "session": "5eed",
+        "version": 8,
+        "episodes": 32,
+        "seed": 99,
+        "greedy": True,
+    },
     m.EVAL_RESULT: {"task": "eval-0.greedy.0"},
     m.BYE: {"reason": "shutdown"},
 }
@@ -35,8 +58,19 @@ SAMPLE = {str: "x", int: 3, float: 0.5, bool: True, dict: {"k": [1, 2]}, type(No
 SHAPES = {1: (7,), 2: (7, 3), 3: (7, 3, 5)}
 DEFAULT = Limits()
 GOOD_REASONS = {"truncated", "size", "garbage"}
-REASONS = {"frames", "oversized", "garbage", "version", "fields", "type", "dtype", "shape", "size", "truncated",
-           "values"}
+REASONS = {
+    "frames",
+    "oversized",
+    "garbage",
+    "version",
+    "fields",
+    "type",
+    "dtype",
+    "shape",
+    "size",
+    "truncated",
+    "values",
+}
 
 
 def arrays_for(type_: str, seed: int = 0) -> dict[str, np.ndarray]:
@@ -140,8 +174,14 @@ def test_single_frame_layout_byte_by_byte():
     frame = encode_single(msg)
     (hlen,) = struct.unpack_from("<I", frame)
     head = msgpack.unpackb(frame[4 : 4 + hlen])
-    assert head == {"p": PROTOCOL_VERSION, "t": "params", "s": "", "q": 0,
-                    "b": {"session": "s", "version": 2, "epsilon": 0.5}, "a": [["params", "f4", [3]]]}
+    assert head == {
+        "p": PROTOCOL_VERSION,
+        "t": "params",
+        "s": "",
+        "q": 0,
+        "b": {"session": "s", "version": 2, "epsilon": 0.5},
+        "a": [["params", "f4", [3]]],
+    }
     data = 4 + hlen + (-(4 + hlen) % 8)
     assert frame[4 + hlen : data] == b"\0" * (data - 4 - hlen)
     assert frame[data : data + 12] == struct.pack("<3f", 0.0, 1.0, 2.0)
@@ -154,8 +194,9 @@ def test_empty_arrays_and_non_contiguous_input_round_trip():
     got = decode(encode(m.make(m.EVAL_RESULT, arrays=arrays, task="t")))
     assert [a.shape for a in got.arrays.values()] == [(0,)] * 3
     strided = np.arange(20, dtype=np.float32)[::2]
-    got = decode_single(encode_single(m.make(m.PARAMS, arrays={"params": strided}, session="s", version=0,
-                                             epsilon=0.0)))
+    got = decode_single(
+        encode_single(m.make(m.PARAMS, arrays={"params": strided}, session="s", version=0, epsilon=0.0))
+    )
     assert np.array_equal(got.arrays["params"], np.arange(0, 20, 2, dtype=np.float32))
 
 
@@ -290,19 +331,23 @@ def test_missing_envelope_key(key):
     assert reason(tamper(valid(m.BYE), lambda h: h.pop(key))) == "garbage"
 
 
-@pytest.mark.parametrize("raw", [
-    b"\x81\xa1p\xc4\x01x",  # bin value (refused: max_bin_len 0)
-    b"\x81\xa1p\xd4\x01\x00",  # ext value (refused: max_ext_len 0)
-    b"\x81\x01\x01",  # int map key
-    b"\x81\xa2\xff\xfe\x01",  # key that is not UTF-8
-    msgpack.packb({"p": 1}) + b"\x00",  # trailing bytes after the header
-])
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b"\x81\xa1p\xc4\x01x",  # bin value (refused: max_bin_len 0)
+        b"\x81\xa1p\xd4\x01\x00",  # ext value (refused: max_ext_len 0)
+        b"\x81\x01\x01",  # int map key
+        b"\x81\xa2\xff\xfe\x01",  # key that is not UTF-8
+        msgpack.packb({"p": 1}) + b"\x00",  # trailing bytes after the header
+    ],
+)
 def test_header_msgpack_that_we_do_not_accept(raw):
     assert reason([raw]) == "garbage"
 
 
-@pytest.mark.parametrize("p", [0, PROTOCOL_VERSION - 1, PROTOCOL_VERSION + 1, str(PROTOCOL_VERSION), None, True,
-                               float(PROTOCOL_VERSION)])
+@pytest.mark.parametrize(
+    "p", [0, PROTOCOL_VERSION - 1, PROTOCOL_VERSION + 1, str(PROTOCOL_VERSION), None, True, float(PROTOCOL_VERSION)]
+)
 def test_wrong_protocol_version(p):
     assert reason(tamper(valid(m.HEARTBEAT), lambda h: h.update(p=p))) == "version"
     assert reason_single(single(tamper(valid(m.HEARTBEAT), lambda h: h.update(p=p))[0], [])) == "version"
@@ -313,10 +358,18 @@ def test_unknown_type():
     assert reason_single(single(tamper(valid(m.BYE), lambda h: h.update(t="x" * 200))[0], [])) == "type"
 
 
-@pytest.mark.parametrize("edit", [
-    lambda h: h.update(t=5), lambda h: h.update(s=None), lambda h: h.update(s="w" * 129),
-    lambda h: h.update(q="1"), lambda h: h.update(q=True), lambda h: h.update(b=[]), lambda h: h.update(a={}),
-])
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda h: h.update(t=5),
+        lambda h: h.update(s=None),
+        lambda h: h.update(s="w" * 129),
+        lambda h: h.update(q="1"),
+        lambda h: h.update(q=True),
+        lambda h: h.update(b=[]),
+        lambda h: h.update(a={}),
+    ],
+)
 def test_envelope_field_types(edit):
     assert reason(tamper(valid(m.BYE), edit)) == "fields"
 
@@ -331,28 +384,31 @@ def test_array_spec_must_be_name_dtype_shape(spec):
 # -- hostile input: bodies --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("type_", "edit"), [
-    (m.HEARTBEAT, lambda b: b.pop("version")),  # missing
-    (m.HEARTBEAT, lambda b: b.update(extra=1)),  # extra
-    (m.HEARTBEAT, lambda b: b.update(version="7")),  # str for int
-    (m.HEARTBEAT, lambda b: b.update(version=True)),  # bool for int
-    (m.HEARTBEAT, lambda b: b.update(version=7.0)),  # float for int
-    (m.HEARTBEAT, lambda b: b.update(session=None)),  # nil for str
-    (m.EVAL_TASK, lambda b: b.update(greedy=1)),  # int for bool
-    (m.PARAMS, lambda b: b.update(epsilon=math.nan)),
-    (m.PARAMS, lambda b: b.update(epsilon=math.inf)),
-    (m.WELCOME, lambda b: b.update(heartbeat_s=-math.inf)),
-    (m.WELCOME, lambda b: b.update(config=[1, 2])),  # list for map
-    (m.HELLO, lambda b: b.update(spec="3m")),  # str for map-or-nil
-    (m.REFUSE, lambda b: b.update(reason="r" * 257)),  # oversized string
-    (m.HELLO, lambda b: b.update(seed=2**63)),  # huge ints
-    (m.HELLO, lambda b: b.update(seed=-(2**62))),
-    (m.HELLO, lambda b: b.update(index=3)),  # a worker cannot claim an index: the learner hands them out
-    (m.WELCOME, lambda b: b.update(seed=None)),  # the welcome always names the seed to use
-    (m.CREDIT, lambda b: b.update(revoke=0)),  # int for bool
-    (m.HEARTBEAT, lambda b: b.update(stats=[1.0])),  # list for map
-    (m.EVAL_TASK, lambda b: b.update(episodes=2**64 - 1)),
-])
+@pytest.mark.parametrize(
+    ("type_", "edit"),
+    [
+        (m.HEARTBEAT, lambda b: b.pop("version")),  # missing
+        (m.HEARTBEAT, lambda b: b.update(extra=1)),  # extra
+        (m.HEARTBEAT, lambda b: b.update(version="7")),  # str for int
+        (m.HEARTBEAT, lambda b: b.update(version=True)),  # bool for int
+        (m.HEARTBEAT, lambda b: b.update(version=7.0)),  # float for int
+        (m.HEARTBEAT, lambda b: b.update(session=None)),  # nil for str
+        (m.EVAL_TASK, lambda b: b.update(greedy=1)),  # int for bool
+        (m.PARAMS, lambda b: b.update(epsilon=math.nan)),
+        (m.PARAMS, lambda b: b.update(epsilon=math.inf)),
+        (m.WELCOME, lambda b: b.update(heartbeat_s=-math.inf)),
+        (m.WELCOME, lambda b: b.update(config=[1, 2])),  # list for map
+        (m.HELLO, lambda b: b.update(spec="3m")),  # str for map-or-nil
+        (m.REFUSE, lambda b: b.update(reason="r" * 257)),  # oversized string
+        (m.HELLO, lambda b: b.update(seed=2**63)),  # huge ints
+        (m.HELLO, lambda b: b.update(seed=-(2**62))),
+        (m.HELLO, lambda b: b.update(index=3)),  # a worker cannot claim an index: the learner hands them out
+        (m.WELCOME, lambda b: b.update(seed=None)),  # the welcome always names the seed to use
+        (m.CREDIT, lambda b: b.update(revoke=0)),  # int for bool
+        (m.HEARTBEAT, lambda b: b.update(stats=[1.0])),  # list for map
+        (m.EVAL_TASK, lambda b: b.update(episodes=2**64 - 1)),
+    ],
+)
 def test_bad_body_fields(type_, edit):
     assert reason(tamper(valid(type_), lambda h: edit(h["b"]))) == "fields"
 
@@ -417,8 +473,9 @@ def test_frame_length_must_equal_the_declared_shape():
     assert reason(tamper(valid(m.PARAMS), lambda h: h["a"][0].__setitem__(2, [8]))) == "size"
 
 
-@pytest.mark.parametrize("shape", [[-1], [-(2**63)], [1 << 31], [2**64 - 1], [1.5], ["7"], [None], [True], [1, False],
-                                   [1, 1, 1, 1, 7]])
+@pytest.mark.parametrize(
+    "shape", [[-1], [-(2**63)], [1 << 31], [2**64 - 1], [1.5], ["7"], [None], [True], [1, False], [1, 1, 1, 1, 7]]
+)
 def test_negative_absurd_or_mistyped_dims(shape):
     frames = tamper(valid(m.PARAMS), lambda h: h["a"][0].__setitem__(2, shape))
     assert reason(frames) == "shape"
@@ -428,8 +485,10 @@ def test_negative_absurd_or_mistyped_dims(shape):
 def test_oversized_declarations_and_messages():
     small = Limits(max_message_bytes=4096)
     assert reason(tamper(valid(m.PARAMS), lambda h: h["a"][0].__setitem__(2, [2000])), small) == "oversized"
-    assert reason_single(single(tamper(valid(m.PARAMS), lambda h: h["a"][0].__setitem__(2, [2000]))[0], []),
-                         small) == "oversized"
+    assert (
+        reason_single(single(tamper(valid(m.PARAMS), lambda h: h["a"][0].__setitem__(2, [2000]))[0], []), small)
+        == "oversized"
+    )
     big = m.make(m.PARAMS, arrays={"params": np.zeros(1100, np.float32)}, **body_for(m.PARAMS))
     assert reason(encode(big), small) == "oversized"
     assert reason_single(encode_single(big), small) == "oversized"

@@ -40,8 +40,9 @@ def collected() -> tuple[list[dict], dict, int]:
     info = env.get_env_info()
     torch.manual_seed(0)
     actor = RNNActor(actor_input_dim(info, ActorConfig()), 16, info["n_actions"])
-    collector = StreamingCollector(env, actor, ActorConfig(), info, torch.device("cpu"),
-                                   torch.Generator().manual_seed(0))
+    collector = StreamingCollector(
+        env, actor, ActorConfig(), info, torch.device("cpu"), torch.Generator().manual_seed(0)
+    )
     steps = 0
     while len(collector.finished) < K:
         collector.policy_version = steps // VERSION_EVERY
@@ -244,14 +245,22 @@ def test_corruption_is_rejected(collected, received, edit, reason, words):
 
 
 def test_the_untouched_copy_is_accepted(collected, received):
-    assert [e["length"] for e in unpack(corrupted(received, lambda a: None), collected)] == \
-        received.arrays["lengths"].tolist()
+    assert [e["length"] for e in unpack(corrupted(received, lambda a: None), collected)] == received.arrays[
+        "lengths"
+    ].tolist()
 
 
-@pytest.mark.parametrize("edit", [
-    put("probs", np.s_[:], 1.0), put("epsilon", np.s_[:], 0.0), put("epsilon", np.s_[:], 1.0),
-    put("version", np.s_[:], 0), _both_flags,
-], ids=["probability 1", "epsilon 0", "epsilon 1", "version 0", "terminated and truncated"])
+@pytest.mark.parametrize(
+    "edit",
+    [
+        put("probs", np.s_[:], 1.0),
+        put("epsilon", np.s_[:], 0.0),
+        put("epsilon", np.s_[:], 1.0),
+        put("version", np.s_[:], 0),
+        _both_flags,
+    ],
+    ids=["probability 1", "epsilon 0", "epsilon 1", "version 0", "terminated and truncated"],
+)
 def test_boundary_values_are_accepted(collected, received, edit):
     assert len(unpack(corrupted(received, edit), collected)) == K
 
@@ -265,8 +274,9 @@ def test_version_must_not_be_ahead_of_the_learner(collected, received):
 def test_too_many_episodes(collected, received):
     assert len(unpack(received, collected, max_episodes=K)) == K
     assert rejected(received, collected, max_episodes=K - 1).reason == "shape"
-    assert rejected(corrupted(received, cut(*ROW_ARRAYS, "lengths", "won", index=np.s_[:0])),
-                    collected).reason == "shape"  # zero episodes
+    assert (
+        rejected(corrupted(received, cut(*ROW_ARRAYS, "lengths", "won", index=np.s_[:0])), collected).reason == "shape"
+    )  # zero episodes
 
 
 def test_a_learner_with_another_spec_refuses(collected, received):
@@ -282,8 +292,13 @@ def test_a_learner_with_another_spec_refuses(collected, received):
 def test_make_spec_has_every_key(collected):
     _, spec, _ = collected
     assert tuple(spec) == SPEC_KEYS
-    assert (spec["env"], spec["map"], spec["n_agents"], spec["n_actions"], spec["obs_shape"]) == \
-        ("smac_sim", "3m", 3, 9, 30)
+    assert (spec["env"], spec["map"], spec["n_agents"], spec["n_actions"], spec["obs_shape"]) == (
+        "smac_sim",
+        "3m",
+        3,
+        9,
+        30,
+    )
     assert (spec["episode_limit"], spec["protocol"]) == (60, PROTOCOL_VERSION)
 
 

@@ -39,12 +39,15 @@ def _client_keys(kind: str, client: CurveKeys) -> CurveKeys | None:
     return None if kind == "plaintext" else client
 
 
-@pytest.mark.parametrize("kind, server_sees, client_sees", [
-    ("allowed", "ok", "ok"),
-    ("stranger", "unknown_key", "unknown_key"),
-    ("plaintext", "plaintext", "plaintext"),
-    ("wrong_server", "wrong_server_key", "wrong_server_key"),
-])
+@pytest.mark.parametrize(
+    "kind, server_sees, client_sees",
+    [
+        ("allowed", "ok", "ok"),
+        ("stranger", "unknown_key", "unknown_key"),
+        ("plaintext", "plaintext", "plaintext"),
+        ("wrong_server", "wrong_server_key", "wrong_server_key"),
+    ],
+)
 def test_each_refusal_is_classified_on_both_ends(ctx, keys, kind, server_sees, client_sees):
     server_keys, client = keys
     denied: queue.SimpleQueue[bytes] = queue.SimpleQueue()

@@ -22,8 +22,14 @@ FIELDS = [(t, name) for t in TYPES for name in m.BODIES[t]]
 
 def _value(name: str, types: tuple[type, ...], i: int) -> object:
     """A distinct value per field, so a record that swapped or dropped two same-typed fields shows."""
-    return {str: f"{name}!", int: 100 + i, float: i + 0.5, bool: i % 2 == 0, dict: {"field": name, "i": [i, i]},
-            type(None): None}[types[0]]
+    return {
+        str: f"{name}!",
+        int: 100 + i,
+        float: i + 0.5,
+        bool: i % 2 == 0,
+        dict: {"field": name, "i": [i, i]},
+        type(None): None,
+    }[types[0]]
 
 
 def body_for(type_: str) -> dict:
@@ -172,8 +178,14 @@ def test_the_wire_map_is_the_same_as_before(type_):
 def test_header_bytes_equal_a_plain_dict_body_packed():
     """Byte for byte what the codec sent when bodies were dicts: the record is invisible on the wire."""
     msg = m.make(m.CREDIT, sender="learner", seq=9, episodes=4, session="s1", revoke=False)
-    expected = {"p": PROTOCOL_VERSION, "t": "credit", "s": "learner", "q": 9,
-                "b": {"episodes": 4, "session": "s1", "revoke": False}, "a": []}
+    expected = {
+        "p": PROTOCOL_VERSION,
+        "t": "credit",
+        "s": "learner",
+        "q": 9,
+        "b": {"episodes": 4, "session": "s1", "revoke": False},
+        "a": [],
+    }
     assert encode(msg) == [msgpack.packb(expected, use_bin_type=True)]
     assert encode_single(msg)[4:].rstrip(b"\0") == msgpack.packb(expected, use_bin_type=True)
 
@@ -210,18 +222,21 @@ def _tampered(type_: str, edit) -> list[bytes]:
     return [msgpack.packb(head, use_bin_type=True), *frames[1:]]
 
 
-@pytest.mark.parametrize(("type_", "edit", "says"), [
-    (m.PARAMS, lambda b: b.pop("session"), "params: missing field 'session'"),
-    (m.PARAMS, lambda b: b.update(sesion="s"), "params: unexpected fields ['sesion']"),
-    (m.PARAMS, lambda b: b.update(epsilon="0.5"), "params.epsilon must be float, got str"),
-    (m.PARAMS, lambda b: b.update(epsilon=math.inf), "params.epsilon is not finite"),
-    (m.CREDIT, lambda b: b.update(revoke=0), "credit.revoke must be bool, got int"),
-    (m.HEARTBEAT, lambda b: b.update(version=True), "heartbeat.version must be int, got bool"),
-    (m.HELLO, lambda b: b.update(seed=2**62), "hello.seed out of range"),
-    (m.REFUSE, lambda b: b.update(reason="r" * 257), "refuse.reason longer than 256"),
-    (m.HELLO, lambda b: b.update(to_dict=1), "hello: unexpected fields ['to_dict']"),  # no way onto the record
-    (m.BYE, lambda b: b.update({"x" * 1000: 1}), "bye: unexpected fields ['" + "x" * 40 + "']"),  # names cut short
-])
+@pytest.mark.parametrize(
+    ("type_", "edit", "says"),
+    [
+        (m.PARAMS, lambda b: b.pop("session"), "params: missing field 'session'"),
+        (m.PARAMS, lambda b: b.update(sesion="s"), "params: unexpected fields ['sesion']"),
+        (m.PARAMS, lambda b: b.update(epsilon="0.5"), "params.epsilon must be float, got str"),
+        (m.PARAMS, lambda b: b.update(epsilon=math.inf), "params.epsilon is not finite"),
+        (m.CREDIT, lambda b: b.update(revoke=0), "credit.revoke must be bool, got int"),
+        (m.HEARTBEAT, lambda b: b.update(version=True), "heartbeat.version must be int, got bool"),
+        (m.HELLO, lambda b: b.update(seed=2**62), "hello.seed out of range"),
+        (m.REFUSE, lambda b: b.update(reason="r" * 257), "refuse.reason longer than 256"),
+        (m.HELLO, lambda b: b.update(to_dict=1), "hello: unexpected fields ['to_dict']"),  # no way onto the record
+        (m.BYE, lambda b: b.update({"x" * 1000: 1}), "bye: unexpected fields ['" + "x" * 40 + "']"),  # names cut short
+    ],
+)
 def test_hostile_bodies_are_refused_and_named(type_, edit, says):
     frames = _tampered(type_, edit)
     assert says in fields_error(lambda: decode(frames))

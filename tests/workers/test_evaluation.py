@@ -19,8 +19,16 @@ def test_an_evaluation_task_is_played_with_its_parameters_and_a_bad_one_is_a_bad
     ev = Evaluation(cfg, make_env(cfg.env, seed=0, n_envs=2).get_env_info(), cpu, metrics)
 
     def task(session: str = "s1", episodes: int = 3, size: int = ev.n_params) -> Message:
-        return m.make(m.EVAL_TASK, task="t1", session=session, version=1, episodes=episodes, seed=5, greedy=True,
-                      arrays={"params": np.zeros(size, np.float32)})
+        return m.make(
+            m.EVAL_TASK,
+            task="t1",
+            session=session,
+            version=1,
+            episodes=episodes,
+            seed=5,
+            greedy=True,
+            arrays={"params": np.zeros(size, np.float32)},
+        )
 
     answer = ev.answer(task(), "s1", "w")
     assert answer.type == m.EVAL_RESULT and answer.body.task == "t1" and answer.sender == "w"

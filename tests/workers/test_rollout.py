@@ -29,12 +29,21 @@ INTERVAL_S = 0.05  # send_interval_s
 def episode(i: int, length: int = 2, n: int = 2) -> dict:
     """A finished episode as the streaming collector makes them; its return is ``i``."""
     rows = length + 1
-    return {"obs": np.zeros((rows, n, 3), np.float32), "state": np.zeros((rows, 4), np.float32),
-            "avail": np.ones((rows, n, 3), bool), "actions": np.zeros((rows, n), np.int64),
-            "probs": np.full((rows, n), 0.5, np.float32), "version": np.zeros(rows, np.int64),
-            "epsilon": np.zeros(rows, np.float32), "reward": np.full(length, float(i), np.float32),
-            "terminated": np.arange(length) == length - 1, "truncated": np.zeros(length, bool),
-            "length": length, "return": float(i), "won": bool(i % 2)}
+    return {
+        "obs": np.zeros((rows, n, 3), np.float32),
+        "state": np.zeros((rows, 4), np.float32),
+        "avail": np.ones((rows, n, 3), bool),
+        "actions": np.zeros((rows, n), np.int64),
+        "probs": np.full((rows, n), 0.5, np.float32),
+        "version": np.zeros(rows, np.int64),
+        "epsilon": np.zeros(rows, np.float32),
+        "reward": np.full(length, float(i), np.float32),
+        "terminated": np.arange(length) == length - 1,
+        "truncated": np.zeros(length, bool),
+        "length": length,
+        "return": float(i),
+        "won": bool(i % 2),
+    }
 
 
 class FakeCollector:
@@ -171,8 +180,10 @@ def test_a_new_learner_session_drops_what_the_old_policy_made(rollout):
 
 
 def game() -> Config:
-    return Config(env=EnvConfig(name="matrix_game", n_envs=2),
-                  cluster=ClusterConfig(episodes_per_message=K, send_interval_s=INTERVAL_S))
+    return Config(
+        env=EnvConfig(name="matrix_game", n_envs=2),
+        cluster=ClusterConfig(episodes_per_message=K, send_interval_s=INTERVAL_S),
+    )
 
 
 def test_built_battles_send_episodes_that_unpack_against_their_spec_and_keep_the_newest_policy():

@@ -176,8 +176,7 @@ class FakeLearner:
     def __init__(self) -> None:
         self.ctx = zmq.Context()
         self.episodes, self.params, self.control = (self.ctx.socket(t) for t in (zmq.PULL, zmq.PUB, zmq.ROUTER))
-        self.ports = tuple(s.bind_to_random_port("tcp://127.0.0.1") for s in (self.episodes, self.params,
-                                                                             self.control))
+        self.ports = tuple(s.bind_to_random_port("tcp://127.0.0.1") for s in (self.episodes, self.params, self.control))
         self.worker = b""
 
     def recv(self, timeout_s: float = 5.0) -> Message:
@@ -208,8 +207,12 @@ class Role:
         self.tasks.append(msg)
         if msg.body.episodes > 8:
             raise WireError("fields", "too many")
-        return m.make(m.EVAL_RESULT, sender="t", task=msg.body.task, arrays={
-            "returns": np.zeros(1, np.float32), "won": np.zeros(1, bool), "lengths": np.ones(1, np.int32)})
+        return m.make(
+            m.EVAL_RESULT,
+            sender="t",
+            task=msg.body.task,
+            arrays={"returns": np.zeros(1, np.float32), "won": np.zeros(1, bool), "lengths": np.ones(1, np.int32)},
+        )
 
     def heartbeat(self) -> tuple[int, dict]:
         return 7, {"env_steps": 3}
@@ -267,8 +270,19 @@ def test_hello_returns_the_welcome_or_none_after_the_timeout(learner):
         assert hello.type == m.HELLO and hello.body.worker == "t" and hello.body.envs == 4 and hello.body.seed == 11
         assert hello.body.spec == {"env": "x"} and learner.worker == s.identity.encode()
         assert s.why("silent").endswith("within 0s")
-        learner.send(m.WELCOME, session="s1", version=3, epsilon=0.5, config={}, spec={}, heartbeat_s=0.25,
-                     liveness=8, worker_index=1, seed=5, arrays={"params": np.zeros(4, np.float32)})
+        learner.send(
+            m.WELCOME,
+            session="s1",
+            version=3,
+            epsilon=0.5,
+            config={},
+            spec={},
+            heartbeat_s=0.25,
+            liveness=8,
+            worker_index=1,
+            seed=5,
+            arrays={"params": np.zeros(4, np.float32)},
+        )
         s.hello_timeout_s = 5.0
         welcome = s.hello(None, 4, None)
         assert welcome is not None and welcome.body.session == "s1" and welcome.body.version == 3
@@ -316,12 +330,28 @@ def test_goodbyes_refusals_tasks_and_strangers_on_the_control_socket(learner, co
     role = Role()
     connected.pump(role)
     learner.recv()
-    learner.send(m.EVAL_TASK, task="t1", session="s1", version=1, episodes=2, seed=3, greedy=True,
-                 arrays={"params": np.zeros(4, np.float32)})
+    learner.send(
+        m.EVAL_TASK,
+        task="t1",
+        session="s1",
+        version=1,
+        episodes=2,
+        seed=3,
+        greedy=True,
+        arrays={"params": np.zeros(4, np.float32)},
+    )
     pump_until(connected, role, lambda: role.tasks, "the task")
     assert learner.recv().type == m.EVAL_RESULT
-    learner.send(m.EVAL_TASK, task="t2", session="s1", version=1, episodes=99, seed=3, greedy=True,
-                 arrays={"params": np.zeros(4, np.float32)})  # the role finds it unusable: counted, not answered
+    learner.send(
+        m.EVAL_TASK,
+        task="t2",
+        session="s1",
+        version=1,
+        episodes=99,
+        seed=3,
+        greedy=True,
+        arrays={"params": np.zeros(4, np.float32)},
+    )  # the role finds it unusable: counted, not answered
     learner.send(m.HELLO, worker="x", pid=1, host="h", spec=None, envs=0, seed=None)  # not sent to a worker
     learner.send(m.BYE, reason="unknown worker")
     wait_until(lambda: connected.pump(role), 5, "the goodbye", interval_s=0.01)
@@ -338,8 +368,11 @@ def test_goodbyes_refusals_tasks_and_strangers_on_the_control_socket(learner, co
 
 def test_only_the_newest_broadcast_of_our_learner_session_is_adopted(connected):
     def frame(session_id: str, version: int) -> bytes:
-        return encode_single(m.make(m.PARAMS, session=session_id, version=version, epsilon=0.1,
-                                    arrays={"params": np.zeros(4, np.float32)}))
+        return encode_single(
+            m.make(
+                m.PARAMS, session=session_id, version=version, epsilon=0.1, arrays={"params": np.zeros(4, np.float32)}
+            )
+        )
 
     newest = connected._newest(None, frame("s1", 3))
     assert newest.body.version == 3
@@ -359,9 +392,15 @@ def test_broadcasts_reach_the_role_and_one_it_cannot_use_is_counted(learner, con
 
     role = Picky()
     for version in (1, 2):
+
         def adopted(version=version):
-            learner.params.send(encode_single(m.make(m.PARAMS, session="s1", version=version, epsilon=0.1,
-                                                     arrays={"params": np.zeros(4, np.float32)})))
+            learner.params.send(
+                encode_single(
+                    m.make(
+                        m.PARAMS, session="s1", version=version, epsilon=0.1, arrays={"params": np.zeros(4, np.float32)}
+                    )
+                )
+            )
             assert connected.pump(role) is None
             return role.params and role.params[-1].body.version == version
 
