@@ -43,6 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, help="torch threads (cluster.learner_threads; default: the cores)")
     p.add_argument("--device", help="cpu, cuda, cuda:N or auto (device)")
     p.add_argument("--run-dir", help="run directory (run_dir)")
+    _add_key_args(p)
+    _add_run_args(p)
+    return p
+
+
+def _add_key_args(p: argparse.ArgumentParser) -> None:
+    """CURVE: a keys folder from ``coma keys``, or the single files a secret store mounts, and the allow-list."""
     p.add_argument("--keys-dir", help="CURVE keys from `coma keys` (cluster.keys_dir; turns cluster.curve on)")
     p.add_argument(
         "--server-key",
@@ -54,6 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="client allow-list: a folder of *.key or one file of public-key lines (cluster.allowed_keys)",
     )
+
+
+def _add_run_args(p: argparse.ArgumentParser) -> None:
+    """The run directory's fate (resume, force), where the ports go, and what is printed."""
     p.add_argument(
         "--resume",
         nargs="?",
@@ -71,7 +82,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--endpoints-file", help="write the bound ports (JSON) here once listening")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object at the end")
-    return p
 
 
 FLAG_KEYS = {

@@ -112,18 +112,33 @@ class ControlPlane:
         self.send(identity, m.make(m.REFUSE, sender="learner", reason=text))
 
     def on_hello(self, identity: bytes, msg: Message) -> None:
-        body = msg.body
-        if body.spec is not None:
-            diff = spec_mismatch(self.spec, body.spec)
-            if diff:
-                self.refuse(identity, "spec", f"worker {body.worker!r} env spec differs: " + "; ".join(diff))
-                return
+        """Refuse a hello the learner cannot serve, else (re)join the worker and welcome it."""
+        refusal = self._refusal(identity, msg.body)
+        if refusal is not None:
+            self.refuse(identity, *refusal)
+            return
+        entry = self._join(identity, msg.body)
+        self._welcome(entry)
+        how = "its --seed" if entry.explicit_seed else "derived"
+        self.say(
+            f"worker {entry.name} joined (index {entry.index}, seed {entry.seed} {how}, "
+            f"{entry.envs} battles; {len(self.roster)} connected)"
+        )
+
+    def _refusal(self, identity: bytes, body: m.HelloBody) -> tuple[str, str] | None:
+        """(reason label, text) when the hello cannot be served: another env, a battle count out of range, a full
+        roster."""
+        diff = spec_mismatch(self.spec, body.spec) if body.spec is not None else []
+        if diff:
+            return "spec", f"worker {body.worker!r} env spec differs: " + "; ".join(diff)
         if not 0 <= body.envs <= 65536:  # 0: the learner's config decides
-            self.refuse(identity, "envs", f"worker {body.worker!r} asks for {body.envs} battles")
-            return
+            return "envs", f"worker {body.worker!r} asks for {body.envs} battles"
         if identity not in self.roster.workers and len(self.roster) >= MAX_WORKERS:
-            self.refuse(identity, "full", f"the learner already has {MAX_WORKERS} workers")
-            return
+            return "full", f"the learner already has {MAX_WORKERS} workers"
+        return None
+
+    def _join(self, identity: bytes, body: m.HelloBody) -> WorkerEntry:
+        """A roster entry with a fresh index and its seed; older entries of the same connection or process go."""
         self.worker_gone(identity, timed_out=False, quiet=True)  # a hello again: start afresh
         for twin in self.roster.same_process(body.worker, body.host, body.pid):
             # the same worker process on a new connection (it lost the old one): the old entry's credit,
@@ -136,29 +151,26 @@ class ControlPlane:
         self._warn_same_seed(entry)
         self.metrics.workers_connected.set(len(self.roster))
         self.metrics.worker_seed.labels(worker=entry.name[:64], index=str(entry.index)).set(entry.seed)
+        return entry
+
+    def _welcome(self, entry: WorkerEntry) -> None:
+        """The session, the policy now (the snapshot), the run's config and spec, the worker's index and seed."""
         snap = self.snapshot()
-        self.send(
-            identity,
-            m.make(
-                m.WELCOME,
-                sender="learner",
-                arrays={"params": snap.params},
-                session=self.session,
-                version=snap.version,
-                epsilon=snap.epsilon,
-                config=snap.config,
-                spec=snap.spec,
-                heartbeat_s=float(self.c.heartbeat_interval_s),
-                liveness=self.c.liveness,
-                worker_index=entry.index,
-                seed=entry.seed,
-            ),
+        welcome = m.make(
+            m.WELCOME,
+            sender="learner",
+            arrays={"params": snap.params},
+            session=self.session,
+            version=snap.version,
+            epsilon=snap.epsilon,
+            config=snap.config,
+            spec=snap.spec,
+            heartbeat_s=float(self.c.heartbeat_interval_s),
+            liveness=self.c.liveness,
+            worker_index=entry.index,
+            seed=entry.seed,
         )
-        how = "its --seed" if entry.explicit_seed else "derived"
-        self.say(
-            f"worker {entry.name} joined (index {entry.index}, seed {entry.seed} {how}, "
-            f"{entry.envs} battles; {len(self.roster)} connected)"
-        )
+        self.send(entry.identity, welcome)
 
     def _warn_same_seed(self, entry: WorkerEntry) -> None:
         if not entry.explicit_seed:

@@ -12,8 +12,11 @@ from collections import deque
 
 import numpy as np
 
+from coma_dist.config import Config
 from coma_dist.metrics import LearnerMetrics
 from coma_dist.train.driver import Batch
+from coma_dist.train.run_dir import env_label
+from coma_dist.wire.base import PROTOCOL_VERSION
 
 
 class TrainingExporter:
@@ -84,3 +87,12 @@ class TrainingExporter:
             self.m.checkpoint_last_success.set(time.time())
         else:
             self.m.checkpoint_failures.labels(reason=outcome).inc()
+
+
+def learner_metrics(cfg: Config, run_name: str) -> LearnerMetrics:
+    """The learner's metric families, with the run's labels and the build's protocol version set."""
+    metrics = LearnerMetrics(de=cfg.algo == "de_coma")  # the coma_learner_de_* families only for DE-COMA
+    metrics.set_build_info(PROTOCOL_VERSION)
+    metrics.set_run_info(run=run_name, algo=cfg.algo, env=cfg.env.name, map=env_label(cfg.env))
+    metrics.workers_expected.set(cfg.cluster.expected_workers)
+    return metrics

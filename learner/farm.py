@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 from coma_dist.learner.tasks import Job, TaskBoard, summarise_job
@@ -18,18 +19,19 @@ from coma_dist.learner.tasks import Job, TaskBoard, summarise_job
 from coma_dist.train.farm import BattleJob, JobResult
 
 
+class FarmHost(Protocol):
+    """What the farm needs of the daemon while it waits for the final test."""
+
+    stopping: bool
+
+    def serve_control(self, timeout_ms: int) -> None: ...
+
+    def live_workers(self) -> int: ...
+
+
 class TaskFarm:
-    def __init__(
-        self,
-        tasks: TaskBoard,
-        serve: Callable[[int], None],
-        workers: Callable[[], int],
-        timeout_s: float,
-        say: Callable[[str], None],
-        stopping: Callable[[], bool],
-    ) -> None:
-        self.tasks, self.serve, self.workers, self.timeout_s = tasks, serve, workers, timeout_s
-        self.say, self.stopping = say, stopping
+    def __init__(self, tasks: TaskBoard, host: FarmHost, timeout_s: float, say: Callable[[str], None]) -> None:
+        self.tasks, self.host, self.timeout_s, self.say = tasks, host, timeout_s, say
         self.on_done: Callable[[JobResult], None] = lambda result: None  # the driver's ``job_done``
 
     def submit(self, job: BattleJob) -> str:
@@ -47,14 +49,14 @@ class TaskFarm:
         """Serve the control socket until ``done()``, a stop, or twice the task timeout (tasks are re-sent once)."""
         deadline = time.monotonic() + 2 * self.timeout_s
         warned = False
-        while not done() and time.monotonic() < deadline and not self.stopping():
-            self.serve(50)
-            if not self.workers() and not warned and time.monotonic() > deadline - self.timeout_s:
+        while not done() and time.monotonic() < deadline and not self.host.stopping:
+            self.host.serve_control(50)
+            if not self.host.live_workers() and not warned and time.monotonic() > deadline - self.timeout_s:
                 self.say("final evaluation: waiting for a worker")
                 warned = True
         if done():
             return True
-        if self.stopping():
+        if self.host.stopping:
             self.say("stopped during the final evaluation; resume to run it")
         else:
             self.say(

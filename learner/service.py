@@ -26,14 +26,13 @@ import numpy as np
 import torch
 from coma_dist.learner.control import ControlPlane, Snapshot
 from coma_dist.learner.endpoint import LearnerEndpoint
-from coma_dist.learner.exporter import TrainingExporter
+from coma_dist.learner.exporter import TrainingExporter, learner_metrics
 from coma_dist.learner.farm import TaskFarm
 from coma_dist.learner.intake import EpisodeIntake
 
 from coma_dist.algo.learner import make_learner
 from coma_dist.config import Config, config_to_dict
 from coma_dist.envs.factory import make_env
-from coma_dist.metrics import LearnerMetrics
 from coma_dist.service.http import Health
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
@@ -41,8 +40,7 @@ from coma_dist.train.driver import Batch, RunDriver
 from coma_dist.train.episodes import episodes_to_batch
 from coma_dist.train.evaluate import evaluation_cost_note
 from coma_dist.train.lifecycle import resolve_device
-from coma_dist.train.run_dir import RESUME_FIXED, RunDir, default_run_dir, env_label
-from coma_dist.wire.base import PROTOCOL_VERSION
+from coma_dist.train.run_dir import RESUME_FIXED, RunDir, default_run_dir
 from coma_dist.wire.episodes import make_spec
 from coma_dist.wire.sockets import Endpoints, check_exposure
 
@@ -58,9 +56,17 @@ class LearnerService(RunDriver):
         check_exposure(cfg.cluster)
         self.cfg, self.c, self.quiet = cfg, cfg.cluster, quiet
         self.stop = stop if stop is not None else StopFlag()
+        self._build_learner()
+        self._build_service(endpoints_file)
+        self.start_de()
+        self.cpu_started = time.process_time()
+        self.busy_s = 0.0  # seconds in training updates in this process
+
+    def _build_learner(self) -> None:
+        """The env's sizes (from a probe: before the run directory, so a failed start leaves none) and the learner."""
+        cfg = self.cfg
         self.device = resolve_device(cfg.device)
-        probe = make_env(cfg.env, seed=cfg.seed, n_envs=1)  # before the run directory: a failed start leaves none
-        self.info = probe.get_env_info()
+        self.info = make_env(cfg.env, seed=cfg.seed, n_envs=1).get_env_info()
         self.run = RunDir(default_run_dir(cfg))
         if note := evaluation_cost_note(cfg, self.info["episode_limit"]):
             self._say(f"note: {note}")
@@ -68,46 +74,22 @@ class LearnerService(RunDriver):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.learner = make_learner(cfg, self.info, self.device)
+
+    def _build_service(self, endpoints_file: str | None) -> None:
+        """Metrics, sockets, the control plane, the intake and the farm, wired to each other."""
         self.session = secrets.token_hex(8)
-        self.metrics = self._make_metrics()
+        self.metrics = learner_metrics(self.cfg, self.run.root.name)
         self.exporter = TrainingExporter(self.metrics)
-        self.health = Health(cfg.cluster.health_timeout_s)
-        self.endpoint = LearnerEndpoint(
-            self.c, self.session, self.metrics, self.health, RateLimitedLog("coma-learner"), endpoints_file
-        )
-        self.control = ControlPlane(
-            cfg,
-            self.session,
-            self.spec,
-            self.endpoint.send_control,
-            self.metrics,
-            self._snapshot,
-            self._say,
-            self.endpoint.log,
-        )
+        self.health = Health(self.c.health_timeout_s)
+        log = RateLimitedLog("coma-learner")
+        self.endpoint = LearnerEndpoint(self.c, self.session, self.metrics, self.health, log, endpoints_file)
+        send, snapshot = self.endpoint.send_control, self._snapshot
+        self.control = ControlPlane(self.cfg, self.session, self.spec, send, self.metrics, snapshot, self._say, log)
         self.roster, self.tasks = self.control.roster, self.control.tasks
         self.intake = EpisodeIntake(self._intake_capacity(), self.c.max_policy_lag)
         self.endpoint.route(self.control, self.intake, self.spec, lambda: self.version)
-        self.farm = TaskFarm(
-            self.tasks,
-            self.serve_control,
-            lambda: len(self.roster),
-            self.c.eval_task_timeout_s,
-            self._say,
-            lambda: bool(self.stop),
-        )
+        self.farm = TaskFarm(self.tasks, self, self.c.eval_task_timeout_s, self._say)
         self.control.on_job_done, self.farm.on_done = self.farm.finished, self.job_done
-        self.start_de()
-        self.cpu_started = time.process_time()
-        self.busy_s = 0.0  # seconds in training updates in this process
-
-    def _make_metrics(self) -> LearnerMetrics:
-        cfg = self.cfg
-        metrics = LearnerMetrics(de=cfg.algo == "de_coma")  # the coma_learner_de_* families only for DE-COMA
-        metrics.set_build_info(PROTOCOL_VERSION)
-        metrics.set_run_info(run=self.run.root.name, algo=cfg.algo, env=cfg.env.name, map=env_label(cfg.env))
-        metrics.workers_expected.set(self.c.expected_workers)
-        return metrics
 
     def bind(self) -> Endpoints:
         return self.endpoint.bind()
@@ -118,6 +100,9 @@ class LearnerService(RunDriver):
     @property
     def stopping(self) -> bool:
         return bool(self.stop)
+
+    def live_workers(self) -> int:
+        return len(self.roster)
 
     def _snapshot(self) -> Snapshot:
         return Snapshot(self.params(), self.version, self.epsilon(), config_to_dict(self.cfg), self.spec)

@@ -9,6 +9,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the CLI imports its daemon lazily: --help answers without torch
+    from coma_dist.workers.options import WorkerOptions
+
+    from coma_dist.config import Config
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,6 +44,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--config", help="this worker's own config YAML (checked against the learner's)")
     p.add_argument("--id", dest="name", default="", help="worker name in logs (default host-pid)")
+    _add_key_args(p)
+    p.add_argument(
+        "--give-up-s",
+        type=float,
+        default=0.0,
+        help="exit (status 3) after this many seconds without a learner (0: keep trying)",
+    )
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _add_key_args(p: argparse.ArgumentParser) -> None:
+    """CURVE: a keys folder from ``coma keys``, or the single files a secret store mounts."""
     p.add_argument("--keys-dir", default="", help="CURVE keys (server.key and clients/NAME.key_secret)")
     p.add_argument(
         "--client-name", default="", metavar="NAME", help="which pair in KEYS/clients/ (needed when it holds several)"
@@ -54,18 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="the learner's server public certificate, if not KEYS/server.key (turns CURVE on)",
     )
-    p.add_argument(
-        "--give-up-s",
-        type=float,
-        default=0.0,
-        help="exit (status 3) after this many seconds without a learner (0: keep trying)",
-    )
-    p.add_argument("--quiet", action="store_true")
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    from coma_dist.workers.worker import RolloutWorker, WorkerOptions
+    from coma_dist.workers.worker import RolloutWorker
 
     from coma_dist.config import ConfigError, split_overrides
     from coma_dist.loader import load_config
@@ -77,38 +88,49 @@ def main(argv: list[str] | None = None) -> int:
     overrides, extra = split_overrides(extra)
     if extra:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    _check_args(parser, args)
+    try:
+        cfg = load_config(args.config, overrides) if args.config else None
+        set_threads(args.threads)
+        return RolloutWorker(options(args, cfg), StopFlag().install()).run()
+    except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
+        print(f"coma-worker: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.envs < 0 or args.threads < 1:
         parser.error("--envs must be >= 0 and --threads >= 1")
     if args.client_name and args.client_key:
         parser.error("--client-name picks a pair in --keys-dir; --client-key names the file itself: give one")
     if (args.client_name and not args.keys_dir) or (args.client_key and not (args.server_key or args.keys_dir)):
         parser.error("--client-name needs --keys-dir; --client-key needs --server-key (or --keys-dir)")
-    try:
-        cfg = load_config(args.config, overrides) if args.config else None
-        set_threads(args.threads)
-        opts = WorkerOptions(
-            learner=args.learner,
-            episode_port=args.episode_port,
-            param_port=args.param_port,
-            control_port=args.control_port,
-            envs=args.envs,
-            seed=args.seed,
-            name=args.name,
-            device=args.device,
-            metrics_port=args.metrics_port,
-            metrics_host=args.metrics_bind,
-            keys_dir=args.keys_dir,
-            client_name=args.client_name,
-            client_key=args.client_key,
-            server_key=args.server_key,
-            config=cfg,
-            give_up_s=args.give_up_s,
-            quiet=args.quiet,
-        )
-        return RolloutWorker(opts, StopFlag().install()).run()
-    except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
-        print(f"coma-worker: error: {exc}", file=sys.stderr)
-        return 2
+
+
+SAME_NAMES = (
+    "learner",
+    "episode_port",
+    "param_port",
+    "control_port",
+    "envs",
+    "seed",
+    "name",
+    "device",
+    "metrics_port",
+    "keys_dir",
+    "client_name",
+    "client_key",
+    "server_key",
+    "give_up_s",
+    "quiet",
+)
+
+
+def options(args: argparse.Namespace, cfg: Config | None) -> WorkerOptions:
+    """The worker's options from its flags (``--metrics-bind`` is ``metrics_host``) and its own config, if any."""
+    from coma_dist.workers.options import WorkerOptions
+
+    return WorkerOptions(**{k: getattr(args, k) for k in SAME_NAMES}, metrics_host=args.metrics_bind, config=cfg)
 
 
 if __name__ == "__main__":
