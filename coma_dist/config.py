@@ -26,7 +26,8 @@ import yaml
 VALUE_ADVANTAGES = ("td_error", "lambda_return")  # learner.value_advantage: the advantage of the V-only critics
 ACTOR_GRADIENTS = ("sampled", "expected")  # learner.actor_gradient
 Q_ALGOS = ("coma", "de_coma", "iac_q", "central_qv")  # critics that give Q for every action of an agent
-ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv", "de_coma")
+VALUE_ALGOS = ("qmix", "vdn")  # value-based: epsilon-greedy agents, a mixer, an episode replay (algo/q_learner.py)
+ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv", "de_coma", *VALUE_ALGOS)
 BASE_ALGO = {"de_coma": "coma"}  # DE-COMA trains COMA's critic and actor; DE works on top
 
 
@@ -46,6 +47,9 @@ class ActorConfig:
     hidden_dim: int = 64  # GRU width (the COMA paper used 128)
     obs_last_action: bool = True  # append the agent's own previous action (one-hot)
     obs_agent_id: bool = True  # append a one-hot agent id
+    # how the network's outputs become the behaviour policy: 'softmax' (a policy's logits, epsilon-floored) or
+    # 'epsilon_greedy' (Q values: 1 - epsilon on the best available action, epsilon spread over the available)
+    action_selector: str = "softmax"
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,22 @@ class LearnerConfig:
     # (sum over the agent's own actions of grad pi(u) A(s, (u^-a, u)), from the same one-pass Q row; lower
     # variance, no importance ratio; docs/training.md)
     actor_gradient: str = "sampled"
+
+
+@dataclass(frozen=True)
+class ValueConfig:
+    """The value-based learners (qmix, vdn): pymarl's defaults (its qmix.yaml / vdn.yaml)."""
+
+    buffer_size: int = 5000  # episodes in the replay buffer
+    batch_size: int = 32  # episodes sampled for each gradient step
+    updates_per_batch: int = 1  # gradient steps for every batch of new episodes (once the buffer holds batch_size)
+    target_update_interval: int = 200  # episodes between hard copies of the agent network and mixer to their targets
+    double_q: bool = True  # the online network picks the next action, the target network scores it
+    td_lambda: float = 0.0  # 0: one-step TD targets (pymarl); > 0: TD(lambda) over the target network's values
+    lr: float = 5e-4
+    mixing_embed_dim: int = 32  # QMIX: width of the mixing network
+    hypernet_layers: int = 2  # QMIX: 1 (linear) or 2 (one hidden layer) in the hypernetworks of the weights
+    hypernet_embed: int = 64  # QMIX: hidden width of the two-layer hypernetworks
 
 
 @dataclass(frozen=True)
@@ -196,6 +216,7 @@ class Config:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     de: DEConfig = field(default_factory=DEConfig)
+    value: ValueConfig = field(default_factory=ValueConfig)
 
 
 # ---------------------------------------------------------------- loading
@@ -332,6 +353,41 @@ def build_dataclass(cls: type, data: dict, where: str = ""):
     return cls(**kwargs)
 
 
+def check_value_learning(cfg: Config) -> list[str]:
+    """The value section only with a value-based algorithm, and its numbers possible; the selector that fits."""
+    v, value_based = cfg.value, cfg.algo in VALUE_ALGOS
+    if not value_based:
+        changed = [f.name for f in dataclasses.fields(v) if getattr(v, f.name) != getattr(ValueConfig(), f.name)]
+        problems = [
+            f"value.{name} is an option of the value-based algorithms ({', '.join(VALUE_ALGOS)}), not of {cfg.algo}"
+            for name in changed
+        ]
+        if cfg.actor.action_selector != "softmax":
+            problems.append(f"actor.action_selector must be softmax for {cfg.algo} (an actor-critic's policy)")
+        return problems
+    checks = [
+        (v.batch_size > 0, f"value.batch_size must be > 0, got {v.batch_size}"),
+        (
+            v.buffer_size >= v.batch_size,
+            f"value.buffer_size ({v.buffer_size}) cannot hold one batch of value.batch_size ({v.batch_size}) episodes",
+        ),
+        (v.updates_per_batch > 0, f"value.updates_per_batch must be > 0, got {v.updates_per_batch}"),
+        (v.target_update_interval > 0, f"value.target_update_interval must be > 0, got {v.target_update_interval}"),
+        (0.0 <= v.td_lambda <= 1.0, f"value.td_lambda must be in [0, 1], got {v.td_lambda}"),
+        (v.lr > 0, f"value.lr must be > 0, got {v.lr}"),
+        (
+            v.mixing_embed_dim > 0 and v.hypernet_embed > 0,
+            "value.mixing_embed_dim and value.hypernet_embed must be > 0",
+        ),
+        (v.hypernet_layers in (1, 2), f"value.hypernet_layers must be 1 or 2, got {v.hypernet_layers}"),
+        (
+            cfg.actor.action_selector == "epsilon_greedy",
+            f"actor.action_selector must be epsilon_greedy for {cfg.algo} (its agents output Q values)",
+        ),
+    ]
+    return [msg for ok, msg in checks if not ok]
+
+
 def validate(cfg: Config) -> Config:
     """Reject impossible values before any work starts."""
     problems = []
@@ -418,6 +474,7 @@ def validate(cfg: Config) -> Config:
         ),
     ]
     problems += [msg for ok, msg in checks if not ok]
+    problems += check_value_learning(cfg)
     problems += check_cluster(cfg.cluster)
     problems += check_de(cfg.de)
     problems += check_env_values(cfg.env)

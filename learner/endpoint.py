@@ -22,7 +22,7 @@ import zmq
 from coma_dist.learner.control import ControlPlane
 from coma_dist.learner.intake import EpisodeIntake
 
-from coma_dist.algo.learner import NonFiniteError
+from coma_dist.algo.errors import NonFiniteError
 from coma_dist.metrics import LearnerMetrics, start_metrics_server, stop_metrics_server
 from coma_dist.service.http import Health
 from coma_dist.service.ratelog import RateLimitedLog

@@ -25,12 +25,15 @@ class TrainingExporter:
         self.recent: deque[tuple[float, bool]] = deque(maxlen=200)  # the rolling return and win ratio
         self.skips_exported = 0  # the learner's nonfinite_skips already in coma_learner_nonfinite_skips_total
         self.stale_exported = 0  # the intake's dropped_stale already in coma_learner_episodes_dropped_total
+        m = metrics  # (gauge, key in the update's stats): the actor-critic's names, then the value learners'
         self.health_gauges = (
-            (metrics.critic_loss, "critic_loss"),
-            (metrics.actor_loss, "actor_loss"),
-            (metrics.critic_grad_norm, "critic_grad_norm"),
-            (metrics.actor_grad_norm, "actor_grad_norm"),
-            (metrics.policy_entropy, "entropy"),
+            (m.critic_loss, "critic_loss"),
+            (m.actor_loss, "actor_loss"),
+            (m.critic_grad_norm, "critic_grad_norm"),
+            (m.actor_grad_norm, "actor_grad_norm"),
+            (m.policy_entropy, "entropy"),
+            (m.critic_loss, "td_loss"),
+            (m.critic_grad_norm, "grad_norm"),
         )
 
     def update(self, batch: Batch, seconds: float, lags: np.ndarray, stats: dict) -> None:

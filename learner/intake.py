@@ -21,7 +21,8 @@ from coma_dist.train.lag import LagTally
 
 
 class EpisodeIntake:
-    def __init__(self, capacity: int, max_policy_lag: int) -> None:
+    def __init__(self, capacity: int, max_policy_lag: int | None) -> None:
+        """``max_policy_lag`` None: nothing is stale (an off-policy learner learns from every episode)."""
         self.capacity, self.max_policy_lag = capacity, max_policy_lag
         self.queue: deque[dict] = deque()
         self.lags = LagTally()
@@ -41,6 +42,8 @@ class EpisodeIntake:
 
     def drop_stale(self, version: int) -> list[dict]:
         """Remove and return queued episodes whose oldest row lags more than ``max_policy_lag``."""
+        if self.max_policy_lag is None:
+            return []
         fresh, stale = deque(), []
         for e in self.queue:
             (stale if version - int(e["version"].min()) > self.max_policy_lag else fresh).append(e)

@@ -31,7 +31,7 @@ from coma_dist.learner.farm import TaskFarm
 from coma_dist.learner.intake import EpisodeIntake
 
 from coma_dist.algo.learner import make_learner
-from coma_dist.config import Config, config_to_dict
+from coma_dist.config import VALUE_ALGOS, Config, config_to_dict
 from coma_dist.envs.factory import make_env
 from coma_dist.service.http import Health
 from coma_dist.service.process import StopFlag
@@ -86,7 +86,8 @@ class LearnerService(RunDriver):
         send, snapshot = self.endpoint.send_control, self._snapshot
         self.control = ControlPlane(self.cfg, self.session, self.spec, send, self.metrics, snapshot, self._say, log)
         self.roster, self.tasks = self.control.roster, self.control.tasks
-        self.intake = EpisodeIntake(self._intake_capacity(), self.c.max_policy_lag)
+        off_policy = self.cfg.algo in VALUE_ALGOS  # learns from every episode: lag is measured, never a reason to drop
+        self.intake = EpisodeIntake(self._intake_capacity(), None if off_policy else self.c.max_policy_lag)
         self.endpoint.route(self.control, self.intake, self.spec, lambda: self.version)
         self.farm = TaskFarm(self.tasks, self, self.c.eval_task_timeout_s, self._say)
         self.control.on_job_done, self.farm.on_done = self.farm.finished, self.job_done

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import functools
+import inspect
 import math
 import os
 import re
@@ -13,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from coma_dist.learner.control import ControlPlane
 from prometheus_client import REGISTRY, CollectorRegistry, Counter
 
 from coma_dist import __version__
 from coma_dist import metrics as metrics_module
-from coma_dist.algo.learner import NonFiniteError
+from coma_dist.algo.errors import NonFiniteError
 from coma_dist.loader import load_config
 from coma_dist.metrics import (
     METRIC_NAMES,
@@ -262,7 +264,11 @@ def test_bad_message_reasons_are_exactly_the_ones_the_code_raises():
 
 
 def test_refusal_reasons_are_the_ones_the_learner_uses():
-    used = set(re.findall(r'refuse\(\s*identity,\s*"([a-z_]+)"', source("learner/*.py")))
+    text = source("learner/*.py")
+    used = set(re.findall(r'refuse\(\s*identity,\s*"([a-z_]+)"', text))
+    refusal = inspect.getsource(ControlPlane._refusal)  # the hello's refusals, as (reason, text) pairs
+    used |= set(re.findall(r'return\s+"([a-z_]+)",', refusal))
+    assert {"spec", "envs", "full"} <= used
     assert used == set(metrics_module.REFUSE_REASONS)
 
 

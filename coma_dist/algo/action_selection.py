@@ -111,3 +111,23 @@ def greedy_actions(scores: torch.Tensor, avail: torch.Tensor) -> torch.Tensor:
 def entropy(pi: torch.Tensor, log_pi: torch.Tensor) -> torch.Tensor:
     """H(pi) [...] = -sum_u pi log pi over available actions (0 log 0 := 0, NaN-free grads)."""
     return -(pi * log_pi.masked_fill(pi == 0, 0.0)).sum(dim=-1)
+
+
+def epsilon_greedy_policy(q: torch.Tensor, avail: torch.Tensor, epsilon: Epsilon) -> torch.Tensor:
+    """q [..., A], avail [..., A] -> pi [..., A]: 1 - eps on the best available action (the first of ties),
+    eps spread evenly over the available ones (pymarl's epsilon-greedy: a uniform pick may be the best too)."""
+    avail = _check_avail(avail)
+    best = torch.zeros_like(q).scatter_(-1, greedy_actions(q, avail).unsqueeze(-1), 1.0)
+    if _is_zero(epsilon):
+        return best
+    if isinstance(epsilon, torch.Tensor):
+        epsilon = epsilon.to(best.dtype)
+    n_avail = avail.sum(dim=-1, keepdim=True).to(best.dtype)
+    return (1 - epsilon) * best + epsilon * avail.to(best.dtype) / n_avail
+
+
+def behaviour_policy(outputs: torch.Tensor, avail: torch.Tensor, epsilon: Epsilon, selector: str) -> torch.Tensor:
+    """The acting distribution of the network's outputs: ``softmax`` logits or ``epsilon_greedy`` Q values."""
+    if selector == "epsilon_greedy":
+        return epsilon_greedy_policy(outputs, avail, epsilon)
+    return masked_policy(outputs, avail, epsilon)

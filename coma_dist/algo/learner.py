@@ -49,21 +49,19 @@ from torch import nn
 from coma_dist.algo.action_selection import entropy, masked_policy_and_log
 from coma_dist.algo.baseline import coma_advantages, counterfactual_baseline
 from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.algo.errors import count_nonfinite
 from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_actor_loss
 from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
+from coma_dist.algo.q_learner import QLearner
 from coma_dist.algo.returns import nstep_targets, td_lambda_targets
-from coma_dist.config import ALGOS, BASE_ALGO, Config
+from coma_dist.config import ALGOS, BASE_ALGO, VALUE_ALGOS, Config
 from coma_dist.envs.protocol import EnvInfo
 from coma_dist.nn.critics import CriticOutput, make_critic
 from coma_dist.nn.inputs import build_actor_inputs, make_actor, shift_in_time
 from coma_dist.registry import Registry
 
 NAN = float("nan")
-
-
-class NonFiniteError(RuntimeError):
-    """Too many consecutive updates had a non-finite loss, gradient or target."""
 
 
 def make_optimizer(params, lr: float, cfg) -> torch.optim.Optimizer:
@@ -166,14 +164,7 @@ class ActorCriticLearner:
                 group["lr"] = base * frac
 
     def _nonfinite(self) -> None:
-        self.counters["nonfinite_skips"] += 1
-        self.counters["consecutive_nonfinite"] += 1
-        if self.counters["consecutive_nonfinite"] >= self.lcfg.max_nonfinite_updates:
-            raise NonFiniteError(
-                f"{self.counters['consecutive_nonfinite']} consecutive non-finite updates "
-                f"(learner.max_nonfinite_updates={self.lcfg.max_nonfinite_updates}); check rewards, "
-                "inputs and learning rates"
-            )
+        count_nonfinite(self.counters, self.lcfg.max_nonfinite_updates)
 
     def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> float:
         """Backward, clip, step; returns the pre-clip grad norm, or NaN when skipped as non-finite.
@@ -462,11 +453,11 @@ def _mean(xs: list[float]) -> float:
     return sum(finite) / len(finite) if finite else NAN
 
 
-LEARNERS: Registry[type[ActorCriticLearner]] = Registry("algorithm")
+LEARNERS: Registry = Registry("algorithm")
 for _name in ALGOS:
-    LEARNERS.add(_name, ActorCriticLearner)
+    LEARNERS.add(_name, QLearner if _name in VALUE_ALGOS else ActorCriticLearner)
 
 
-def make_learner(cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> ActorCriticLearner:
+def make_learner(cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> ActorCriticLearner | QLearner:
     """The learner for ``cfg.algo``; an unknown name raises an error listing the valid ones."""
     return LEARNERS.get(cfg.algo)(cfg, env_info, device)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from coma_dist.algo.action_selection import greedy_actions, masked_policy, sample_actions
+from coma_dist.algo.action_selection import behaviour_policy, greedy_actions, sample_actions
 from coma_dist.config import ActorConfig
 from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.inputs import build_actor_inputs
@@ -46,7 +46,7 @@ def act(
     b, n, a = avail.shape
     inputs = build_actor_inputs(obs, last_onehot, n, actor_cfg).reshape(b * n, -1)
     logits, hidden = actor(inputs, hidden)
-    probs = masked_policy(logits.reshape(b, n, a), avail, epsilon)
+    probs = behaviour_policy(logits.reshape(b, n, a), avail, epsilon, actor_cfg.action_selector)
     actions = greedy_actions(probs, avail) if greedy else sample_actions(probs, generator)
     return actions, probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), hidden
 
@@ -87,6 +87,13 @@ class BatchActing:
         self._rows = np.arange(b * n)
         self._mode = torch.inference_mode()  # one context object, entered each call (no per-call construction)
         self.cpu = device.type == "cpu"
+        self.epsilon_greedy = actor_cfg.action_selector == "epsilon_greedy"
+
+    def _greedy_onehot(self, masked: torch.Tensor) -> np.ndarray:
+        """The epsilon-greedy policy before its floor: 1 on the best available action (the first of ties)."""
+        best = np.zeros(masked.shape, np.float32)
+        best[self._rows, masked.argmax(dim=-1).numpy()] = 1.0
+        return best
 
     def __call__(
         self,
@@ -106,7 +113,8 @@ class BatchActing:
         with self._mode:
             logits, hidden = self.actor(self._inputs_t, hidden)
             np.logical_not(avail, out=self._unavail)
-            probs = torch.softmax(logits.masked_fill_(self._unavail_t, float("-inf")), dim=-1).numpy()
+            masked = logits.masked_fill_(self._unavail_t, float("-inf"))
+            probs = self._greedy_onehot(masked) if self.epsilon_greedy else torch.softmax(masked, dim=-1).numpy()
             self._noise.exponential_(generator=generator)
         if epsilon != 0:  # the floor (at 0, masked_policy returns the softmax itself)
             probs *= np.float32(1 - epsilon)
@@ -127,7 +135,8 @@ class BatchActing:
         with self._mode:
             inputs = self._inputs_t.to(self.device)
             logits, hidden = self.actor(inputs, hidden)
-            probs = masked_policy(logits.reshape(b, n, a), torch.from_numpy(avail).to(self.device), epsilon)
+            avail_t = torch.from_numpy(avail).to(self.device)
+            probs = behaviour_policy(logits.reshape(b, n, a), avail_t, epsilon, self.actor_cfg.action_selector)
             actions_t = sample_actions(probs, generator)
             chosen = probs.gather(-1, actions_t.unsqueeze(-1)).squeeze(-1)
         actions = actions_t.cpu().numpy()

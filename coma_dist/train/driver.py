@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from coma_dist.algo.episode import EpisodeBatch
-from coma_dist.algo.learner import NonFiniteError
+from coma_dist.algo.errors import NonFiniteError
 from coma_dist.algo.schedules import epsilon_at
 from coma_dist.config import config_to_dict, save_config
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters

@@ -9,12 +9,15 @@ import pytest
 import torch
 
 from coma_dist.algo.episode import EpisodeBatch
-from coma_dist.algo.learner import NonFiniteError, make_learner
-from coma_dist.config import ALGOS, Config
+from coma_dist.algo.errors import NonFiniteError
+from coma_dist.algo.learner import make_learner
+from coma_dist.config import ALGOS, VALUE_ALGOS, Config
 from coma_dist.registry import UnknownNameError
 
 B, T, N, A, O, S = 4, 5, 3, 4, 6, 7
 ENV_INFO = dict(n_agents=N, n_actions=A, obs_shape=O, state_shape=S, episode_limit=T, n_envs=B)
+
+ACTOR_CRITIC = [a for a in ALGOS if a not in VALUE_ALGOS]  # the value-based learners: tests/algo/test_q_learner.py
 
 
 def random_batch(seed: int = 0, lengths=(5, 3, 5, 2), ends=("term", "trunc", "trunc", "term")) -> EpisodeBatch:
@@ -66,7 +69,7 @@ def same(a, b) -> bool:
     return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", ACTOR_CRITIC)
 def test_one_step_changes_parameters_and_reports_stats(algo: str) -> None:
     torch.manual_seed(0)
     learner = make_learner(config(algo, entropy_coef=0.01, standardise_rewards=True), ENV_INFO, "cpu")

@@ -684,3 +684,25 @@ def test_ctrl_c_on_coma_train_stops_every_process_and_leaves_a_checkpoint(tmp_pa
         assert not left, f"still running after Ctrl-C: {left}"
         assert checkpoint_steps(run), "no checkpoint after Ctrl-C"
         assert json.loads((run / "summary.json").read_text())["interrupted"] is True
+
+
+# ---------------------------------------------------------------- 8. a value-based learner through the service
+
+
+def test_qmix_trains_through_the_learner_and_a_worker_from_every_episode(tmp_path):
+    with Daemons(tmp_path) as d:
+        learner = d.learner(
+            "algo=qmix", "value.batch_size=8", "value.buffer_size=64", "cluster.liveness=15", t_max=2000
+        )
+        d.worker(learner, name="w0", seed=0)
+        assert learner.wait(120) == 0, learner.tail()
+        run = Path(learner.run_dir)
+    rows = read_jsonl(run / "metrics.jsonl")
+    train = [r for r in rows if r["kind"] == "train"]
+    assert train[-1]["q_updates"] > 0 and train[-1]["replay_episodes"] >= 8
+    assert train[0]["epsilon"] > 0.9  # the epsilon-greedy schedule (1.0 -> 0.05 over 50k steps), not COMA's
+    final = [r for r in rows if r["kind"] == "eval"][-1]
+    assert final["final"] and "greedy_win_rate" in final and "sampled_win_rate" not in final
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["algo"] == "qmix" and not summary["interrupted"]
+    assert summary["episodes_dropped_stale"] == 0  # off-policy: lag is measured, never a reason to drop

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from coma_dist.config import ALGOS, BASE_ALGO, Q_ALGOS, Config
+from coma_dist.config import ALGOS, BASE_ALGO, Q_ALGOS, VALUE_ALGOS, Config
 from coma_dist.nn.critics import CRITICS, make_critic
 from coma_dist.nn.inputs import actions_onehot
 from coma_dist.registry import UnknownNameError
@@ -50,7 +50,11 @@ def test_output_shapes(name: str, q: bool, v: bool) -> None:
 
 def test_config_names_the_critics_with_q_for_every_action() -> None:
     """config.Q_ALGOS (which validates actor_gradient=expected without importing torch) agrees with the critics."""
-    with_q = {a for a in ALGOS if run(make_critic(BASE_ALGO.get(a, a), ENV_INFO, Config()), *data()).q is not None}
+    with_q = {
+        a
+        for a in ALGOS
+        if a not in VALUE_ALGOS and run(make_critic(BASE_ALGO.get(a, a), ENV_INFO, Config()), *data()).q is not None
+    }
     assert with_q == set(Q_ALGOS)
 
 

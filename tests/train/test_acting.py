@@ -26,7 +26,15 @@ def random_step(rng: np.random.Generator, density: float) -> tuple[np.ndarray, n
     return obs, avail
 
 
-@pytest.mark.parametrize("cfg", [ActorConfig(), ActorConfig(obs_last_action=False), ActorConfig(obs_agent_id=False)])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        ActorConfig(),
+        ActorConfig(obs_last_action=False),
+        ActorConfig(obs_agent_id=False),
+        ActorConfig(action_selector="epsilon_greedy"),
+    ],
+)
 def test_same_actions_probabilities_hidden_and_generator_as_act(cfg):
     actor, acting = make(cfg)
     rng = np.random.default_rng(0)

@@ -197,3 +197,22 @@ def test_resume_with_another_eval_episodes_restarts_the_eval_battles(tmp_path):
     resumed.train()
     evals = [r for r in resumed.run.read_metrics() if r["kind"] == "eval" and r["t_env"] > 600]
     assert evals and resumed.t_env >= 1200
+
+
+@pytest.mark.parametrize("algo", ["qmix", "vdn"])
+def test_a_value_based_run_resumes_bit_exact_with_its_replay(tmp_path, algo):
+    value = [f"algo={algo}", "value.batch_size=8", "value.buffer_size=64", "value.target_update_interval=16"]
+    full = InlineTrainer(tiny_cfg(tmp_path / "a", *value, "t_max=1200"), quiet=True)
+    full.train()
+    first = InlineTrainer(tiny_cfg(tmp_path / "b", *value, "t_max=600"), quiet=True)
+    first.train()
+    resumed = InlineTrainer(tiny_cfg(tmp_path / "b", *value, "t_max=1200"), quiet=True)
+    resumed.resume()
+    assert len(resumed.learner.replay) == len(first.learner.replay) > 8  # the replay came back with the run
+    resumed.train()
+    assert resumed.t_env == full.t_env and full.learner.counters["q_updates"] > 0
+    for name in ("actor", "mixer", "target_actor", "target_mixer"):
+        for p_full, p_res in zip(
+            getattr(full.learner, name).parameters(), getattr(resumed.learner, name).parameters(), strict=True
+        ):
+            assert torch.equal(p_full, p_res), name

@@ -1,0 +1,174 @@
+"""The value-based learner shared by QMIX and VDN (pymarl's ``QLearner``, as a plain class).
+
+The shared GRU agent network (``RNNActor``, its outputs read as Q_a(tau^a, .)) acts
+epsilon-greedily on the workers (``actor.action_selector=epsilon_greedy``). One
+``train(batch, t_env, episode)`` call:
+
+1. **Replay.** The new episodes go into the episode replay buffer (``algo/replay.py``);
+   until it holds ``value.batch_size`` episodes nothing is trained. Off-policy: every
+   episode a worker sends is kept, however old the policy that played it.
+2. **Targets**, for ``value.updates_per_batch`` sampled batches of ``value.batch_size``:
+   Q_tot(s_t, u_t) = mixer(Q_a(tau^a_t, u^a_t), s_t) from the online network and mixer;
+   the next value is max_u' of the *target* agent network over available actions, or with
+   ``value.double_q`` the target's value of the *online* network's argmax (van Hasselt et
+   al.), mixed by the target mixer at s_{t+1}. y_t = r_t + gamma (1 - d_t) Qtot^-_{t+1}
+   (``value.td_lambda`` > 0: TD(lambda) over those values), d_t a terminal, or a time-out
+   when ``learner.timeout_bootstrap`` is False; the +1 row of an episode holds the state
+   after its last step, so a bootstrapped time-out has its s_L.
+3. **Step.** Masked mean squared TD error over filled rows, RMSprop, gradient norm clipped
+   at ``learner.grad_norm_clip``. Every ``value.target_update_interval`` episodes trained
+   on, the targets become hard copies of the online networks.
+
+Non-finite targets or losses skip the step and are counted, as in the actor-critic learner.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+from torch import nn
+
+from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.algo.errors import count_nonfinite
+from coma_dist.algo.replay import EpisodeReplay
+from coma_dist.algo.returns import td_lambda_targets
+from coma_dist.config import ActorConfig, Config
+from coma_dist.envs.protocol import EnvInfo
+from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.inputs import actions_onehot, build_actor_inputs, make_actor, shift_in_time
+from coma_dist.nn.mixers import make_mixer
+
+REPLAY_SEED_OFFSET = 3_000_017  # the replay's sampling stream never shares seeds with battles
+
+NAN = float("nan")
+
+
+def agent_qs(net: RNNActor, batch: EpisodeBatch, actor_cfg: ActorConfig, n_actions: int) -> torch.Tensor:
+    """Q_a(tau^a_t, .) for every row of the batch, the +1 row included: [B, T+1, N, A]."""
+    last = shift_in_time(actions_onehot(batch.actions, n_actions))
+    return net.unroll(build_actor_inputs(batch.obs, last, batch.n_agents, actor_cfg))
+
+
+def next_values(q_online: torch.Tensor, q_target: torch.Tensor, avail: torch.Tensor, double_q: bool) -> torch.Tensor:
+    """The value of each row's best available action [B, T+1, N]: the target network's maximum, or (double Q)
+    its value of the online network's argmax. Rows with no available action (padding) score 0."""
+    some = avail.any(-1, keepdim=True)
+    avail = avail | ~some  # padding rows: every action, so the max is finite (and is masked out later)
+    if double_q:
+        best = q_online.detach().masked_fill(~avail, float("-inf")).argmax(-1, keepdim=True)
+        values = q_target.gather(-1, best)
+    else:
+        values = q_target.masked_fill(~avail, float("-inf")).amax(-1, keepdim=True)
+    return values.masked_fill(~some, 0.0).squeeze(-1)
+
+
+class QLearner:
+    def __init__(self, cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> None:
+        self.cfg, self.v, self.lcfg = cfg, cfg.value, cfg.learner
+        self.device = torch.device(device)
+        self.n_actions = env_info["n_actions"]
+        self.actor = make_actor(env_info, cfg.actor).to(self.device)  # the agent network: Q_a(tau^a, .)
+        self.mixer = make_mixer(cfg.algo, env_info["n_agents"], env_info["state_shape"], cfg.value).to(self.device)
+        self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
+        self.target_mixer = copy.deepcopy(self.mixer).requires_grad_(False)
+        self.params = [*self.actor.parameters(), *self.mixer.parameters()]
+        self.optimizer = torch.optim.RMSprop(
+            self.params, lr=self.v.lr, alpha=self.lcfg.optim_alpha, eps=self.lcfg.optim_eps
+        )
+        self.replay = EpisodeReplay(self.v.buffer_size, env_info["episode_limit"], cfg.seed + REPLAY_SEED_OFFSET)
+        self.counters = {
+            "nonfinite_skips": 0,
+            "consecutive_nonfinite": 0,
+            "q_updates": 0,
+            "episodes_trained": 0,
+            "last_target_update": 0,
+        }
+
+    def train(self, batch: EpisodeBatch, t_env: int, episode: int) -> dict[str, float]:
+        """Store the new episodes, then the configured gradient steps on sampled batches once there are enough."""
+        self.replay.add(batch)
+        stats = {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+        if len(self.replay) >= self.v.batch_size:
+            for _ in range(self.v.updates_per_batch):
+                stats = self._update(self.replay.sample(self.v.batch_size).to(self.device))
+        self.counters["episodes_trained"] += batch.batch_size
+        if self.counters["episodes_trained"] - self.counters["last_target_update"] >= self.v.target_update_interval:
+            self.update_targets()
+            self.counters["last_target_update"] = self.counters["episodes_trained"]
+        return {**stats, "replay_episodes": float(len(self.replay)), **{k: float(v) for k, v in self.counters.items()}}
+
+    def targets(self, b: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Q_tot of the taken actions [B, T] with grad, TD targets y [B, T] without)."""
+        q = agent_qs(self.actor, b, self.cfg.actor, self.n_actions)  # [B, T+1, N, A]
+        taken = q[:, :-1].gather(-1, b.actions[:, :-1].unsqueeze(-1)).squeeze(-1)  # [B, T, N]
+        q_tot = self.mixer(taken, b.state[:, :-1]).squeeze(-1)  # [B, T]
+        with torch.no_grad():
+            q_target = agent_qs(self.target_actor, b, self.cfg.actor, self.n_actions)
+            best = next_values(q, q_target, b.avail_actions, self.v.double_q)  # [B, T+1, N]
+            target_tot = self.target_mixer(best, b.state)  # [B, T+1, 1]
+            y = td_lambda_targets(
+                b.reward,
+                target_tot,
+                b.terminated,
+                b.truncated,
+                b.filled,
+                self.lcfg.gamma,
+                self.v.td_lambda,
+                self.lcfg.timeout_bootstrap,
+            ).squeeze(-1)
+        return q_tot, y
+
+    def _update(self, b: EpisodeBatch) -> dict[str, float]:
+        q_tot, y = self.targets(b)
+        mask = b.filled.to(q_tot.dtype)
+        loss = (((q_tot - y) * mask) ** 2).sum() / mask.sum().clamp_min(1.0)
+        if not bool(torch.isfinite(loss)):
+            self._nonfinite()
+            return {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = float(nn.utils.clip_grad_norm_(self.params, self.lcfg.grad_norm_clip))
+        if not math.isfinite(grad_norm):
+            self.optimizer.zero_grad(set_to_none=True)
+            self._nonfinite()
+            return {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+        self.optimizer.step()
+        self.counters["q_updates"] += 1
+        self.counters["consecutive_nonfinite"] = 0
+        n = mask.sum().clamp_min(1.0)
+        return {
+            "td_loss": float(loss.detach()),
+            "q_taken_mean": float((q_tot.detach() * mask).sum() / n),
+            "target_mean": float((y * mask).sum() / n),
+            "grad_norm": grad_norm,
+        }
+
+    def _nonfinite(self) -> None:
+        count_nonfinite(self.counters, self.lcfg.max_nonfinite_updates)
+
+    def update_targets(self) -> None:
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+
+    def state_dict(self) -> dict:
+        """Networks, targets, optimiser, counters and the replay buffer (so a resume loses nothing)."""
+        return {
+            "actor": self.actor.state_dict(),
+            "mixer": self.mixer.state_dict(),
+            "target_actor": self.target_actor.state_dict(),
+            "target_mixer": self.target_mixer.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": dict(self.counters),
+            "replay": self.replay.state_dict(),
+        }
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.actor.load_state_dict(sd["actor"])
+        self.mixer.load_state_dict(sd["mixer"])
+        self.target_actor.load_state_dict(sd["target_actor"])
+        self.target_mixer.load_state_dict(sd["target_mixer"])
+        self.optimizer.load_state_dict(sd["optimizer"])
+        self.counters.update({k: int(v) for k, v in sd["counters"].items()})
+        self.replay.load_state_dict(sd["replay"])
