@@ -47,11 +47,13 @@ def experiment_run(
     settings: list[str],
     overrides: list[str],
     config: str | None = None,
+    label: str | None = None,
 ) -> tuple[Path, dict, float]:
     """One (map, algo, seed) run of an experiment benchmark under ``--out``: inline or a local cluster (``--cluster``,
     ``--workers``), ``--steps`` long, the bench's ``settings`` under the user's ``overrides``; a finished run of
-    the same config is reused. Returns (run directory, summary, seconds taken)."""
-    run_dir = Path(args.out) / f"{map_name}_{algo}_s{seed}"
+    the same config is reused; ``label`` names the run in place of ``algo`` (de_qmix: algo qmix with DE on).
+    Returns (run directory, summary, seconds taken)."""
+    run_dir = Path(args.out) / f"{map_name}_{label or algo}_s{seed}"
     cluster = cluster_overrides(args.workers) if args.cluster else []
     cfg = load_config(
         config,

@@ -1,14 +1,16 @@
-"""COMA learning here against COMA learning in StarCraft II: our curves beside MARL-Algorithms' SC2 runs.
+"""An algorithm learning here against the same algorithm learning in StarCraft II: MARL-Algorithms' SC2 runs.
 
-    python bench/sc2_curves.py ~/MARL-Algorithms [3m 8m 2s3z 2s_vs_1sc] --seeds 3 --steps 1000000
+    python bench/sc2_curves.py ~/MARL-Algorithms [3m 8m 2s3z 2s_vs_1sc] --seeds 3 --steps 1000000 [--algo qmix]
     python bench/sc2_curves.py ~/MARL-Algorithms 2s_vs_1sc --first-seed 1 --seeds 1   # split over processes
 
-Trains COMA with our defaults on each map (inline, or ``--cluster``), evaluated as that repository's runs
-were: every 5,000 env steps, 32 battles, sampled from the policy (epsilon 0), and greedy as ours is. Then per
-map: the curve mean over the first ``--steps`` of each SC2 run (``result/coma/<map>/win_rates_<run>.npy``,
-one point per 5,000 steps; their band is the lowest and highest run), the DE-COMA paper's COMA (Table 3),
-ours sampled and greedy (mean over seeds, lowest-highest seed), and the first env step at which a training
-battle was won. Writes ``report.md``, ``report.json`` and one PNG per map (``curves_<map>.png``) to ``--out``;
+Trains ``--algo`` (coma by default; qmix, vdn, qtran_base, qtran_alt: that repository ships SC2 runs of each)
+with our defaults on each map (inline, or ``--cluster``), evaluated as that repository's runs were: every
+5,000 env steps, 32 battles, sampled from the policy (epsilon 0; for the epsilon-greedy value learners that
+is the greedy policy, so only greedy is played), and greedy as ours is. Then per map: the curve mean over the
+first ``--steps`` of each SC2 run (``result/<algo>/<map>/win_rates_<run>.npy``, one point per 5,000 steps;
+their band is the lowest and highest run), the DE-COMA paper's figure for the algorithm (Table 3), ours
+sampled and greedy (mean over seeds, lowest-highest seed), and the first env step at which a training battle
+was won. Writes ``report.md``, ``report.json`` and one PNG per map (``curves_<map>.png``) to ``--out``;
 finished runs are reused.
 """
 
@@ -24,16 +26,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from bench.common import add_experiment_args, experiment_run, experiment_seeds, parse_experiment_args  # noqa: E402
-from coma_dist.report import DE_COMA_PAPER  # noqa: E402
+from coma_dist.config import VALUE_ALGOS  # noqa: E402
+from coma_dist.report import DE_COMA_PAPER, DISPLAY  # noqa: E402
 from coma_dist.train.plots import pyplot  # noqa: E402
 
 MAPS = ("3m", "8m", "2s3z", "2s_vs_1sc")
 SC2_EVAL_INTERVAL = 5000  # MARL-Algorithms' evaluate_cycle (its arguments.py default)
 
 
-def sc2_curves(checkout: Path, map_name: str, steps: int) -> np.ndarray | None:
-    """[runs, points] SC2 test win rates of COMA over the first ``steps`` env steps (None without result files)."""
-    files = sorted((checkout / "result" / "coma" / map_name).glob("win_rates_*.npy"))
+def sc2_curves(checkout: Path, map_name: str, steps: int, algo: str = "coma") -> np.ndarray | None:
+    """[runs, points] SC2 test win rates of ``algo`` over the first ``steps`` env steps (None without result files)."""
+    files = sorted((checkout / "result" / algo / map_name).glob("win_rates_*.npy"))
     if not files:
         return None
     points = steps // SC2_EVAL_INTERVAL
@@ -42,11 +45,18 @@ def sc2_curves(checkout: Path, map_name: str, steps: int) -> np.ndarray | None:
     return np.stack([r[:length] for r in runs]).astype(np.float64)
 
 
+def modes(algo: str) -> tuple[str, ...]:
+    """The test modes played: an epsilon-greedy learner's sampled policy at epsilon 0 is its greedy one."""
+    return ("greedy",) if algo in VALUE_ALGOS else ("sampled", "greedy")
+
+
 def train_one(map_name: str, seed: int, args: argparse.Namespace, overrides: list[str]) -> Path:
-    settings = [f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", "eval.sampled=true", "eval.greedy=true"]
-    run_dir, summary, took = experiment_run(args, map_name, "coma", seed, settings, overrides)
+    sampled = "sampled" in modes(args.algo)
+    settings = [f"eval.interval={SC2_EVAL_INTERVAL}", "eval.episodes=32", f"eval.sampled={sampled}", "eval.greedy=true"]
+    run_dir, summary, took = experiment_run(args, map_name, args.algo, seed, settings, overrides)
     print(
-        f"sc2_curves: {map_name} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} ({took:.0f}s)",
+        f"sc2_curves: {map_name} {args.algo} seed {seed}: final greedy {summary['final_greedy_win_rate']:.3f} "
+        f"({took:.0f}s)",
         file=sys.stderr,
         flush=True,
     )
@@ -54,14 +64,15 @@ def train_one(map_name: str, seed: int, args: argparse.Namespace, overrides: lis
 
 
 def our_curves(run_dir: Path) -> dict:
-    """The sampled and greedy curves (periodic evaluations only) and the first training win of one run."""
+    """The sampled and greedy curves (periodic evaluations only; a mode not played is empty) and the first
+    training win of one run."""
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
     evals = [r for r in records if r.get("kind") == "eval" and not r.get("final")]
     won = [r["t_env"] for r in records if r.get("kind") == "train" and r.get("train_win_rate", 0) > 0]
     return {
         "t": np.array([r["t_env"] for r in evals]),
-        "sampled": np.array([r["sampled_win_rate"] for r in evals]),
-        "greedy": np.array([r["greedy_win_rate"] for r in evals]),
+        "sampled": np.array([r["sampled_win_rate"] for r in evals if "sampled_win_rate" in r]),
+        "greedy": np.array([r["greedy_win_rate"] for r in evals if "greedy_win_rate" in r]),
         "first_train_win": won[0] if won else None,
     }
 
@@ -70,33 +81,40 @@ def spread(values: list[float]) -> str:
     return f"{np.mean(values):.2f} ({min(values):.2f}-{max(values):.2f})" if values else "n/a"
 
 
-def report(checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: int, out: Path) -> str:
+def means(curves: list[dict], mode: str) -> list[float]:
+    return [float(c[mode].mean()) for c in curves if len(c[mode])]
+
+
+def report(
+    checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: int, out: Path, algo: str = "coma"
+) -> str:
     """The markdown table (and report.json, the PNGs) of every map's SC2, paper and own curves."""
+    name = DISPLAY.get(algo, algo)
     head = (
-        "| map | SC2 COMA runs: curve mean (low-high run) | DE-COMA paper's COMA (Table 3) | here, sampled "
+        f"| map | SC2 {name} runs: curve mean (low-high run) | DE-COMA paper's {name} (Table 3) | here, sampled "
         "(low-high seed) | here, greedy | first training win here (env steps, per seed) |"
     )
     lines = [head, "|" + " --- |" * 6]
     data = {}
     for map_name in maps:
-        sc2 = sc2_curves(checkout, map_name, steps)
+        sc2 = sc2_curves(checkout, map_name, steps, algo)
         ours = [our_curves(r) for r in runs[map_name]]
-        paper = DE_COMA_PAPER["win"].get(map_name, {}).get("coma", {}).get("mean")
+        paper = DE_COMA_PAPER["win"].get(map_name, {}).get(algo, {}).get("mean")
         sc2_means = [float(c.mean()) for c in sc2] if sc2 is not None else []
         firsts = ", ".join(f"{c['first_train_win']:,}" if c["first_train_win"] is not None else "never" for c in ours)
         lines.append(
             f"| {map_name} | {spread(sc2_means)} | {paper if paper is not None else 'n/a'} | "
-            f"{spread([float(c['sampled'].mean()) for c in ours])} | "
-            f"{spread([float(c['greedy'].mean()) for c in ours])} | {firsts} |"
+            f"{spread(means(ours, 'sampled'))} | {spread(means(ours, 'greedy'))} | {firsts} |"
         )
         data[map_name] = {
+            "algo": algo,
             "sc2_curve_means": sc2_means,
-            "paper_coma_mean": paper,
-            "sampled_curve_means": [float(c["sampled"].mean()) for c in ours],
-            "greedy_curve_means": [float(c["greedy"].mean()) for c in ours],
+            f"paper_{algo}_mean": paper,
+            "sampled_curve_means": means(ours, "sampled"),
+            "greedy_curve_means": means(ours, "greedy"),
             "first_train_win": [c["first_train_win"] for c in ours],
         }
-        plot(map_name, sc2, ours, out)
+        plot(map_name, sc2, ours, out, name)
     (out / "report.json").write_text(json.dumps(data, indent=2) + "\n")
     text = "\n".join(lines) + (
         f"\n\nCurve mean: the test win rate averaged over the evaluations of the first "
@@ -106,22 +124,24 @@ def report(checkout: Path, maps: list[str], runs: dict[str, list[Path]], steps: 
     return text
 
 
-def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path) -> None:
+def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path, name: str = "COMA") -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     if sc2 is not None:
         t = np.arange(1, sc2.shape[1] + 1) * SC2_EVAL_INTERVAL
-        ax.fill_between(t, sc2.min(0), sc2.max(0), color="grey", alpha=0.3, label="SC2 COMA runs (band)")
-        ax.plot(t, sc2.mean(0), color="black", label="SC2 COMA mean (sampled)")
+        ax.fill_between(t, sc2.min(0), sc2.max(0), color="grey", alpha=0.3, label=f"SC2 {name} runs (band)")
+        ax.plot(t, sc2.mean(0), color="black", label=f"SC2 {name} mean")
     for mode, colour in (("sampled", "tab:blue"), ("greedy", "tab:orange")):
         length = min(len(c[mode]) for c in ours)
+        if not length:  # a mode not played
+            continue
         ax.plot(
             ours[0]["t"][:length],
             np.mean([c[mode][:length] for c in ours], 0),
             color=colour,
             label=f"here, {mode} (mean of {len(ours)} seeds)",
         )
-    ax.set(title=f"{map_name}: COMA test win rate", xlabel="env steps", ylabel="win rate", ylim=(-0.02, 1.02))
+    ax.set(title=f"{map_name}: {name} test win rate", xlabel="env steps", ylabel="win rate", ylim=(-0.02, 1.02))
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out / f"curves_{map_name}.png", dpi=100)
@@ -130,7 +150,8 @@ def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path) -> 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its result/coma/ folder)")
+    ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its result/<algo>/ folders)")
+    ap.add_argument("--algo", default="coma", help="coma, qmix, vdn, qtran_base or qtran_alt")
     ap.add_argument("maps", nargs="*", default=list(MAPS))
     ap.add_argument("--report-only", action="store_true", help="tabulate the finished runs in --out, train nothing")
     add_experiment_args(ap, "runs/sc2_curves")
@@ -143,10 +164,11 @@ def main() -> int:
     runs = {}
     for map_name in maps:
         if args.report_only:
-            runs[map_name] = sorted(p for p in out.glob(f"{map_name}_coma_s*") if (p / "summary.json").is_file())
+            found = out.glob(f"{map_name}_{args.algo}_s*")
+            runs[map_name] = sorted(p for p in found if (p / "summary.json").is_file())
         else:
             runs[map_name] = [train_one(map_name, seed, args, overrides) for seed in experiment_seeds(args)]
-    print(report(args.checkout, maps, runs, args.steps, out))
+    print(report(args.checkout, maps, runs, args.steps, out, args.algo))
     return 0
 
 

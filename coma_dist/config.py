@@ -26,7 +26,9 @@ import yaml
 VALUE_ADVANTAGES = ("td_error", "lambda_return")  # learner.value_advantage: the advantage of the V-only critics
 ACTOR_GRADIENTS = ("sampled", "expected")  # learner.actor_gradient
 Q_ALGOS = ("coma", "de_coma", "iac_q", "central_qv")  # critics that give Q for every action of an agent
-VALUE_ALGOS = ("qmix", "vdn")  # value-based: epsilon-greedy agents, a mixer, an episode replay (algo/q_learner.py)
+# value-based: epsilon-greedy agents, a mixer (QTRAN: its joint networks), an episode replay (algo/q_learner.py,
+# algo/qtran_learner.py)
+VALUE_ALGOS = ("qmix", "vdn", "qtran_base", "qtran_alt")
 ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv", "de_coma", *VALUE_ALGOS)
 BASE_ALGO = {"de_coma": "coma"}  # DE-COMA trains COMA's critic and actor; DE works on top
 
@@ -110,7 +112,8 @@ class LearnerConfig:
 
 @dataclass(frozen=True)
 class ValueConfig:
-    """The value-based learners (qmix, vdn): pymarl's defaults (its qmix.yaml / vdn.yaml)."""
+    """The value-based learners (qmix, vdn, qtran_base, qtran_alt): pymarl's defaults (its qmix.yaml, vdn.yaml,
+    qtran.yaml); the qtran_* fields are QTRAN's alone."""
 
     buffer_size: int = 5000  # episodes in the replay buffer
     batch_size: int = 32  # episodes sampled for each gradient step
@@ -122,6 +125,9 @@ class ValueConfig:
     mixing_embed_dim: int = 32  # QMIX: width of the mixing network
     hypernet_layers: int = 2  # QMIX: 1 (linear) or 2 (one hidden layer) in the hypernetworks of the weights
     hypernet_embed: int = 64  # QMIX: hidden width of the two-layer hypernetworks
+    qtran_embed: int = 64  # QTRAN: width of the MLPs of Q_jt and V_jt (pymarl's qtran.yaml mixing_embed_dim)
+    qtran_opt_loss: float = 1.0  # QTRAN: weight of L_opt (pymarl's opt_loss)
+    qtran_nopt_min_loss: float = 0.1  # QTRAN: weight of L_nopt (base) / L_nopt-min (alt) (pymarl's nopt_min_loss)
 
 
 @dataclass(frozen=True)
@@ -161,6 +167,9 @@ class DEConfig:
     validate_episodes: int = 32  # battles of the 'validated' re-entry, for the best member and for the actor
     greedy: bool = False  # fitness battles with argmax actions instead of the sampled policy COMA trains
     count_in_budget: bool = False  # True: fitness env steps count toward t_max (a budget equal to COMA's in total)
+    # DE over the agent network of any algorithm (algo=qmix de.enabled=true: "DE-QMIX"); algo=de_coma is COMA with
+    # DE always on, kept under its paper's name
+    enabled: bool = False
 
 
 @dataclass(frozen=True)
@@ -353,6 +362,29 @@ def build_dataclass(cls: type, data: dict, where: str = ""):
     return cls(**kwargs)
 
 
+def de_active(cfg: Config) -> bool:
+    """Whether differential evolution runs over the agent network: DE-COMA, or any algorithm with de.enabled."""
+    return cfg.algo == "de_coma" or cfg.de.enabled
+
+
+def algo_label(cfg: Config) -> str:
+    """The algorithm as runs and reports name it: ``de_<algo>`` for DE over another algorithm (de_qmix)."""
+    return f"de_{cfg.algo}" if cfg.de.enabled and cfg.algo != "de_coma" else cfg.algo
+
+
+def check_de_options(cfg: Config) -> list[str]:
+    """de.* options only where DE runs: elsewhere a changed one would silently do nothing."""
+    if de_active(cfg):
+        return []
+    default = DEConfig()
+    changed = [f.name for f in dataclasses.fields(cfg.de) if getattr(cfg.de, f.name) != getattr(default, f.name)]
+    return [
+        f"de.{name} is an option of differential evolution (algo=de_coma, or de.enabled=true with any algorithm)"
+        f"; {cfg.algo} runs without it"
+        for name in changed
+    ]
+
+
 def check_value_learning(cfg: Config) -> list[str]:
     """The value section only with a value-based algorithm, and its numbers possible; the selector that fits."""
     v, value_based = cfg.value, cfg.algo in VALUE_ALGOS
@@ -365,7 +397,10 @@ def check_value_learning(cfg: Config) -> list[str]:
         if cfg.actor.action_selector != "softmax":
             problems.append(f"actor.action_selector must be softmax for {cfg.algo} (an actor-critic's policy)")
         return problems
+    qtran = [f.name for f in dataclasses.fields(v) if f.name.startswith("qtran_")]
+    foreign = [n for n in qtran if not cfg.algo.startswith("qtran") and getattr(v, n) != getattr(ValueConfig(), n)]
     checks = [
+        *((False, f"value.{n} is an option of qtran_base and qtran_alt, not of {cfg.algo}") for n in foreign),
         (v.batch_size > 0, f"value.batch_size must be > 0, got {v.batch_size}"),
         (
             v.buffer_size >= v.batch_size,
@@ -380,6 +415,11 @@ def check_value_learning(cfg: Config) -> list[str]:
             "value.mixing_embed_dim and value.hypernet_embed must be > 0",
         ),
         (v.hypernet_layers in (1, 2), f"value.hypernet_layers must be 1 or 2, got {v.hypernet_layers}"),
+        (v.qtran_embed > 0, f"value.qtran_embed must be > 0, got {v.qtran_embed}"),
+        (
+            v.qtran_opt_loss >= 0 and v.qtran_nopt_min_loss >= 0,
+            "value.qtran_opt_loss and value.qtran_nopt_min_loss must be >= 0",
+        ),
         (
             cfg.actor.action_selector == "epsilon_greedy",
             f"actor.action_selector must be epsilon_greedy for {cfg.algo} (its agents output Q values)",
@@ -475,6 +515,7 @@ def validate(cfg: Config) -> Config:
     ]
     problems += [msg for ok, msg in checks if not ok]
     problems += check_value_learning(cfg)
+    problems += check_de_options(cfg)
     problems += check_cluster(cfg.cluster)
     problems += check_de(cfg.de)
     problems += check_env_values(cfg.env)

@@ -1,8 +1,8 @@
 """``coma report``: compare finished runs the way the papers do, and say plainly who won.
 
-The DE-COMA paper (reference §7(e)) reports the mean/std/max/min of the test win rate
+The DE-COMA paper (Qu et al. 2024) reports the mean/std/max/min of the test win rate
 and of the return over the *whole* evaluation curve, not a final value, and ranks
-methods with Friedman average ranks; the COMA paper (§7(c)) reports the final
+methods with Friedman average ranks; the COMA paper (Foerster et al. 2018, Table 1) reports the final
 policies' mean win %. This module reads run directories written by the trainers
 (``config.yaml``, ``metrics.jsonl``, ``summary.json``), computes both kinds of
 figure per (map, algo) over seeds, draws seed-averaged learning curves and writes
@@ -37,37 +37,109 @@ DISPLAY = {
     "central_qv": "central-QV",
     "iac_v": "IAC-V",
     "iac_q": "IAC-Q",
+    "qmix": "QMIX",
+    "vdn": "VDN",
+    "qtran_base": "QTRAN",
+    "qtran_alt": "QTRAN-alt",
+    "maven": "MAVEN",
+    "de_qmix": "DE-QMIX",
+    "de_vdn": "DE-VDN",
     HEURISTIC: "heuristic",
 }
-ALGO_ORDER = ("de_coma", "coma", "central_qv", "central_v", "iac_q", "iac_v", HEURISTIC)
+# the DE-COMA paper's six columns (Tables 3-12), in its order
+PAPER_ALGOS = ("de_coma", "coma", "qmix", "vdn", "qtran_base", "maven")
+ALGO_ORDER = (
+    *PAPER_ALGOS,
+    "qtran_alt",
+    "de_qmix",
+    "de_vdn",
+    "central_qv",
+    "central_v",
+    "iac_q",
+    "iac_v",
+    HEURISTIC,
+)
 
-# The DE-COMA paper (Qu et al., Applied Sciences 14(18) 8383, 2024):
-# Table 3 (test win rate over the training curve: mean/std/max/min) and Table 8 (average return, means only).
+# The DE-COMA paper (Qu et al., Applied Sciences 14(18) 8383, 2024), all six columns:
+# Table 3 (test win rate over the training curve: mean/std/max/min) and Table 8 (average return over the curve).
+# Its "QTRAN" column is filed under qtran_base: the paper's arguments are MARL-Algorithms', whose QTRAN runs
+# are qtran_base (and qtran_alt); the paper does not say which variant it ran.
 DE_COMA_PAPER: dict[str, dict[str, dict[str, dict[str, float]]]] = {
     "win": {
         "2s_vs_1sc": {
             "de_coma": {"mean": 0.569, "std": 0.313, "max": 1.0, "min": 0.0},
-            "coma": {"mean": 0.470, "std": 0.346, "max": 0.60, "min": 0.0},
+            "coma": {"mean": 0.47, "std": 0.346, "max": 0.6, "min": 0.0},
+            "qmix": {"mean": 0.721, "std": 0.359, "max": 1.0, "min": 0.0},
+            "vdn": {"mean": 0.875, "std": 0.278, "max": 1.0, "min": 0.0},
+            "qtran_base": {"mean": 0.836, "std": 0.316, "max": 1.0, "min": 0.0},
+            "maven": {"mean": 0.663, "std": 0.327, "max": 0.95, "min": 0.0},
         },
         "2s3z": {
             "de_coma": {"mean": 0.441, "std": 0.197, "max": 1.0, "min": 0.0},
-            "coma": {"mean": 0.250, "std": 0.114, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.25, "std": 0.114, "max": 1.0, "min": 0.0},
+            "qmix": {"mean": 0.775, "std": 0.261, "max": 1.0, "min": 0.0},
+            "vdn": {"mean": 0.742, "std": 0.238, "max": 1.0, "min": 0.0},
+            "qtran_base": {"mean": 0.47, "std": 0.27, "max": 1.0, "min": 0.0},
+            "maven": {"mean": 0.536, "std": 0.319, "max": 1.0, "min": 0.0},
         },
         "3m": {
-            "de_coma": {"mean": 0.750, "std": 0.168, "max": 1.0, "min": 0.0},
-            "coma": {"mean": 0.668, "std": 0.170, "max": 0.95, "min": 0.0},
+            "de_coma": {"mean": 0.75, "std": 0.168, "max": 1.0, "min": 0.0},
+            "coma": {"mean": 0.668, "std": 0.17, "max": 0.95, "min": 0.0},
+            "qmix": {"mean": 0.766, "std": 0.276, "max": 1.0, "min": 0.0},
+            "vdn": {"mean": 0.746, "std": 0.249, "max": 1.0, "min": 0.0},
+            "qtran_base": {"mean": 0.761, "std": 0.27, "max": 1.0, "min": 0.0},
+            "maven": {"mean": 0.711, "std": 0.377, "max": 1.0, "min": 0.0},
         },
         "8m": {
             "de_coma": {"mean": 0.791, "std": 0.242, "max": 1.0, "min": 0.0},
             "coma": {"mean": 0.701, "std": 0.234, "max": 1.0, "min": 0.0},
+            "qmix": {"mean": 0.818, "std": 0.237, "max": 1.0, "min": 0.0},
+            "vdn": {"mean": 0.737, "std": 0.28, "max": 1.0, "min": 0.0},
+            "qtran_base": {"mean": 0.752, "std": 0.237, "max": 1.0, "min": 0.0},
+            "maven": {"mean": 0.706, "std": 0.282, "max": 1.0, "min": 0.0},
         },
     },
     "return": {
-        "2s_vs_1sc": {"de_coma": {"mean": 10.4}, "coma": {"mean": 9.18}},
-        "2s3z": {"de_coma": {"mean": 8.21}, "coma": {"mean": 3.53}},
-        "3m": {"de_coma": {"mean": 14.1}, "coma": {"mean": 12.9}},
-        "8m": {"de_coma": {"mean": 14.7}, "coma": {"mean": 14.3}},
+        "2s_vs_1sc": {
+            "de_coma": {"mean": 10.4, "std": 5.06, "max": 19.3, "min": 0.0},
+            "coma": {"mean": 9.18, "std": 5.46, "max": 19.0, "min": 0.0},
+            "qmix": {"mean": 13.0, "std": 5.79, "max": 19.5, "min": 0.0},
+            "vdn": {"mean": 15.3, "std": 4.8, "max": 19.5, "min": 0.0},
+            "qtran_base": {"mean": 14.6, "std": 5.34, "max": 19.5, "min": 0.0},
+            "maven": {"mean": 12.0, "std": 5.39, "max": 19.5, "min": 0.0},
+        },
+        "2s3z": {
+            "de_coma": {"mean": 8.21, "std": 3.64, "max": 19.9, "min": 0.0},
+            "coma": {"mean": 3.53, "std": 2.18, "max": 11.7, "min": 0.0},
+            "qmix": {"mean": 14.8, "std": 4.83, "max": 19.8, "min": 0.0},
+            "vdn": {"mean": 14.2, "std": 4.46, "max": 19.6, "min": 0.0},
+            "qtran_base": {"mean": 9.32, "std": 4.94, "max": 18.8, "min": 0.0},
+            "maven": {"mean": 10.5, "std": 5.88, "max": 18.9, "min": 0.0},
+        },
+        "3m": {
+            "de_coma": {"mean": 14.1, "std": 3.28, "max": 19.5, "min": 0.0},
+            "coma": {"mean": 12.9, "std": 3.25, "max": 18.8, "min": 0.0},
+            "qmix": {"mean": 14.6, "std": 5.19, "max": 19.7, "min": 0.0},
+            "vdn": {"mean": 14.1, "std": 4.68, "max": 19.7, "min": 0.0},
+            "qtran_base": {"mean": 14.4, "std": 5.0, "max": 19.6, "min": 0.0},
+            "maven": {"mean": 13.6, "std": 6.92, "max": 19.8, "min": 0.0},
+        },
+        "8m": {
+            "de_coma": {"mean": 14.7, "std": 4.36, "max": 19.8, "min": 0.0},
+            "coma": {"mean": 14.3, "std": 4.43, "max": 19.8, "min": 0.0},
+            "qmix": {"mean": 15.6, "std": 4.43, "max": 19.8, "min": 0.0},
+            "vdn": {"mean": 14.1, "std": 5.25, "max": 19.8, "min": 0.0},
+            "qtran_base": {"mean": 14.3, "std": 4.45, "max": 19.7, "min": 0.0},
+            "maven": {"mean": 13.5, "std": 5.17, "max": 19.8, "min": 0.0},
+        },
     },
+}
+# Tables 4-7: the paper's Friedman average rank of each algorithm's win-rate curve, per map (1 = best)
+DE_COMA_PAPER_RANKS: dict[str, dict[str, float]] = {
+    "2s_vs_1sc": {"de_coma": 3.87, "coma": 4.63, "qmix": 3.36, "vdn": 2.25, "qtran_base": 2.53, "maven": 3.96},
+    "2s3z": {"de_coma": 4.19, "coma": 5.66, "qmix": 1.63, "vdn": 2.06, "qtran_base": 3.86, "maven": 3.59},
+    "3m": {"de_coma": 3.19, "coma": 4.74, "qmix": 3.07, "vdn": 3.46, "qtran_base": 3.17, "maven": 3.02},
+    "8m": {"de_coma": 3.52, "coma": 3.76, "qmix": 2.43, "vdn": 3.56, "qtran_base": 3.69, "maven": 4.04},
 }
 
 # The COMA paper's Table 1 (Foerster et al., AAAI 2018; final policies' mean win %, standard error or None);
@@ -575,10 +647,10 @@ def _run_record(run: Run) -> dict:
 
 def _paper_numbers(paper: str) -> dict:
     if paper == "de_coma":
-        return {"source": "DE-COMA paper Tables 3 and 8 (coma-reference.md §7(e))", **DE_COMA_PAPER}
+        return {"source": "DE-COMA paper Tables 3-12", **DE_COMA_PAPER, "ranks": DE_COMA_PAPER_RANKS}
     if paper == "coma_table1":
         return {
-            "source": "COMA paper Table 1 (coma-reference.md §7(c))",
+            "source": "COMA paper Table 1",
             "final_win_pct": {m: {a: list(v) for a, v in row.items()} for m, row in COMA_TABLE1.items()},
         }
     return {}
@@ -653,6 +725,13 @@ def cost_table(report: dict) -> list[str]:
     return [*_table(header, rows), "", COST_NOTE]
 
 
+def _rank_cell(ours: float | None, map_name: str, algo: str) -> str:
+    """Our rank, with the DE-COMA paper's (Tables 4-7) beside it where it ranked that algorithm on that map; the
+    paper ranked six algorithms, so the two agree in scale only when the same six ran."""
+    ref = DE_COMA_PAPER_RANKS.get(map_name, {}).get(algo)
+    return _num(ours, 2) + ("" if ref is None else f" (paper {ref:g})")
+
+
 def rank_table(report: dict) -> list[str]:
     ranks = report["ranks"]
     maps = list(ranks["per_map"])
@@ -661,7 +740,7 @@ def rank_table(report: dict) -> list[str]:
         [
             DISPLAY.get(a, a),
             f"{v['rank']:.2f} ({v['n_maps']})",
-            *(_num(ranks["per_map"][m]["ranks"].get(a), 2) for m in maps),
+            *(_rank_cell(ranks["per_map"][m]["ranks"].get(a), m, a) for m in maps),
         ]
         for a, v in ranks["average"].items()
     ]

@@ -12,7 +12,7 @@ from collections import deque
 
 import numpy as np
 
-from coma_dist.config import Config
+from coma_dist.config import Config, algo_label, de_active
 from coma_dist.metrics import LearnerMetrics
 from coma_dist.train.driver import Batch
 from coma_dist.train.run_dir import env_label
@@ -94,8 +94,8 @@ class TrainingExporter:
 
 def learner_metrics(cfg: Config, run_name: str) -> LearnerMetrics:
     """The learner's metric families, with the run's labels and the build's protocol version set."""
-    metrics = LearnerMetrics(de=cfg.algo == "de_coma")  # the coma_learner_de_* families only for DE-COMA
+    metrics = LearnerMetrics(de=de_active(cfg))  # the coma_learner_de_* families only where DE runs
     metrics.set_build_info(PROTOCOL_VERSION)
-    metrics.set_run_info(run=run_name, algo=cfg.algo, env=cfg.env.name, map=env_label(cfg.env))
+    metrics.set_run_info(run=run_name, algo=algo_label(cfg), env=cfg.env.name, map=env_label(cfg.env))
     metrics.workers_expected.set(cfg.cluster.expected_workers)
     return metrics

@@ -54,6 +54,7 @@ from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_acto
 from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
 from coma_dist.algo.q_learner import QLearner
+from coma_dist.algo.qtran_learner import QTRAN_ALGOS, QTranLearner
 from coma_dist.algo.returns import nstep_targets, td_lambda_targets
 from coma_dist.config import ALGOS, BASE_ALGO, VALUE_ALGOS, Config
 from coma_dist.envs.protocol import EnvInfo
@@ -455,7 +456,8 @@ def _mean(xs: list[float]) -> float:
 
 LEARNERS: Registry = Registry("algorithm")
 for _name in ALGOS:
-    LEARNERS.add(_name, QLearner if _name in VALUE_ALGOS else ActorCriticLearner)
+    _value = QTranLearner if _name in QTRAN_ALGOS else QLearner
+    LEARNERS.add(_name, _value if _name in VALUE_ALGOS else ActorCriticLearner)
 
 
 def make_learner(cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> ActorCriticLearner | QLearner:

@@ -65,12 +65,14 @@ def next_values(q_online: torch.Tensor, q_target: torch.Tensor, avail: torch.Ten
 
 
 class QLearner:
+    STATS = ("td_loss", "q_taken_mean", "target_mean", "grad_norm")  # what an update reports (NaN before the first)
+
     def __init__(self, cfg: Config, env_info: EnvInfo, device: torch.device | str = "cpu") -> None:
         self.cfg, self.v, self.lcfg = cfg, cfg.value, cfg.learner
         self.device = torch.device(device)
         self.n_actions = env_info["n_actions"]
         self.actor = make_actor(env_info, cfg.actor).to(self.device)  # the agent network: Q_a(tau^a, .)
-        self.mixer = make_mixer(cfg.algo, env_info["n_agents"], env_info["state_shape"], cfg.value).to(self.device)
+        self.mixer = self.make_mixer(env_info).to(self.device)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_mixer = copy.deepcopy(self.mixer).requires_grad_(False)
         self.params = [*self.actor.parameters(), *self.mixer.parameters()]
@@ -86,10 +88,14 @@ class QLearner:
             "last_target_update": 0,
         }
 
+    def make_mixer(self, env_info: EnvInfo) -> nn.Module:
+        """What joins the agents' Q values: the algorithm's mixer (QTRAN overrides it with its joint networks)."""
+        return make_mixer(self.cfg.algo, env_info["n_agents"], env_info["state_shape"], self.v)
+
     def train(self, batch: EpisodeBatch, t_env: int, episode: int) -> dict[str, float]:
         """Store the new episodes, then the configured gradient steps on sampled batches once there are enough."""
         self.replay.add(batch)
-        stats = {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+        stats = dict.fromkeys(self.STATS, NAN)
         if len(self.replay) >= self.v.batch_size:
             for _ in range(self.v.updates_per_batch):
                 stats = self._update(self.replay.sample(self.v.batch_size).to(self.device))
@@ -107,43 +113,57 @@ class QLearner:
         with torch.no_grad():
             q_target = agent_qs(self.target_actor, b, self.cfg.actor, self.n_actions)
             best = next_values(q, q_target, b.avail_actions, self.v.double_q)  # [B, T+1, N]
-            target_tot = self.target_mixer(best, b.state)  # [B, T+1, 1]
-            y = td_lambda_targets(
-                b.reward,
-                target_tot,
-                b.terminated,
-                b.truncated,
-                b.filled,
-                self.lcfg.gamma,
-                self.v.td_lambda,
-                self.lcfg.timeout_bootstrap,
-            ).squeeze(-1)
+            y = self.td_targets(b, self.target_mixer(best, b.state))
         return q_tot, y
 
-    def _update(self, b: EpisodeBatch) -> dict[str, float]:
+    def td_targets(self, b: EpisodeBatch, target_values: torch.Tensor) -> torch.Tensor:
+        """y [B, T] from the target network's joint values of every row [B, T+1, 1]: one-step TD or TD(lambda),
+        cut at a terminal (and at a time-out unless ``learner.timeout_bootstrap``)."""
+        lr = self.lcfg
+        y = td_lambda_targets(
+            b.reward,
+            target_values,
+            b.terminated,
+            b.truncated,
+            b.filled,
+            lr.gamma,
+            self.v.td_lambda,
+            lr.timeout_bootstrap,
+        )
+        return y.squeeze(-1)
+
+    def loss(self, b: EpisodeBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The masked mean squared TD error (with grad) and the figures an update reports besides its grad norm."""
         q_tot, y = self.targets(b)
         mask = b.filled.to(q_tot.dtype)
-        loss = (((q_tot - y) * mask) ** 2).sum() / mask.sum().clamp_min(1.0)
+        n = mask.sum().clamp_min(1.0)
+        loss = (((q_tot - y) * mask) ** 2).sum() / n
+        return loss, {"td_loss": loss, "q_taken_mean": (q_tot * mask).sum() / n, "target_mean": (y * mask).sum() / n}
+
+    def _update(self, b: EpisodeBatch) -> dict[str, float]:
+        loss, figures = self.loss(b)
+        grad_norm = self._step(loss)
+        if grad_norm is None:
+            return dict.fromkeys(self.STATS, NAN)
+        return {**{k: float(v.detach()) for k, v in figures.items()}, "grad_norm": grad_norm}
+
+    def _step(self, loss: torch.Tensor) -> float | None:
+        """Backward, clip, step; the pre-clip gradient norm, or None when the loss or gradient was not finite
+        (skipped and counted, no parameter changed)."""
         if not bool(torch.isfinite(loss)):
             self._nonfinite()
-            return {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+            return None
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = float(nn.utils.clip_grad_norm_(self.params, self.lcfg.grad_norm_clip))
         if not math.isfinite(grad_norm):
             self.optimizer.zero_grad(set_to_none=True)
             self._nonfinite()
-            return {"td_loss": NAN, "q_taken_mean": NAN, "target_mean": NAN, "grad_norm": NAN}
+            return None
         self.optimizer.step()
         self.counters["q_updates"] += 1
         self.counters["consecutive_nonfinite"] = 0
-        n = mask.sum().clamp_min(1.0)
-        return {
-            "td_loss": float(loss.detach()),
-            "q_taken_mean": float((q_tot.detach() * mask).sum() / n),
-            "target_mean": float((y * mask).sum() / n),
-            "grad_norm": grad_norm,
-        }
+        return grad_norm
 
     def _nonfinite(self) -> None:
         count_nonfinite(self.counters, self.lcfg.max_nonfinite_updates)

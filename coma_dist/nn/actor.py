@@ -66,6 +66,21 @@ class RNNActor(nn.Module):
         hidden = gru_sequence(x, h, self.rnn, training=self.training)
         return self.fc2(hidden).view(t_len, b, n, -1).transpose(0, 1)
 
+    def unroll_with_hidden(
+        self, inputs: torch.Tensor, h0: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``unroll``, also returning the GRU state after each step: (logits [B, T, N, A], hidden [B, T, N, H]).
+
+        hidden[:, t] is the h_t that logits[:, t] is read from (QTRAN's joint network takes it as the
+        agent's encoding of its history); the same operations as ``unroll``, so the same logits.
+        """
+        b, t_len, n, _ = inputs.shape
+        x = self.fc1(inputs.transpose(0, 1).reshape(t_len, b * n, -1)).relu_()
+        h = self.init_hidden(b * n).to(x.dtype) if h0 is None else h0
+        hidden = gru_sequence(x, h, self.rnn, training=self.training)  # [T, B*N, H]
+        logits = self.fc2(hidden).view(t_len, b, n, -1).transpose(0, 1)
+        return logits, hidden.view(t_len, b, n, -1).transpose(0, 1)
+
 
 def gru_sequence(x: torch.Tensor, h0: torch.Tensor, cell: nn.GRUCell, training: bool = True) -> torch.Tensor:
     """x [T, M, in], h0 [M, H] -> hidden states [T, M, H] of ``cell`` applied at each step.

@@ -28,7 +28,7 @@ import torch
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.errors import NonFiniteError
 from coma_dist.algo.schedules import epsilon_at
-from coma_dist.config import config_to_dict, save_config
+from coma_dist.config import config_to_dict, de_active, save_config
 from coma_dist.nn.actor import flat_parameters, load_flat_parameters
 from coma_dist.train.de_coordinator import DECoordinator
 from coma_dist.train.episodes import action_frequencies
@@ -72,7 +72,7 @@ class RunDriver(RunLifecycle):
 
     def start_de(self) -> None:
         """DE-COMA's coordinator, scoring members through this trainer's farm (after learner and farm exist)."""
-        if self.cfg.algo == "de_coma":
+        if de_active(self.cfg):
             self.de = DECoordinator(self.cfg, self.learner.actor, self._submit_fitness)
 
     # ------------------------------------------------------------ the trainer's side

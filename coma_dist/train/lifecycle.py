@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from coma_dist.config import Config
+from coma_dist.config import Config, algo_label
 from coma_dist.train.episodes import action_names
 from coma_dist.train.plots import plot_action_frequencies, plot_curves
 from coma_dist.train.run_dir import RunDir, env_label
@@ -131,7 +131,7 @@ class RunLifecycle:
         records = self.run.read_metrics()
         final_done = self.final_evaluation_done(records)
         interrupted = interrupted or not final_done
-        title = f"{env_label(self.cfg.env)} {self.cfg.algo}" + (" (cluster)" if mode == "cluster" else "")
+        title = f"{env_label(self.cfg.env)} {algo_label(self.cfg)}" + (" (cluster)" if mode == "cluster" else "")
         plot_curves(records, self.run.curves_path, title)
         plot_action_frequencies(
             records, self.run.root / "actions.png", title, action_names(self.cfg.env.name, self.info["n_actions"])
@@ -144,7 +144,7 @@ class RunLifecycle:
                 "error": error,
                 "run_dir": str(self.run.root),
                 "map": env_label(self.cfg.env),
-                "algo": self.cfg.algo,
+                "algo": algo_label(self.cfg),
                 "seed": self.cfg.seed,
                 "mode": mode,
                 "checkpoint_failures": self.checkpoint_failures,

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import torch
 
+from coma_dist.config import algo_label
+
 CHECKPOINT_PREFIX = "ckpt_"
 RUN_FILES = ("config.yaml", "metrics.jsonl", "summary.json")  # what a run leaves behind (besides checkpoints)
 
@@ -53,7 +55,7 @@ def env_label(env_cfg) -> str:
 
 def default_run_dir(cfg) -> str:
     """``cfg.run_dir``, else ``runs/<env label>_<algo>_s<seed>``."""
-    return cfg.run_dir or f"runs/{env_label(cfg.env)}_{cfg.algo}_s{cfg.seed}"
+    return cfg.run_dir or f"runs/{env_label(cfg.env)}_{algo_label(cfg)}_s{cfg.seed}"
 
 
 def held_run(root: str | Path) -> list[str]:
@@ -283,7 +285,7 @@ class RunDir:
 # continue our simulator's battles on another map). env.args may change (e.g. vector: subprocess); what they
 # do to the env's sizes is caught by comparing get_env_info() with the checkpoint's.
 RESUME_FIXED = ("algo", "env.name", "env.map", "actor", "critic")
-RESUME_FIXED_BY_ALGO = {"de_coma": ("de.np",)}  # the saved population's size, where there is one
+DE_FIXED = ("de.np",)  # the saved population's size, wherever DE runs
 
 
 def _flat(d: dict, prefix: str = "") -> dict:
@@ -305,7 +307,8 @@ def check_resumable(ckpt: dict, config: dict, env_info: dict, fixed: tuple[str, 
     """
     raw = ckpt.get("config") or {}
     before, now = _flat(through_defaults(raw) or raw), _flat(config)
-    fixed = (*fixed, *RESUME_FIXED_BY_ALGO.get(now.get("algo"), ()))
+    de_now = now.get("algo") == "de_coma" or bool(now.get("de.enabled"))
+    fixed = (*fixed, *(DE_FIXED if de_now else ()))
     pinned = [k for k in sorted(set(before) | set(now)) if any(k == f or k.startswith(f + ".") for f in fixed)]
     diffs = [f"{k} (checkpoint {before.get(k)!r}, now {now.get(k)!r})" for k in pinned if before.get(k) != now.get(k)]
     saved_info = ckpt.get("env_info") or {}

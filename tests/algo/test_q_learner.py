@@ -166,33 +166,32 @@ def test_options_of_another_algorithm_and_a_replay_too_small_are_refused():
         load_config(None, ["algo=qmix", "value.hypernet_layers=3"])
 
 
+def matrix_game_return(tmp_path, algo: str, *extra: str) -> float:
+    """The final greedy return of a short inline run of ``algo`` on the matrix game (3 agents, no luck)."""
+    from coma_dist.train.inline import train_inline
+
+    settings = [
+        f"algo={algo}",
+        "env.name=matrix_game",
+        "env.args.n_agents=3",
+        "env.args.luck=0",
+        "env.n_envs=8",
+        "learner.batch_episodes=8",
+        "eval.interval=0",
+        "eval.final_episodes=64",
+        "value.batch_size=16",
+        "value.buffer_size=500",
+        "value.target_update_interval=40",
+        "logging.progress_interval_s=0",
+        "logging.checkpoint_interval=0",
+        f"run_dir={tmp_path / 'run'}",
+    ]
+    return train_inline(load_config(None, [*settings, *extra]), quiet=True)["final_return"]
+
+
 @pytest.mark.parametrize("algo", ["vdn", "qmix"])
 def test_value_learners_find_the_optimum_of_a_tiny_cooperative_game(tmp_path, algo):
     """The matrix game's optimum is n_agents x n_rounds = 15 (coma_dist/envs/matrix_game.py); measured: QMIX 15.0,
     VDN 14.3 after 6,000 steps, both at 15 by 9,000."""
-    from coma_dist.train.inline import train_inline
-
-    cfg = load_config(
-        None,
-        [
-            f"algo={algo}",
-            "env.name=matrix_game",
-            "env.args.n_agents=3",
-            "env.args.n_rounds=5",
-            "env.args.luck=0",
-            "env.n_envs=8",
-            "learner.batch_episodes=8",
-            "t_max=9000",
-            "exploration.epsilon_anneal_time=2000",
-            "eval.interval=0",
-            "eval.final_episodes=64",
-            "value.batch_size=16",
-            "value.buffer_size=500",
-            "value.target_update_interval=40",
-            "logging.progress_interval_s=0",
-            "logging.checkpoint_interval=0",
-            f"run_dir={tmp_path / 'run'}",
-        ],
-    )
-    summary = train_inline(cfg, quiet=True)
-    assert summary["final_return"] >= 0.95 * 15, summary["final_return"]
+    rounds = ["env.args.n_rounds=5", "t_max=9000", "exploration.epsilon_anneal_time=2000"]
+    assert matrix_game_return(tmp_path, algo, *rounds) >= 0.95 * 15

@@ -146,3 +146,31 @@ def test_the_evaluation_modes_are_one_rule_and_a_config_that_tests_nothing_is_re
     assert eval_modes(load_config(None, ["eval.greedy=false"]).eval) == ["sampled"]
     with pytest.raises(ConfigError, match=r"eval.greedy and eval.sampled are both false"):
         load_config(None, ["eval.greedy=false", "eval.sampled=false"])
+
+
+def test_de_runs_over_the_agent_network_of_a_value_based_learner(tmp_path):
+    """DE over any algorithm: de.enabled with algo=qmix evolves the Q agents and may adopt a member."""
+    t = trainer(
+        tmp_path,
+        "algo=qmix",
+        "de.enabled=true",
+        "t_max=400",
+        "eval.interval=0",
+        "de.interval=100",
+        "de.np=4",
+        "de.rounds=1",
+        "de.episodes=4",
+        "de.validate_episodes=4",
+        "value.batch_size=8",
+        "value.buffer_size=64",
+    )
+    summary = t.train()
+    rows = [r for r in t.run.read_metrics() if r["kind"] == "de"]
+    assert {r["event"] for r in rows} >= {"population", "generation", "reentry"}
+    assert summary["algo"] == "de_qmix" and summary["de_invocations"] >= 2 and t.de_env_steps > 0
+
+
+def test_de_options_without_de_are_refused_and_name_the_way_to_turn_it_on():
+    with pytest.raises(ConfigError, match=r"de.np is an option of differential evolution .*de.enabled=true"):
+        load_config(None, ["algo=qmix", "de.np=6"])
+    assert load_config(None, ["algo=qmix", "de.enabled=true", "de.np=6"]).de.np == 6

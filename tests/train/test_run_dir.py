@@ -163,10 +163,15 @@ def test_check_resumable_pins_shapes_not_budgets():
         check_resumable(ckpt, config_to_dict(load_config(None, ["map=8m"])), info)
 
 
-def test_check_resumable_pins_the_population_size_for_de_coma_only():
+def test_check_resumable_pins_the_population_size_only_where_de_runs():
     info = {"n_agents": 3, "n_actions": 9, "obs_shape": 30, "state_shape": 48, "episode_limit": 60, "n_envs": 32}
     coma = {"config": config_to_dict(load_config(None, [])), "env_info": info}
-    check_resumable(coma, config_to_dict(load_config(None, ["de.np=12"])), info)  # COMA keeps no population
+    other_np = config_to_dict(load_config(None, []))
+    other_np["de"]["np"] = 12  # (a config that loads refuses de.* without DE; the rule must not depend on that)
+    check_resumable(coma, other_np, info)  # COMA keeps no population
+    qmix = {"config": config_to_dict(load_config(None, ["algo=qmix", "de.enabled=true"])), "env_info": info}
+    with pytest.raises(ValueError, match=r"de.np \(checkpoint 10, now 12\)"):
+        check_resumable(qmix, config_to_dict(load_config(None, ["algo=qmix", "de.enabled=true", "de.np=12"])), info)
     de = {"config": config_to_dict(load_config(None, ["algo=de_coma"])), "env_info": info}
     with pytest.raises(ValueError, match=r"de.np \(checkpoint 10, now 12\)"):
         check_resumable(de, config_to_dict(load_config(None, ["algo=de_coma", "de.np=12"])), info)
