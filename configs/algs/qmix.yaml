@@ -10,7 +10,9 @@ exploration:
   epsilon_anneal_time: 50000
   epsilon_anneal_unit: steps
 learner:
-  batch_episodes: 8  # new episodes per train call: one gradient step per 8 episodes, as pymarl's 8 parallel envs
+  batch_episodes: 8  # new episodes per train call (value.updates_per_batch gradient steps each)
   timeout_bootstrap: true  # pymarl's QMIX bootstraps at a time-out (only a true terminal cuts the target)
 eval:
   sampled: false  # at epsilon 0 an epsilon-greedy agent is greedy: the sampled test would repeat the greedy one
+value:
+  updates_per_batch: 8  # one gradient step per new episode, as pymarl's episode runner (measured: docs/training.md)

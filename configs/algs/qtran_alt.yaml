@@ -13,9 +13,10 @@ exploration:
   epsilon_anneal_time: 50000
   epsilon_anneal_unit: steps
 learner:
-  batch_episodes: 8  # new episodes per train call: one gradient step per 8 episodes, as pymarl's 8 parallel envs
+  batch_episodes: 8  # new episodes per train call (value.updates_per_batch gradient steps each)
   timeout_bootstrap: true  # as pymarl's QTRAN (and QMIX): only a true terminal cuts the target
 value:
+  updates_per_batch: 8  # one gradient step per new episode, as pymarl's episode runner (measured: docs/training.md)
   qtran_embed: 64  # width of Q_jt's and V_jt's MLPs (pymarl's qtran.yaml mixing_embed_dim; QMIX's mixer uses 32)
   qtran_opt_loss: 1.0  # weight of L_opt (pymarl's opt_loss)
   qtran_nopt_min_loss: 0.1  # weight of L_nopt-min (pymarl's nopt_min_loss)

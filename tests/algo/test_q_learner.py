@@ -48,7 +48,9 @@ def tiny_batch(seed: int = 0) -> EpisodeBatch:
 
 
 def learner(*overrides: str) -> QLearner:
-    cfg = load_config(None, ["algo=qmix", "value.batch_size=3", "value.buffer_size=8", *overrides])
+    cfg = load_config(
+        None, ["algo=qmix", "value.batch_size=3", "value.buffer_size=8", "value.updates_per_batch=1", *overrides]
+    )
     torch.manual_seed(0)
     q = QLearner(cfg, INFO)
     for p in q.target_actor.parameters():  # targets that differ from the online networks
@@ -182,6 +184,7 @@ def matrix_game_return(tmp_path, algo: str, *extra: str) -> float:
         "value.batch_size=16",
         "value.buffer_size=500",
         "value.target_update_interval=40",
+        "value.updates_per_batch=1",  # the measured budgets below (the algorithms' files take 8)
         "logging.progress_interval_s=0",
         "logging.checkpoint_interval=0",
         f"run_dir={tmp_path / 'run'}",

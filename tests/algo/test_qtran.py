@@ -21,7 +21,9 @@ WEIGHTS = ("value.qtran_opt_loss=0.7", "value.qtran_nopt_min_loss=0.3")  # not t
 
 
 def learner(algo: str, *overrides: str) -> QTranLearner:
-    cfg = load_config(None, [f"algo={algo}", "value.batch_size=3", "value.buffer_size=8", *overrides])
+    cfg = load_config(
+        None, [f"algo={algo}", "value.batch_size=3", "value.buffer_size=8", "value.updates_per_batch=1", *overrides]
+    )
     torch.manual_seed(0)
     q = make_learner(cfg, INFO)
     assert isinstance(q, QTranLearner)

@@ -692,7 +692,12 @@ def test_ctrl_c_on_coma_train_stops_every_process_and_leaves_a_checkpoint(tmp_pa
 def test_qmix_trains_through_the_learner_and_a_worker_from_every_episode(tmp_path):
     with Daemons(tmp_path) as d:
         learner = d.learner(
-            "algo=qmix", "value.batch_size=8", "value.buffer_size=64", "cluster.liveness=15", t_max=2000
+            "algo=qmix",
+            "value.batch_size=8",
+            "value.buffer_size=64",
+            "value.updates_per_batch=1",
+            "cluster.liveness=15",
+            t_max=2000,
         )
         d.worker(learner, name="w0", seed=0)
         assert learner.wait(120) == 0, learner.tail()

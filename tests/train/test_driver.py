@@ -163,6 +163,7 @@ def test_de_runs_over_the_agent_network_of_a_value_based_learner(tmp_path):
         "de.validate_episodes=4",
         "value.batch_size=8",
         "value.buffer_size=64",
+        "value.updates_per_batch=1",
     )
     summary = t.train()
     rows = [r for r in t.run.read_metrics() if r["kind"] == "de"]

@@ -202,6 +202,7 @@ def test_resume_with_another_eval_episodes_restarts_the_eval_battles(tmp_path):
 @pytest.mark.parametrize("algo", ["qmix", "qtran_base"])  # vdn: qmix's learner class, the same state
 def test_a_value_based_run_resumes_bit_exact_with_its_replay(tmp_path, algo):
     value = [f"algo={algo}", "value.batch_size=8", "value.buffer_size=64", "value.target_update_interval=16"]
+    value += ["value.updates_per_batch=1"]
     full = InlineTrainer(tiny_cfg(tmp_path / "a", *value, "t_max=1200"), quiet=True)
     full.train()
     first = InlineTrainer(tiny_cfg(tmp_path / "b", *value, "t_max=600"), quiet=True)
