@@ -362,6 +362,12 @@ def build_dataclass(cls: type, data: dict, where: str = ""):
     return cls(**kwargs)
 
 
+def changed_fields(section: object) -> list[str]:
+    """The fields of a config section that differ from the section's defaults (what a user set)."""
+    default = type(section)()
+    return [f.name for f in dataclasses.fields(section) if getattr(section, f.name) != getattr(default, f.name)]
+
+
 def de_active(cfg: Config) -> bool:
     """Whether differential evolution runs over the agent network: DE-COMA, or any algorithm with de.enabled."""
     return cfg.algo == "de_coma" or cfg.de.enabled
@@ -376,8 +382,7 @@ def check_de_options(cfg: Config) -> list[str]:
     """de.* options only where DE runs: elsewhere a changed one would silently do nothing."""
     if de_active(cfg):
         return []
-    default = DEConfig()
-    changed = [f.name for f in dataclasses.fields(cfg.de) if getattr(cfg.de, f.name) != getattr(default, f.name)]
+    changed = changed_fields(cfg.de)
     return [
         f"de.{name} is an option of differential evolution (algo=de_coma, or de.enabled=true with any algorithm)"
         f"; {cfg.algo} runs without it"
@@ -389,7 +394,7 @@ def check_value_learning(cfg: Config) -> list[str]:
     """The value section only with a value-based algorithm, and its numbers possible; the selector that fits."""
     v, value_based = cfg.value, cfg.algo in VALUE_ALGOS
     if not value_based:
-        changed = [f.name for f in dataclasses.fields(v) if getattr(v, f.name) != getattr(ValueConfig(), f.name)]
+        changed = changed_fields(v)
         problems = [
             f"value.{name} is an option of the value-based algorithms ({', '.join(VALUE_ALGOS)}), not of {cfg.algo}"
             for name in changed
@@ -397,8 +402,7 @@ def check_value_learning(cfg: Config) -> list[str]:
         if cfg.actor.action_selector != "softmax":
             problems.append(f"actor.action_selector must be softmax for {cfg.algo} (an actor-critic's policy)")
         return problems
-    qtran = [f.name for f in dataclasses.fields(v) if f.name.startswith("qtran_")]
-    foreign = [n for n in qtran if not cfg.algo.startswith("qtran") and getattr(v, n) != getattr(ValueConfig(), n)]
+    foreign = [n for n in changed_fields(v) if n.startswith("qtran_") and not cfg.algo.startswith("qtran")]
     checks = [
         *((False, f"value.{n} is an option of qtran_base and qtran_alt, not of {cfg.algo}") for n in foreign),
         (v.batch_size > 0, f"value.batch_size must be > 0, got {v.batch_size}"),
