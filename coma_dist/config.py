@@ -27,9 +27,10 @@ VALUE_ADVANTAGES = ("td_error", "lambda_return")  # learner.value_advantage: the
 ACTOR_GRADIENTS = ("sampled", "expected")  # learner.actor_gradient
 Q_ALGOS = ("coma", "de_coma", "iac_q", "central_qv")  # critics that give Q for every action of an agent
 # value-based: epsilon-greedy agents, a mixer (QTRAN: its joint networks), an episode replay (algo/q_learner.py,
-# algo/qtran_learner.py)
-VALUE_ALGOS = ("qmix", "vdn", "qtran_base", "qtran_alt")
+# algo/qtran_learner.py, algo/maven_learner.py)
+VALUE_ALGOS = ("qmix", "vdn", "qtran_base", "qtran_alt", "maven")
 ALGOS = ("coma", "iac_v", "iac_q", "central_v", "central_qv", "de_coma", *VALUE_ALGOS)
+NOISE_POLICIES = ("learned", "uniform")  # actor.noise_policy: how MAVEN's z is drawn
 BASE_ALGO = {"de_coma": "coma"}  # DE-COMA trains COMA's critic and actor; DE works on top
 
 
@@ -52,6 +53,10 @@ class ActorConfig:
     # how the network's outputs become the behaviour policy: 'softmax' (a policy's logits, epsilon-floored) or
     # 'epsilon_greedy' (Q values: 1 - epsilon on the best available action, epsilon spread over the available)
     action_selector: str = "softmax"
+    # MAVEN's latent z: > 0 conditions the agents' Q head on a one-hot z of this many values, drawn once per
+    # episode by the noise policy (nn/noise_actor.py); 0: the plain agent
+    noise_dim: int = 0
+    noise_policy: str = "learned"  # how z is drawn: 'learned' (MAVEN's hierarchical policy over s_0) or 'uniform'
 
 
 @dataclass(frozen=True)
@@ -128,6 +133,16 @@ class ValueConfig:
     qtran_embed: int = 64  # QTRAN: width of the MLPs of Q_jt and V_jt (pymarl's qtran.yaml mixing_embed_dim)
     qtran_opt_loss: float = 1.0  # QTRAN: weight of L_opt (pymarl's opt_loss)
     qtran_nopt_min_loss: float = 0.1  # QTRAN: weight of L_nopt (base) / L_nopt-min (alt) (pymarl's nopt_min_loss)
+    # MAVEN (its authors' noisemix_smac.yaml and default.yaml): the variational discriminator q(z | softmax Q, s_t)
+    maven_mi_loss: float = 1.0  # weight of the mutual-information term (the discriminator's cross-entropy)
+    maven_discrim_size: int = 64  # width of the discriminator's hidden layers
+    maven_discrim_layers: int = 3  # its hidden layers
+    # ... and the hierarchical noise policy p(z | s_0), trained by REINFORCE on episode returns (their EZ_agent)
+    maven_noise_lr: float = 5e-4  # its Adam learning rate
+    maven_noise_entropy: float = 0.001  # weight of its entropy bonus
+    maven_noise_buffer: int = 512  # (s_0, z, return) of the latest episodes it learns from
+    maven_noise_batch: int = 64  # samples per step
+    maven_noise_iters: int = 8  # steps per batch of new episodes
 
 
 @dataclass(frozen=True)
@@ -390,6 +405,33 @@ def check_de_options(cfg: Config) -> list[str]:
     ]
 
 
+def check_maven(cfg: Config) -> list[tuple[bool, str]]:
+    """MAVEN's latent: a z of at least one value for maven, none elsewhere (no other learner reads it)."""
+    a, v = cfg.actor, cfg.value
+    if cfg.algo != "maven":
+        return [(a.noise_dim == 0, f"actor.noise_dim is MAVEN's latent (algo=maven); {cfg.algo} has none")]
+    return [
+        (a.noise_dim >= 1, f"actor.noise_dim must be >= 1 for maven, got {a.noise_dim}"),
+        (
+            a.noise_policy in NOISE_POLICIES,
+            f"actor.noise_policy must be one of {NOISE_POLICIES}, got {a.noise_policy!r}",
+        ),
+        (v.maven_mi_loss >= 0, f"value.maven_mi_loss must be >= 0, got {v.maven_mi_loss}"),
+        (
+            v.maven_discrim_size > 0 and v.maven_discrim_layers > 0,
+            "value.maven_discrim_size and value.maven_discrim_layers must be > 0",
+        ),
+        (
+            v.maven_noise_lr > 0 and v.maven_noise_entropy >= 0,
+            "value.maven_noise_lr must be > 0 and value.maven_noise_entropy >= 0",
+        ),
+        (
+            v.maven_noise_buffer >= v.maven_noise_batch > 0 and v.maven_noise_iters > 0,
+            "value.maven_noise_buffer >= value.maven_noise_batch > 0 and value.maven_noise_iters > 0 are needed",
+        ),
+    ]
+
+
 def check_value_learning(cfg: Config) -> list[str]:
     """The value section only with a value-based algorithm, and its numbers possible; the selector that fits."""
     v, value_based = cfg.value, cfg.algo in VALUE_ALGOS
@@ -401,10 +443,13 @@ def check_value_learning(cfg: Config) -> list[str]:
         ]
         if cfg.actor.action_selector != "softmax":
             problems.append(f"actor.action_selector must be softmax for {cfg.algo} (an actor-critic's policy)")
-        return problems
+        return problems + [msg for ok, msg in check_maven(cfg) if not ok]
     foreign = [n for n in changed_fields(v) if n.startswith("qtran_") and not cfg.algo.startswith("qtran")]
+    foreign_maven = [n for n in changed_fields(v) if n.startswith("maven_") and cfg.algo != "maven"]
     checks = [
         *((False, f"value.{n} is an option of qtran_base and qtran_alt, not of {cfg.algo}") for n in foreign),
+        *((False, f"value.{n} is an option of maven, not of {cfg.algo}") for n in foreign_maven),
+        *check_maven(cfg),
         (v.batch_size > 0, f"value.batch_size must be > 0, got {v.batch_size}"),
         (
             v.buffer_size >= v.batch_size,

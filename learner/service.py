@@ -70,7 +70,7 @@ class LearnerService(RunDriver):
         self.run = RunDir(default_run_dir(cfg))
         if note := evaluation_cost_note(cfg, self.info["episode_limit"]):
             self._say(f"note: {note}")
-        self.spec = make_spec(cfg.env.name, cfg.env.map, self.info)
+        self.spec = make_spec(cfg.env.name, cfg.env.map, self.info, cfg.actor.noise_dim)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.learner = make_learner(cfg, self.info, self.device)

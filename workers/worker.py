@@ -131,7 +131,7 @@ class RolloutWorker:
 
     def _check_spec(self, theirs: dict) -> None:
         """The battles built here must be the learner's env: else both sides are told, and the worker ends."""
-        ours = make_spec(self.cfg.env.name, self.cfg.env.map, self.rollout.collector.info)
+        ours = make_spec(self.cfg.env.name, self.cfg.env.map, self.rollout.collector.info, self.cfg.actor.noise_dim)
         diff = spec_mismatch(ours, theirs)
         if diff:
             self.session.send_bye("env spec differs: " + "; ".join(diff))
@@ -178,7 +178,8 @@ class RolloutWorker:
         """The env spec of the worker's own config, for the learner to check (None: the learner's is taken)."""
         if not self.opts.config:
             return None
-        return make_spec(self.cfg.env.name, self.cfg.env.map, make_env(self.cfg.env, seed=0, n_envs=1).get_env_info())
+        info = make_env(self.cfg.env, seed=0, n_envs=1).get_env_info()
+        return make_spec(self.cfg.env.name, self.cfg.env.map, info, self.cfg.actor.noise_dim)
 
 
 def config_from_wire(data: object) -> Config:

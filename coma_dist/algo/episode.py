@@ -34,9 +34,12 @@ class EpisodeBatch:
     truncated: torch.Tensor  # [B, T] bool, the episode hit its time limit at this step
     filled: torch.Tensor  # [B, T] bool, this row is a real step (False: padding)
     epsilon: torch.Tensor  # [B, T+1] float32, the behaviour policy's epsilon floor on each row
+    noise: torch.Tensor | None = None  # [B] int64, MAVEN's latent z of each episode (zeros without one)
     policy_version: int = 0  # learner version of the actor that produced the data
 
     def __post_init__(self) -> None:
+        if self.noise is None:
+            self.noise = torch.zeros(self.reward.shape[0], dtype=torch.int64, device=self.reward.device)
         want = tuple(self.actions.shape[:2])
         if not isinstance(self.epsilon, torch.Tensor) or tuple(self.epsilon.shape) != want:
             got = tuple(self.epsilon.shape) if isinstance(self.epsilon, torch.Tensor) else type(self.epsilon).__name__

@@ -51,6 +51,7 @@ from coma_dist.algo.baseline import coma_advantages, counterfactual_baseline
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.errors import count_nonfinite
 from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_actor_loss
+from coma_dist.algo.maven_learner import MavenLearner
 from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
 from coma_dist.algo.q_learner import QLearner
@@ -105,7 +106,8 @@ def trim_padding(batch: EpisodeBatch) -> EpisodeBatch:
     length = int(used[-1]) + 1
     if length == batch.max_t:
         return batch
-    cut = {f.name: getattr(batch, f.name) for f in fields(batch) if isinstance(getattr(batch, f.name), torch.Tensor)}
+    cut = {f.name: getattr(batch, f.name) for f in fields(batch)}
+    cut = {k: v for k, v in cut.items() if torch.is_tensor(v) and v.dim() > 1}  # the time-indexed fields
     return replace(batch, **{k: v[:, : length + (v.shape[1] > batch.max_t)] for k, v in cut.items()})
 
 
@@ -456,7 +458,7 @@ def _mean(xs: list[float]) -> float:
 
 LEARNERS: Registry = Registry("algorithm")
 for _name in ALGOS:
-    _value = QTranLearner if _name in QTRAN_ALGOS else QLearner
+    _value = QTranLearner if _name in QTRAN_ALGOS else MavenLearner if _name == "maven" else QLearner
     LEARNERS.add(_name, _value if _name in VALUE_ALGOS else ActorCriticLearner)
 
 

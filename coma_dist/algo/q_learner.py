@@ -37,7 +37,7 @@ from coma_dist.algo.returns import td_lambda_targets
 from coma_dist.config import ActorConfig, Config
 from coma_dist.envs.protocol import EnvInfo
 from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import actions_onehot, build_actor_inputs, make_actor, shift_in_time
+from coma_dist.nn.inputs import actions_onehot, build_actor_inputs, make_actor, noise_onehot, shift_in_time
 from coma_dist.nn.mixers import make_mixer
 
 REPLAY_SEED_OFFSET = 3_000_017  # the replay's sampling stream never shares seeds with battles
@@ -45,17 +45,37 @@ REPLAY_SEED_OFFSET = 3_000_017  # the replay's sampling stream never shares seed
 NAN = float("nan")
 
 
+def agent_inputs(batch: EpisodeBatch, actor_cfg: ActorConfig, n_actions: int) -> torch.Tensor:
+    """The agent network's inputs for every row of the batch, the +1 row included: [B, T+1, N, in]
+    (with each episode's z for MAVEN's agent)."""
+    last = shift_in_time(actions_onehot(batch.actions, n_actions))
+    noise = noise_onehot(batch.noise, batch.obs.shape[1], actor_cfg.noise_dim)
+    return build_actor_inputs(batch.obs, last, batch.n_agents, actor_cfg, noise)
+
+
 def agent_qs(net: RNNActor, batch: EpisodeBatch, actor_cfg: ActorConfig, n_actions: int) -> torch.Tensor:
     """Q_a(tau^a_t, .) for every row of the batch, the +1 row included: [B, T+1, N, A]."""
-    last = shift_in_time(actions_onehot(batch.actions, n_actions))
-    return net.unroll(build_actor_inputs(batch.obs, last, batch.n_agents, actor_cfg))
+    return net.unroll(agent_inputs(batch, actor_cfg, n_actions))
+
+
+def available_or_all(avail: torch.Tensor) -> torch.Tensor:
+    """The available actions, every action on rows with none (padding), so that a max, min or softmax stays finite."""
+    return avail | ~avail.any(-1, keepdim=True)
+
+
+def td_loss_and_figures(q_tot: torch.Tensor, y: torch.Tensor, filled: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """The masked mean squared TD error over filled rows (with grad) and the means an update reports."""
+    mask = filled.to(q_tot.dtype)
+    n = mask.sum().clamp_min(1.0)
+    loss = (((q_tot - y) * mask) ** 2).sum() / n
+    return loss, {"td_loss": loss, "q_taken_mean": (q_tot * mask).sum() / n, "target_mean": (y * mask).sum() / n}
 
 
 def next_values(q_online: torch.Tensor, q_target: torch.Tensor, avail: torch.Tensor, double_q: bool) -> torch.Tensor:
     """The value of each row's best available action [B, T+1, N]: the target network's maximum, or (double Q)
     its value of the online network's argmax. Rows with no available action (padding) score 0."""
     some = avail.any(-1, keepdim=True)
-    avail = avail | ~some  # padding rows: every action, so the max is finite (and is masked out later)
+    avail = available_or_all(avail)  # padding rows: every action, so the max is finite (and is masked out later)
     if double_q:
         best = q_online.detach().masked_fill(~avail, float("-inf")).argmax(-1, keepdim=True)
         values = q_target.gather(-1, best)
@@ -75,10 +95,8 @@ class QLearner:
         self.mixer = self.make_mixer(env_info).to(self.device)
         self.target_actor = copy.deepcopy(self.actor).requires_grad_(False)
         self.target_mixer = copy.deepcopy(self.mixer).requires_grad_(False)
-        self.params = [*self.actor.parameters(), *self.mixer.parameters()]
-        self.optimizer = torch.optim.RMSprop(
-            self.params, lr=self.v.lr, alpha=self.lcfg.optim_alpha, eps=self.lcfg.optim_eps
-        )
+        self.params = [*self.actor.agent_parameters(), *self.mixer.parameters()]
+        self.optimizer = self.make_optimizer()
         self.replay = EpisodeReplay(self.v.buffer_size, env_info["episode_limit"], cfg.seed + REPLAY_SEED_OFFSET)
         self.counters = {
             "nonfinite_skips": 0,
@@ -87,6 +105,10 @@ class QLearner:
             "episodes_trained": 0,
             "last_target_update": 0,
         }
+
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        """RMSprop over ``self.params`` (pymarl's)."""
+        return torch.optim.RMSprop(self.params, lr=self.v.lr, alpha=self.lcfg.optim_alpha, eps=self.lcfg.optim_eps)
 
     def make_mixer(self, env_info: EnvInfo) -> nn.Module:
         """What joins the agents' Q values: the algorithm's mixer (QTRAN overrides it with its joint networks)."""
@@ -107,14 +129,24 @@ class QLearner:
 
     def targets(self, b: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """(Q_tot of the taken actions [B, T] with grad, TD targets y [B, T] without)."""
+        q_tot, y, _ = self.joint_values(b)
+        return q_tot, y
+
+    def joint_values(self, b: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``targets``, and the online agents' Q_a(tau^a_t, .) [B, T+1, N, A] (with grad) they came from."""
         q = agent_qs(self.actor, b, self.cfg.actor, self.n_actions)  # [B, T+1, N, A]
         taken = q[:, :-1].gather(-1, b.actions[:, :-1].unsqueeze(-1)).squeeze(-1)  # [B, T, N]
-        q_tot = self.mixer(taken, b.state[:, :-1]).squeeze(-1)  # [B, T]
+        state = self.mixer_state(b)  # [B, T+1, S']
+        q_tot = self.mixer(taken, state[:, :-1]).squeeze(-1)  # [B, T]
         with torch.no_grad():
             q_target = agent_qs(self.target_actor, b, self.cfg.actor, self.n_actions)
             best = next_values(q, q_target, b.avail_actions, self.v.double_q)  # [B, T+1, N]
-            y = self.td_targets(b, self.target_mixer(best, b.state))
-        return q_tot, y
+            y = self.td_targets(b, self.target_mixer(best, state))
+        return q_tot, y, q
+
+    def mixer_state(self, b: EpisodeBatch) -> torch.Tensor:
+        """What the mixer is conditioned on, every row [B, T+1, S]: the state (MAVEN adds its z)."""
+        return b.state
 
     def td_targets(self, b: EpisodeBatch, target_values: torch.Tensor) -> torch.Tensor:
         """y [B, T] from the target network's joint values of every row [B, T+1, 1]: one-step TD or TD(lambda),
@@ -135,10 +167,7 @@ class QLearner:
     def loss(self, b: EpisodeBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The masked mean squared TD error (with grad) and the figures an update reports besides its grad norm."""
         q_tot, y = self.targets(b)
-        mask = b.filled.to(q_tot.dtype)
-        n = mask.sum().clamp_min(1.0)
-        loss = (((q_tot - y) * mask) ** 2).sum() / n
-        return loss, {"td_loss": loss, "q_taken_mean": (q_tot * mask).sum() / n, "target_mean": (y * mask).sum() / n}
+        return td_loss_and_figures(q_tot, y, b.filled)
 
     def _update(self, b: EpisodeBatch) -> dict[str, float]:
         loss, figures = self.loss(b)

@@ -34,19 +34,14 @@ import torch
 from torch import nn
 
 from coma_dist.algo.episode import EpisodeBatch
-from coma_dist.algo.q_learner import QLearner
+from coma_dist.algo.q_learner import QLearner, agent_inputs, available_or_all
 from coma_dist.config import Config
 from coma_dist.envs.protocol import EnvInfo
 from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import actions_onehot, build_actor_inputs, shift_in_time
+from coma_dist.nn.inputs import actions_onehot
 from coma_dist.nn.qtran import QTranJoint
 
 QTRAN_ALGOS = ("qtran_base", "qtran_alt")
-
-
-def available_or_all(avail: torch.Tensor) -> torch.Tensor:
-    """The available actions, every action on rows with none (padding), so that a max or min stays finite."""
-    return avail | ~avail.any(-1, keepdim=True)
 
 
 def greedy_actions(q: torch.Tensor, avail: torch.Tensor) -> torch.Tensor:
@@ -58,8 +53,7 @@ def agent_qs_and_hidden(
     net: RNNActor, batch: EpisodeBatch, cfg: Config, n_actions: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Q_a(tau^a_t, .) [B, T+1, N, A] and the GRU states they are read from [B, T+1, N, H]."""
-    last = shift_in_time(actions_onehot(batch.actions, n_actions))
-    return net.unroll_with_hidden(build_actor_inputs(batch.obs, last, batch.n_agents, cfg.actor))
+    return net.unroll_with_hidden(agent_inputs(batch, cfg.actor, n_actions))
 
 
 class QTranLearner(QLearner):

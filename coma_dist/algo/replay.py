@@ -14,6 +14,7 @@ import torch
 from coma_dist.algo.episode import EpisodeBatch
 
 STORED = ("obs", "state", "avail_actions", "actions", "reward", "terminated", "truncated", "filled")
+PER_EPISODE = ("noise",)  # one value per episode (MAVEN's z), no time axis
 
 
 class EpisodeReplay:
@@ -31,6 +32,8 @@ class EpisodeReplay:
             x = getattr(batch, name)
             rows = self.limit + (x.shape[1] > batch.max_t)  # the +1 row where the field has one
             self.data[name] = torch.zeros((self.capacity, rows, *x.shape[2:]), dtype=x.dtype)
+        for name in PER_EPISODE:
+            self.data[name] = torch.zeros(self.capacity, dtype=getattr(batch, name).dtype)
 
     def add(self, batch: EpisodeBatch) -> None:
         """Store every episode of ``batch`` (on the CPU), the oldest overwritten when full."""
@@ -44,6 +47,8 @@ class EpisodeReplay:
             store = self.data[name]
             store[slots] = 0
             store[slots, : x.shape[1]] = x
+        for name in PER_EPISODE:
+            self.data[name][slots] = getattr(batch, name).cpu()
         self.next = int((self.next + batch.batch_size) % self.capacity)
         self.size = min(self.capacity, self.size + batch.batch_size)
 
@@ -54,7 +59,8 @@ class EpisodeReplay:
         picked = torch.randperm(self.size, generator=self.generator)[:k]
         rows = {name: store[picked] for name, store in self.data.items()}
         length = int(rows["filled"].any(0).nonzero().max()) + 1 if bool(rows["filled"].any()) else 1
-        cut = {name: x[:, : length + (x.shape[1] > self.limit)] for name, x in rows.items()}
+        cut = {name: x[:, : length + (x.shape[1] > self.limit)] for name, x in rows.items() if name in STORED}
+        cut.update({name: rows[name] for name in PER_EPISODE})
         zeros = torch.zeros(cut["actions"].shape, dtype=torch.float32)  # the behaviour's numbers: not used here
         return EpisodeBatch(**cut, behaviour_probs=zeros, epsilon=zeros[:, :, 0])
 
@@ -73,4 +79,6 @@ class EpisodeReplay:
             store = torch.zeros((self.capacity, *saved.shape[1:]), dtype=saved.dtype)
             store[: self.size] = saved
             self.data[name] = store
+        for name in PER_EPISODE if self.data else ():  # a checkpoint from before the field: zeros, as they had
+            self.data.setdefault(name, torch.zeros(self.capacity, dtype=torch.int64))
         self.generator.set_state(sd["generator"])

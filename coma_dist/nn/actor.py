@@ -35,9 +35,30 @@ class RNNActor(nn.Module):
         self.input_dim = input_dim
         self.hidden_dim = hidden_dim
         self.n_actions = n_actions
-        self.fc1 = nn.Linear(input_dim, hidden_dim)
+        self.fc1 = nn.Linear(self.body_dim(), hidden_dim)
         self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
-        self.fc2 = nn.Linear(hidden_dim, n_actions)
+        self.fc2 = self.make_head()
+
+    def body_dim(self) -> int:
+        """How many leading input columns fc1 reads (all of them; MAVEN's agent keeps its z for the head)."""
+        return self.input_dim
+
+    def make_head(self) -> nn.Module:
+        """The output layer fc2: Q values or logits from the GRU state."""
+        return nn.Linear(self.hidden_dim, self.n_actions)
+
+    def read_out(self, h: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        """h [..., H] and the inputs it was made from [..., in] -> outputs [..., A]."""
+        return self.fc2(h)
+
+    def _body(self, inputs: torch.Tensor) -> torch.Tensor:
+        """The columns fc1 reads (the whole input, not even a view, for the plain agent: the hot path)."""
+        k = self.fc1.in_features
+        return inputs if inputs.shape[-1] == k else inputs[..., :k]
+
+    def agent_parameters(self) -> list[nn.Parameter]:
+        """What the learners' losses train: every parameter (MAVEN's agent also holds its noise policy)."""
+        return list(self.parameters())
 
     def blank_twin(self) -> RNNActor:
         """A fresh actor of this one's sizes, on its device: a scratch copy to load parameter vectors into."""
@@ -49,9 +70,9 @@ class RNNActor(nn.Module):
 
     def forward(self, inputs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """inputs [M, in], h [M, H] -> (logits [M, A], h' [M, H])."""
-        x = self.fc1(inputs).relu_()  # in place: fc1's backward does not need its output
+        x = self.fc1(self._body(inputs)).relu_()  # in place: fc1's backward does not need its output
         h_next = self.rnn(x, h)
-        return self.fc2(h_next), h_next
+        return self.read_out(h_next, inputs), h_next
 
     def unroll(self, inputs: torch.Tensor, h0: torch.Tensor | None = None) -> torch.Tensor:
         """inputs [B, T, N, in] -> logits [B, T, N, A], hidden reset to ``h0`` (zeros) at t=0.
@@ -59,12 +80,7 @@ class RNNActor(nn.Module):
         The GRUCell's own weights run through ``gru_sequence``: the same maths as T GRUCell
         calls (values and gradients checked in tests), without a Python loop in autograd.
         """
-        b, t_len, n, _ = inputs.shape
-        # time-major from the (narrower) input on, so fc1 and fc2 work on contiguous rows
-        x = self.fc1(inputs.transpose(0, 1).reshape(t_len, b * n, -1)).relu_()
-        h = self.init_hidden(b * n).to(x.dtype) if h0 is None else h0
-        hidden = gru_sequence(x, h, self.rnn, training=self.training)
-        return self.fc2(hidden).view(t_len, b, n, -1).transpose(0, 1)
+        return self.unroll_with_hidden(inputs, h0)[0]
 
     def unroll_with_hidden(
         self, inputs: torch.Tensor, h0: torch.Tensor | None = None
@@ -75,10 +91,12 @@ class RNNActor(nn.Module):
         agent's encoding of its history); the same operations as ``unroll``, so the same logits.
         """
         b, t_len, n, _ = inputs.shape
-        x = self.fc1(inputs.transpose(0, 1).reshape(t_len, b * n, -1)).relu_()
+        # time-major from the (narrower) input on, so fc1 and fc2 work on contiguous rows
+        rows = inputs.transpose(0, 1).reshape(t_len, b * n, -1)
+        x = self.fc1(self._body(rows)).relu_()
         h = self.init_hidden(b * n).to(x.dtype) if h0 is None else h0
         hidden = gru_sequence(x, h, self.rnn, training=self.training)  # [T, B*N, H]
-        logits = self.fc2(hidden).view(t_len, b, n, -1).transpose(0, 1)
+        logits = self.read_out(hidden, rows).view(t_len, b, n, -1).transpose(0, 1)
         return logits, hidden.view(t_len, b, n, -1).transpose(0, 1)
 
 

@@ -1,6 +1,6 @@
 """Input builders for the actor and the critics (pymarl's block order).
 
-Actor, per agent a at time t:   o^a_t || u^a_{t-1} (one-hot, zeros at t=0) || id(a)
+Actor, per agent a at time t:   o^a_t || u^a_{t-1} (one-hot, zeros at t=0) || id(a) [|| z, MAVEN's latent one-hot]
 COMA critic, per agent a:       s_t || o^a_t || u^{-a}_t || u_{t-1} || id(a)
     u^{-a}_t is the joint action one-hot (N*|U|) with agent a's own block zeroed, so
     one forward pass gives Q^a(s, u^{-a}, .) for all of a's actions; u_{t-1} is every
@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from coma_dist.config import ActorConfig, CriticConfig
 from coma_dist.envs.protocol import EnvInfo
 from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.noise_actor import NoiseRNNActor
 
 
 def actions_onehot(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
@@ -41,19 +42,40 @@ def agent_ids(lead: tuple[int, ...], n_agents: int, device: torch.device) -> tor
 
 def actor_input_dim(env_info: EnvInfo, actor_cfg: ActorConfig) -> int:
     n, a = env_info["n_agents"], env_info["n_actions"]
-    return env_info["obs_shape"] + a * actor_cfg.obs_last_action + n * actor_cfg.obs_agent_id
+    return env_info["obs_shape"] + a * actor_cfg.obs_last_action + n * actor_cfg.obs_agent_id + actor_cfg.noise_dim
 
 
 def build_actor_inputs(
-    obs: torch.Tensor, last_actions_onehot: torch.Tensor, n_agents: int, cfg: ActorConfig
+    obs: torch.Tensor,
+    last_actions_onehot: torch.Tensor,
+    n_agents: int,
+    cfg: ActorConfig,
+    noise: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """obs [..., N, O], last_actions_onehot [..., N, A] -> [..., N, in] (o || u_{t-1} || id)."""
+    """obs [..., N, O], last_actions_onehot [..., N, A] -> [..., N, in] (o || u_{t-1} || id || z).
+
+    ``noise``: MAVEN's z of each episode, one-hot [..., Z] (no agent dim: every agent of a battle shares
+    it), required when ``cfg.noise_dim`` > 0.
+    """
     blocks = [obs]
     if cfg.obs_last_action:
         blocks.append(last_actions_onehot)
     if cfg.obs_agent_id:
         blocks.append(agent_ids(tuple(obs.shape[:-2]), n_agents, obs.device))
+    if cfg.noise_dim:
+        if noise is None or noise.shape[-1] != cfg.noise_dim:
+            raise ValueError(
+                f"the actor reads a {cfg.noise_dim}-value latent z: pass its one-hot [..., {cfg.noise_dim}]"
+            )
+        blocks.append(noise.unsqueeze(-2).expand(*obs.shape[:-1], cfg.noise_dim).to(obs.dtype))
     return torch.cat(blocks, dim=-1)
+
+
+def noise_onehot(z: torch.Tensor, rows: int, noise_dim: int) -> torch.Tensor | None:
+    """Episodes' z [B] -> the one-hot of every row [B, rows, Z] (None for the plain agent, noise_dim 0)."""
+    if not noise_dim:
+        return None
+    return F.one_hot(z.long(), noise_dim).float().unsqueeze(1).expand(-1, rows, -1)
 
 
 def critic_input_dim(env_info: EnvInfo, critic_cfg: CriticConfig, with_actions: bool = True) -> int:
@@ -105,5 +127,11 @@ def build_central_v_inputs(
 
 
 def make_actor(env_info: EnvInfo, actor_cfg: ActorConfig) -> RNNActor:
-    """The shared actor for an env and an actor config: the one place its sizes are worked out."""
-    return RNNActor(actor_input_dim(env_info, actor_cfg), actor_cfg.hidden_dim, env_info["n_actions"])
+    """The shared actor for an env and an actor config: the one place its sizes are worked out
+    (MAVEN's latent-conditioned agent when ``actor_cfg.noise_dim`` > 0)."""
+    dims = (actor_input_dim(env_info, actor_cfg), actor_cfg.hidden_dim, env_info["n_actions"])
+    if not actor_cfg.noise_dim:
+        return RNNActor(*dims)
+    id_dim = env_info["n_agents"] * actor_cfg.obs_agent_id
+    learned = actor_cfg.noise_policy == "learned"
+    return NoiseRNNActor(*dims, actor_cfg.noise_dim, id_dim, env_info["state_shape"], learned)

@@ -40,22 +40,29 @@ def act(
     epsilon: float,
     generator: torch.Generator | None,
     greedy: bool = False,
+    noise: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """obs [B, N, O], avail [B, N, A], last_onehot [B, N, A], hidden [B*N, H]
-    -> (actions [B, N], probability of each chosen action [B, N], new hidden [B*N, H])."""
+    """obs [B, N, O], avail [B, N, A], last_onehot [B, N, A], hidden [B*N, H], MAVEN's z one-hot [B, Z] (its
+    agent only) -> (actions [B, N], probability of each chosen action [B, N], new hidden [B*N, H])."""
     b, n, a = avail.shape
-    inputs = build_actor_inputs(obs, last_onehot, n, actor_cfg).reshape(b * n, -1)
+    inputs = build_actor_inputs(obs, last_onehot, n, actor_cfg, noise).reshape(b * n, -1)
     logits, hidden = actor(inputs, hidden)
     probs = behaviour_policy(logits.reshape(b, n, a), avail, epsilon, actor_cfg.action_selector)
     actions = greedy_actions(probs, avail) if greedy else sample_actions(probs, generator)
     return actions, probs.gather(-1, actions.unsqueeze(-1)).squeeze(-1), hidden
 
 
+def draw_noise(actor: RNNActor, state: np.ndarray, generator: torch.Generator | None) -> np.ndarray:
+    """MAVEN's z for battles that start now, from their initial states [B', S] -> [B'] int64."""
+    return actor.sample_noise(torch.from_numpy(np.ascontiguousarray(state)), generator).numpy()
+
+
 class BatchActing:
     """``act`` for a fixed B x N on numpy arrays, with the last actions kept in its input buffer.
 
     ``last_onehot`` [B, N, A] is the previous action of every agent (zeros after a reset); the
-    call updates it to the actions it chose, ``forget`` zeroes the battles that restart.
+    call updates it to the actions it chose, ``forget`` zeroes the battles that restart. MAVEN's z
+    sits at the end of the same buffer, set per battle by ``set_noise``.
     """
 
     def __init__(
@@ -71,10 +78,12 @@ class BatchActing:
         b, n, a = n_envs, n_agents, n_actions
         self.actor, self.actor_cfg, self.device = actor, actor_cfg, device
         self.n_agents, self.obs_dim = n, obs_dim
-        width = obs_dim + a * actor_cfg.obs_last_action + n * actor_cfg.obs_agent_id
-        self.inputs = np.zeros((b, n, width), np.float32)  # o || u_{t-1} || id, pymarl's block order
+        z = actor_cfg.noise_dim
+        width = obs_dim + a * actor_cfg.obs_last_action + n * actor_cfg.obs_agent_id + z
+        self.inputs = np.zeros((b, n, width), np.float32)  # o || u_{t-1} || id || z, pymarl's block order
         if actor_cfg.obs_agent_id:
-            self.inputs[:, :, width - n :] = np.eye(n, dtype=np.float32)
+            self.inputs[:, :, width - z - n : width - z] = np.eye(n, dtype=np.float32)
+        self.noise_onehot = self.inputs[:, :, width - z :]  # [B, N, Z], a view (empty for the plain agent)
         self.last_onehot = (
             self.inputs[:, :, obs_dim : obs_dim + a] if actor_cfg.obs_last_action else np.zeros((b, n, a), np.float32)
         )
@@ -143,6 +152,11 @@ class BatchActing:
         self._last_flat.fill(0.0)
         self._last_flat[self._rows, actions.reshape(-1)] = 1.0
         return actions, chosen.cpu().numpy(), hidden
+
+    def set_noise(self, battles: np.ndarray, z: np.ndarray) -> None:
+        """Battles ``battles`` (indices) act with the latents ``z`` [len(battles)] from now on."""
+        self.noise_onehot[battles] = 0.0
+        self.noise_onehot[battles, :, z] = 1.0
 
     def forget(self, battles: np.ndarray) -> None:
         """Zero the last actions of restarting battles (bool [B])."""

@@ -71,6 +71,7 @@ def episodes_to_batch(episodes: list[dict]) -> EpisodeBatch:
         truncated=stack("truncated", t_max, False),
         filled=torch.arange(t_max)[None, :] < lengths[:, None],
         epsilon=stack("epsilon", t_max + 1, 0),
+        noise=torch.tensor([e.get("noise", 0) for e in episodes], dtype=torch.int64),
     )
 
 

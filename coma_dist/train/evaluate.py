@@ -11,7 +11,7 @@ from coma_dist.config import ActorConfig, Config, EnvConfig, EvalConfig
 from coma_dist.envs.factory import make_env
 from coma_dist.envs.protocol import MultiAgentEnv
 from coma_dist.nn.actor import RNNActor, load_flat_parameters
-from coma_dist.train.acting import act
+from coma_dist.train.acting import act, draw_noise
 from coma_dist.train.episodes import EpisodeStats
 from coma_dist.train.rollout import RolloutCollector
 
@@ -110,6 +110,7 @@ class ActorPolicy:
         self.generator = torch.Generator().manual_seed(seed)
         self.hidden = actor.init_hidden(self.b * self.n)
         self.last = torch.zeros(self.b, self.n, self.a)
+        self.noise = torch.zeros(self.b, actor_cfg.noise_dim)  # MAVEN's z of each battle, one-hot (else empty)
 
     @torch.no_grad()
     def __call__(self, env: MultiAgentEnv) -> np.ndarray:
@@ -119,6 +120,9 @@ class ActorPolicy:
             self.hidden = self.hidden.reshape(self.b, self.n, -1).masked_fill(fresh[:, None, None], 0.0)
             self.hidden = self.hidden.reshape(self.b * self.n, -1)
             self.last = self.last.masked_fill(fresh[:, None, None], 0.0)
+            if self.cfg.noise_dim and bool(fresh.any()):
+                z = draw_noise(self.actor, env.get_state()[fresh.numpy()], self.generator)
+                self.noise[fresh] = torch.eye(self.cfg.noise_dim)[torch.from_numpy(z)]
         actions, _, self.hidden = act(
             self.actor,
             self.cfg,
@@ -129,6 +133,7 @@ class ActorPolicy:
             0.0,
             self.generator,
             self.greedy,
+            self.noise if self.cfg.noise_dim else None,
         )
         self.last = torch.eye(self.a)[actions]
         return actions.numpy()

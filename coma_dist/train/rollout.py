@@ -18,7 +18,7 @@ from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
-from coma_dist.train.acting import act
+from coma_dist.train.acting import act, draw_noise
 from coma_dist.train.episodes import ROW_FIELDS, STEP_FIELDS, EpisodeStats, episode_buffers, episodes_to_batch
 
 
@@ -56,6 +56,7 @@ class RolloutCollector:
         hidden = self.actor.init_hidden(b * n).to(dev)
         last_onehot = torch.zeros(b, n, a, device=dev)
         eye = torch.eye(a, device=dev)
+        z, noise = self._draw_noise(env.get_state())
         for t in range(rows):
             obs, avail = env.get_obs(), env.get_avail_actions()
             actions_t, chosen_p, hidden = act(
@@ -68,6 +69,7 @@ class RolloutCollector:
                 epsilon,
                 self.generator,
                 greedy,
+                noise,
             )
             actions = actions_t.cpu().numpy()
             if record:
@@ -96,5 +98,14 @@ class RolloutCollector:
             episode = {k: bufs[k][i, : length + 1] for k in ROW_FIELDS + ("epsilon",)}
             episode.update({k: bufs[k][i, :length] for k in STEP_FIELDS})
             episode["length"] = length
+            episode["noise"] = int(z[i])
             episodes.append(episode)
         return episodes_to_batch(episodes), stats
+
+    def _draw_noise(self, state: np.ndarray) -> tuple[np.ndarray, torch.Tensor | None]:
+        """MAVEN's z of each battle from its initial state, and its one-hot for the actor (none: zeros, None)."""
+        z_dim = self.actor_cfg.noise_dim
+        if not z_dim:
+            return np.zeros(self.n_envs, np.int64), None
+        z = draw_noise(self.actor, state, self.generator)
+        return z, torch.eye(z_dim, device=self.device)[torch.from_numpy(z).to(self.device)]

@@ -34,7 +34,7 @@ from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.config import ActorConfig
 from coma_dist.envs.protocol import EnvInfo, MultiAgentEnv
 from coma_dist.nn.actor import RNNActor
-from coma_dist.train.acting import BatchActing
+from coma_dist.train.acting import BatchActing, draw_noise
 from coma_dist.train.episodes import (
     ROW_FIELDS,
     STEP_FIELDS,
@@ -70,6 +70,9 @@ class StreamingCollector:
         self.hidden = actor.init_hidden(b * n).to(device)
         self.finished: deque[dict] = deque()
         self.started = False
+        self.noise_dim = actor_cfg.noise_dim  # MAVEN's latent: one z per episode, drawn at its first step
+        self.z = np.zeros(b, np.int64)  # each battle's z
+        self.fresh = np.ones(b, bool)  # the battle's episode starts at its next step and has no z yet
         self.policy_version = 0  # set by the owner when the actor's parameters change
 
     def _set_buffers(self, buf: dict[str, np.ndarray]) -> None:
@@ -124,6 +127,7 @@ class StreamingCollector:
         self.t[:], self.returns[:], self.won[:] = 0, 0.0, False
         self.hidden = torch.zeros_like(self.hidden)
         self.acting.last_onehot[...] = 0.0
+        self.fresh[:] = True
 
     def step(self, epsilon: float) -> int:
         """One batched step of every battle; returns the env steps taken (battles that were live).
@@ -135,11 +139,13 @@ class StreamingCollector:
             self.env.reset()
             self.started = True
         env, flat, done = self.env, self._flat, self.ended
-        obs, avail = env.get_obs(), env.get_avail_actions()
+        obs, avail, state = env.get_obs(), env.get_avail_actions(), env.get_state()
+        if self.noise_dim and self.fresh.any():
+            self._draw_noise(state)
         actions, chosen_p, self.hidden = self.acting(obs, avail, self.hidden, epsilon, self.generator)
         rows = self._row0 + self.t
         flat["obs"][rows], flat["avail"][rows], flat["actions"][rows] = obs, avail, actions
-        flat["state"][rows] = env.get_state()
+        flat["state"][rows] = state
         flat["probs"][rows], flat["version"][rows], flat["epsilon"][rows] = chosen_p, self.policy_version, epsilon
         if done.any():
             return self._step_some_ended(done, rows, actions)
@@ -179,9 +185,17 @@ class StreamingCollector:
         self.ended = ended_now
         return self.n_envs - ended.size
 
+    def _draw_noise(self, state: np.ndarray) -> None:
+        """MAVEN: a z for each battle whose episode starts now, from p(z | s_0), into the actor's input."""
+        starting = np.flatnonzero(self.fresh)
+        self.z[starting] = draw_noise(self.actor, state[starting], self.generator)
+        self.acting.set_noise(starting, self.z[starting])
+        self.fresh[starting] = False
+
     def _forget(self, battles: np.ndarray) -> None:
         """Zero the GRU state and last action of restarting battles (bool [B])."""
         self.acting.forget(battles)
+        self.fresh |= battles
         if self.hidden.device.type == "cpu":  # the actor's fresh output, zeroed in place through a numpy view
             self.hidden.numpy()[np.repeat(battles, self.n_agents)] = 0.0
             return
@@ -195,6 +209,7 @@ class StreamingCollector:
         episode = {k: buf[k][i, : length + 1].copy() for k in ROW_FIELDS + TAG_FIELDS}
         episode.update({k: buf[k][i, :length].copy() for k in STEP_FIELDS})
         episode.update({"length": length, "return": float(self.returns[i]), "won": bool(self.won[i])})
+        episode["noise"] = int(self.z[i])
         return episode
 
     # ------------------------------------------------------------ checkpoints
@@ -212,6 +227,8 @@ class StreamingCollector:
                 for e in self.finished
             ],
             "started": self.started,
+            "noise": torch.from_numpy(self.z.copy()),
+            "fresh": torch.from_numpy(self.fresh.copy()),
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -224,6 +241,11 @@ class StreamingCollector:
             {k: (v.numpy() if isinstance(v, torch.Tensor) else v) for k, v in e.items()} for e in sd["finished"]
         )
         self.started = bool(sd["started"])
+        if "noise" in sd:  # checkpoints from before MAVEN hold no latent (and need none)
+            self.z, self.fresh = sd["noise"].numpy().copy(), sd["fresh"].numpy().copy()
+            if self.noise_dim:
+                live = np.flatnonzero(~self.fresh)
+                self.acting.set_noise(live, self.z[live])
 
 
 def episode_stats(episodes: list[dict]) -> EpisodeStats:

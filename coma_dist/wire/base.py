@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 
 # wire dtype code -> numpy dtype; anything else is refused (no object, void or complex arrays)
 DTYPES: dict[str, np.dtype] = {

@@ -9,7 +9,8 @@ produced each action, because a worker adopts new parameters mid-episode.
 :func:`unpack_episodes` refuses anything a buggy or hostile sender could use to corrupt
 training: shapes that disagree with the spec, non-finite floats, out-of-range or
 unavailable actions, rows without an available action, probabilities outside (0, 1],
-versions from the future, episodes that do not end exactly at their last step. The
+versions from the future, episodes that do not end exactly at their last step, a latent z outside
+the spec's ``noise_dim`` values. The
 returned episodes are views of the received frames (no copy); the return is
 recomputed from the rewards rather than trusted.
 """
@@ -21,13 +22,24 @@ import numpy as np
 from coma_dist.wire.base import PROTOCOL_VERSION, Message, WireError
 from coma_dist.wire.messages import EPISODES, make
 
-SPEC_KEYS = ("env", "map", "n_agents", "n_actions", "obs_shape", "state_shape", "episode_limit", "protocol")
+SPEC_KEYS = (
+    "env",
+    "map",
+    "n_agents",
+    "n_actions",
+    "obs_shape",
+    "state_shape",
+    "episode_limit",
+    "noise_dim",
+    "protocol",
+)
 ROW_ARRAYS = ("obs", "state", "avail", "actions", "probs", "version", "epsilon")
 STEP_ARRAYS = ("reward", "terminated", "truncated")
 
 
-def make_spec(env_name: str, map_name: str, info: dict) -> dict:
-    """What both sides must agree on before a worker's episodes mean anything to the learner."""
+def make_spec(env_name: str, map_name: str, info: dict, noise_dim: int = 0) -> dict:
+    """What both sides must agree on before a worker's episodes mean anything to the learner
+    (``noise_dim``: the values of MAVEN's latent z, 0 without one)."""
     return {
         "env": env_name,
         "map": map_name,
@@ -36,6 +48,7 @@ def make_spec(env_name: str, map_name: str, info: dict) -> dict:
         "obs_shape": int(info["obs_shape"]),
         "state_shape": int(info["state_shape"]),
         "episode_limit": int(info["episode_limit"]),
+        "noise_dim": int(noise_dim),
         "protocol": PROTOCOL_VERSION,
     }
 
@@ -56,6 +69,7 @@ def pack_episodes(episodes: list[dict], session: str, sender: str = "", seq: int
     arrays["actions"] = arrays["actions"].astype(np.int64, copy=False)
     arrays["lengths"] = lengths
     arrays["won"] = np.array([e["won"] for e in episodes], bool)
+    arrays["noise"] = np.array([e.get("noise", 0) for e in episodes], np.int64)
     return make(EPISODES, sender=sender, seq=seq, arrays=arrays, session=session)
 
 
@@ -86,6 +100,7 @@ def _check_shapes(a: dict[str, np.ndarray], spec: dict, max_episodes: int) -> tu
         ("terminated", (steps,)),
         ("truncated", (steps,)),
         ("won", (k,)),
+        ("noise", (k,)),
     ):
         _expect(name, a[name], shape)
     return steps, rows
@@ -107,6 +122,8 @@ def _check_values(a: dict[str, np.ndarray], spec: dict, lengths: np.ndarray, cur
         raise WireError("values", "behaviour probabilities outside (0, 1]")
     if not ((eps >= 0) & (eps <= 1)).all():
         raise WireError("values", "epsilon outside [0, 1]")
+    if a["noise"].min() < 0 or a["noise"].max() >= max(1, spec.get("noise_dim", 0)):
+        raise WireError("values", f"latent z outside 0..{max(1, spec.get('noise_dim', 0)) - 1}")
     if a["version"].min() < 0 or a["version"].max() > current_version:
         raise WireError("values", f"policy versions outside 0..{current_version}")
     ends = np.cumsum(lengths) - 1  # index of each episode's last step
@@ -129,5 +146,6 @@ def unpack_episodes(msg: Message, spec: dict, current_version: int, max_episodes
         episode = {k: a[k][r0 : r0 + length + 1] for k in ROW_ARRAYS}
         episode.update({k: a[k][s0 : s0 + length] for k in STEP_ARRAYS})
         episode.update({"length": length, "return": float(returns[j]), "won": bool(a["won"][j])})
+        episode["noise"] = int(a["noise"][j])
         episodes.append(episode)
     return episodes

@@ -108,6 +108,7 @@ ARRAYS: dict[str, dict[str, tuple[str, int]]] = {
         "truncated": ("b1", 1),
         "lengths": ("i4", 1),
         "won": ("b1", 1),
+        "noise": ("i8", 1),
     },
 }
 

@@ -20,6 +20,7 @@ import pytest
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
+from coma_dist.train.run_dir import load_checkpoint
 from coma_dist.wire import messages as m
 from coma_dist.wire.base import PROTOCOL_VERSION
 from coma_dist.wire.codec import decode, encode
@@ -323,6 +324,7 @@ def episodes_message(
         "truncated": np.zeros(steps, bool),
         "lengths": np.full(k, length, np.int32),
         "won": np.zeros(k, bool),
+        "noise": np.zeros(k, np.int64),
     }
     return m.make(m.EPISODES, sender=sender, arrays=arrays, session=session)
 
@@ -689,10 +691,12 @@ def test_ctrl_c_on_coma_train_stops_every_process_and_leaves_a_checkpoint(tmp_pa
 # ---------------------------------------------------------------- 8. a value-based learner through the service
 
 
-def test_qmix_trains_through_the_learner_and_a_worker_from_every_episode(tmp_path):
+def test_a_value_learner_trains_through_the_learner_and_a_worker_from_every_episode(tmp_path):
+    """MAVEN: QMIX's learner, epsilon-greedy workers and replay, plus its latent z drawn on the worker, sent with
+    each episode and read back by the learner (the noise policy's figures come from those episodes)."""
     with Daemons(tmp_path) as d:
         learner = d.learner(
-            "algo=qmix",
+            "algo=maven",
             "value.batch_size=8",
             "value.buffer_size=64",
             "value.updates_per_batch=1",
@@ -705,9 +709,13 @@ def test_qmix_trains_through_the_learner_and_a_worker_from_every_episode(tmp_pat
     rows = read_jsonl(run / "metrics.jsonl")
     train = [r for r in rows if r["kind"] == "train"]
     assert train[-1]["q_updates"] > 0 and train[-1]["replay_episodes"] >= 8
+    assert train[-1]["mi_loss"] > 0 and train[-1]["noise_entropy"] > 0  # the noise policy learned from them
+    ckpt = load_checkpoint(sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1])
+    z = ckpt["learner"]["replay"]["data"]["noise"]
+    assert sorted(set(z.tolist())) == [0, 1]  # both values of z came over the wire with the episodes
     assert train[0]["epsilon"] > 0.9  # the epsilon-greedy schedule (1.0 -> 0.05 over 50k steps), not COMA's
     final = [r for r in rows if r["kind"] == "eval"][-1]
     assert final["final"] and "greedy_win_rate" in final and "sampled_win_rate" not in final
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["algo"] == "qmix" and not summary["interrupted"]
+    assert summary["algo"] == "maven" and not summary["interrupted"]
     assert summary["episodes_dropped_stale"] == 0  # off-policy: lag is measured, never a reason to drop

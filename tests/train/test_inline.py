@@ -199,7 +199,7 @@ def test_resume_with_another_eval_episodes_restarts_the_eval_battles(tmp_path):
     assert evals and resumed.t_env >= 1200
 
 
-@pytest.mark.parametrize("algo", ["qmix", "qtran_base"])  # vdn: qmix's learner class, the same state
+@pytest.mark.parametrize("algo", ["qmix", "qtran_base", "maven"])  # vdn: qmix's learner class, the same state
 def test_a_value_based_run_resumes_bit_exact_with_its_replay(tmp_path, algo):
     value = [f"algo={algo}", "value.batch_size=8", "value.buffer_size=64", "value.target_update_interval=16"]
     value += ["value.updates_per_batch=1"]
@@ -212,7 +212,8 @@ def test_a_value_based_run_resumes_bit_exact_with_its_replay(tmp_path, algo):
     assert len(resumed.learner.replay) == len(first.learner.replay) > 8  # the replay came back with the run
     resumed.train()
     assert resumed.t_env == full.t_env and full.learner.counters["q_updates"] > 0
-    for name in ("actor", "mixer", "target_actor", "target_mixer"):
+    maven = ("discrim",) if algo == "maven" else ()  # its noise policy is in the actor
+    for name in ("actor", "mixer", "target_actor", "target_mixer", *maven):
         for p_full, p_res in zip(
             getattr(full.learner, name).parameters(), getattr(resumed.learner, name).parameters(), strict=True
         ):

@@ -12,8 +12,7 @@ import torch
 
 from coma_dist.config import ActorConfig, EnvConfig
 from coma_dist.envs.factory import make_env
-from coma_dist.nn.actor import RNNActor
-from coma_dist.nn.inputs import actor_input_dim
+from coma_dist.nn.inputs import make_actor
 from coma_dist.train.acting import act
 from coma_dist.train.episodes import ROW_FIELDS, STEP_FIELDS, TAG_FIELDS, episode_buffers
 from coma_dist.train.streaming import StreamingCollector
@@ -32,12 +31,24 @@ class Reference:
         self.hidden, self.last = actor.init_hidden(b * n), torch.zeros(b, n, a)
         self.finished: list[dict] = []
         self.policy_version = 0
+        self.z, self.needs_z = torch.zeros(b, dtype=torch.int64), np.ones(b, bool)  # MAVEN's latent per battle
         env.reset()
+
+    def draw_z(self, state: np.ndarray) -> torch.Tensor | None:
+        """A z from p(z | s_0) for each battle whose episode starts now; the one-hot of every battle's z."""
+        if not self.cfg.noise_dim:
+            return None
+        if self.needs_z.any():
+            probs = self.actor.noise_probs(torch.from_numpy(state[self.needs_z]))
+            self.z[torch.from_numpy(self.needs_z)] = torch.multinomial(probs, 1, generator=self.generator)[:, 0]
+            self.needs_z[:] = False
+        return torch.nn.functional.one_hot(self.z, self.cfg.noise_dim).float()
 
     @torch.inference_mode()
     def step(self, epsilon: float) -> int:
         env, buf, b, n = self.env, self.buf, self.b, self.n
         obs, avail = env.get_obs(), env.get_avail_actions()
+        noise = self.draw_z(env.get_state())
         actions_t, chosen, self.hidden = act(
             self.actor,
             self.cfg,
@@ -47,6 +58,7 @@ class Reference:
             self.hidden,
             epsilon,
             self.generator,
+            noise=noise,
         )
         actions, rows, envs = actions_t.numpy(), self.t, np.arange(b)
         buf["obs"][envs, rows], buf["avail"][envs, rows], buf["actions"][envs, rows] = obs, avail, actions
@@ -58,6 +70,7 @@ class Reference:
             episode = {k: buf[k][i, : length + 1].copy() for k in ROW_FIELDS + TAG_FIELDS}
             episode.update({k: buf[k][i, :length].copy() for k in STEP_FIELDS})
             episode.update({"length": length, "return": float(self.returns[i]), "won": bool(self.won[i])})
+            episode["noise"] = int(self.z[i])
             self.finished.append(episode)
         result = env.step(actions)
         live = ~done
@@ -74,6 +87,7 @@ class Reference:
             self.hidden = self.hidden.reshape(b, n, -1).masked_fill(fresh[:, None, None], 0.0).reshape(b * n, -1)
             self.last = self.last.masked_fill(fresh[:, None, None], 0.0)
             self.t[done], self.returns[done], self.won[done] = 0, 0.0, False
+            self.needs_z |= done
         self.ended = ended_now
         return int(live.sum())
 
@@ -84,7 +98,7 @@ def pair(n_envs: int, cfg: ActorConfig, trainable: bool) -> tuple[StreamingColle
         env = make_env(EnvConfig(map="3m", n_envs=n_envs), seed=n_envs)
         info = env.get_env_info()
         torch.manual_seed(n_envs)
-        actor = RNNActor(actor_input_dim(info, cfg), cfg.hidden_dim, info["n_actions"])
+        actor = make_actor(info, cfg)
         if not trainable:  # as a worker builds it; the inline trainer's actor keeps requires_grad
             actor.eval().requires_grad_(False)
         made.append((env, actor, info))
@@ -111,6 +125,8 @@ def same_episode(a: dict, b: dict) -> None:
         (5, ActorConfig(hidden_dim=16), True),
         (3, ActorConfig(hidden_dim=8, obs_last_action=False), False),
         (4, ActorConfig(hidden_dim=8, obs_agent_id=False), False),
+        (6, ActorConfig(hidden_dim=8, action_selector="epsilon_greedy", noise_dim=3), False),  # MAVEN's agent
+        (3, ActorConfig(hidden_dim=8, noise_dim=2, noise_policy="uniform", obs_agent_id=False), True),
     ],
 )
 def test_episodes_and_state_are_those_of_the_reference(n_envs, cfg, trainable):
@@ -130,3 +146,5 @@ def test_episodes_and_state_are_those_of_the_reference(n_envs, cfg, trainable):
     assert torch.equal(sd["t"], torch.from_numpy(ref.t)) and torch.equal(sd["ended"], torch.from_numpy(ref.ended))
     assert torch.equal(sd["returns"], torch.from_numpy(ref.returns))
     assert torch.equal(collector.generator.get_state(), ref.generator.get_state())
+    if cfg.noise_dim:  # every z was drawn: more than one value among the episodes, each constant over its episode
+        assert len({e["noise"] for e in finished}) > 1 and torch.equal(sd["noise"], ref.z)

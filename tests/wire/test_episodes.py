@@ -234,6 +234,9 @@ CORRUPTIONS = [
     pytest.param(_second_terminal, "values", "end", id="two terminal flags"),
     pytest.param(_truncated_mid_episode, "values", "end", id="truncated flag mid-episode"),
     pytest.param(_no_terminal, "values", "end", id="no terminal flag"),
+    pytest.param(cut("noise", index=np.s_[:-1]), "shape", "", id="latent count"),
+    pytest.param(put("noise", 1, 1), "values", "latent", id="a latent where the spec has none"),
+    pytest.param(put("noise", 0, -1), "values", "latent", id="negative latent"),
 ]
 
 
@@ -263,6 +266,13 @@ def test_the_untouched_copy_is_accepted(collected, received):
 )
 def test_boundary_values_are_accepted(collected, received, edit):
     assert len(unpack(corrupted(received, edit), collected)) == K
+
+
+def test_latents_within_the_specs_noise_dim_are_accepted_and_kept(collected, received):
+    _, spec, _ = collected
+    with_z = corrupted(received, put("noise", np.s_[:3], [2, 0, 1]))
+    assert [e["noise"] for e in unpack(with_z, collected, spec={**spec, "noise_dim": 3})][:3] == [2, 0, 1]
+    assert rejected(with_z, collected, spec={**spec, "noise_dim": 2}).reason == "values"
 
 
 def test_version_must_not_be_ahead_of_the_learner(collected, received):

@@ -172,7 +172,7 @@ def test_round_trip_gives_an_equal_record(type_):
 def test_the_wire_map_is_the_same_as_before(type_):
     head = msgpack.unpackb(bytes(encode(built(type_))[0]))
     assert head["b"] == body_for(type_) and list(head["b"]) == list(m.BODIES[type_])
-    assert head["p"] == PROTOCOL_VERSION == 2
+    assert head["p"] == PROTOCOL_VERSION == 3  # 3: episodes carry MAVEN's latent z (the "noise" array)
 
 
 def test_header_bytes_equal_a_plain_dict_body_packed():
