@@ -10,7 +10,7 @@ from coma_dist.report import PAPER_ALGOS
 def test_the_default_algorithms_are_the_paper_s_columns_this_project_has():
     assert set(ALGOS) | set(MISSING) == set(PAPER_ALGOS)
     assert set(ALGOS) <= set(IMPLEMENTED) and not set(MISSING) & set(IMPLEMENTED)
-    assert {"de_coma", "coma", "qmix", "vdn"} <= set(ALGOS)
+    assert ALGOS == PAPER_ALGOS and not MISSING  # all six columns of Table 3 since MAVEN
 
 
 def test_de_over_another_algorithm_is_named_de_algo():
