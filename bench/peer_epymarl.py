@@ -1,18 +1,24 @@
-"""EPyMARL and coma-dist side by side: COMA on the same tasks, the same wall-clock budget, one after the other.
+"""EPyMARL and coma-dist side by side: one algorithm on the same tasks, the same wall-clock budget, one after the other.
 
     python bench/peer_epymarl.py --epymarl ~/epymarl --epymarl-python ~/epymarl-venv/bin/python --budget 300
+    python bench/peer_epymarl.py --epymarl ~/epymarl --epymarl-python ~/epymarl-venv/bin/python --algo qmix
 
-EPyMARL (github.com/uoe-agents/epymarl) is run from its checkout with its own interpreter (a venv with its
-requirements, without their torch lines, and the task packages), with its COMA defaults (``--config=coma``:
-ten parallel env processes, n-step critic, standardised rewards) and its wrappers (``gymma``, ``smaclite``);
-coma-dist with its defaults (``coma train --inline``). Both are evaluated on the same schedule for the
-comparison (every ``--eval-interval`` env steps of the task, 32 episodes, greedy), the only settings changed
-from either tool's defaults; each run is stopped when its budget is spent (EPyMARL with SIGTERM, coma-dist
-with SIGINT, which checkpoints and writes its summary). Per task and tool: env steps/s over the budget, the
-peak resident memory of its process tree, the greedy test return and the sampled return at equal env steps
-(the last evaluation at or before the fewer steps of the two) and at equal wall time (the last evaluation of
-each). Sampled: coma-dist's sampled test (epsilon 0); EPyMARL's COMA trains on its sampled policy with no
-extra exploration and has no sampled test, so its training return over the same window stands in.
+``--algo`` (coma, the default; qmix; vdn) picks the algorithm on both sides: ``algo=<algo>`` for coma-dist,
+``--config=<algo>`` (``src/config/algs/<algo>.yaml``) for EPyMARL. EPyMARL (github.com/uoe-agents/epymarl) is
+run from its checkout with its own interpreter (a venv with its requirements, without their torch lines, and
+the task packages), with its defaults for the algorithm (COMA: ten parallel env processes, n-step critic,
+standardised rewards; QMIX and VDN: one env, epsilon 1 -> 0.05 over 50k steps, a 5,000-episode replay) and
+its wrappers (``gymma``, ``smaclite``); coma-dist with its defaults (``coma train --inline``). Both are
+evaluated on the same schedule for the comparison (every ``--eval-interval`` env steps, by default the task's,
+32 episodes, greedy), the only settings changed from either tool's defaults; each run is stopped when its
+budget is spent (EPyMARL with SIGTERM, coma-dist with SIGINT, which checkpoints and writes its summary). Per
+task and tool: env steps/s over the budget, the peak resident memory of its process tree, the greedy test
+return (COMA: and the sampled return) at equal env steps (the last evaluation at or before the fewer steps of
+the two) and at equal wall time (the last evaluation of each). Sampled, for COMA only: coma-dist's sampled
+test (epsilon 0); EPyMARL's COMA trains on its sampled policy with no extra exploration and has no sampled
+test, so its training return over the same window stands in. QMIX and VDN have no sampled figure: at epsilon
+0 an epsilon-greedy agent is greedy (coma-dist runs with ``eval.sampled=false``), and EPyMARL's training
+return (``return_mean``) is that of its epsilon-greedy exploration, not of a policy either tool tests.
 
 Tasks (``--tasks``): lbforaging Foraging-10x10-3p-3f-v3 (limit 50), rware rware-tiny-2ag-v2 (500),
 simple_spread_v3 (25; mpe2 here, pettingzoo 1.24's mpe module for EPyMARL: the same env before it moved),
@@ -75,6 +81,8 @@ TASKS = {
     ),
 }
 SMACLITE_3M_CONFIG = "smaclite_3m_coma_dist.yaml"  # written into EPyMARL's src/config/envs/ (see write_env_config)
+ALGOS = ("coma", "qmix", "vdn")  # in both tools under these names (EPyMARL: src/config/algs/<algo>.yaml)
+VALUE_ALGOS = ("qmix", "vdn")  # epsilon-greedy: greedy at test time, so no sampled return to report
 
 
 def write_env_config(checkout: Path) -> None:
@@ -128,7 +136,8 @@ def run_for(cmd: list[str], cwd: Path, budget: float, stop_signal: int, log: Pat
     return {"wall_s": stopped, "peak_rss_bytes": peak, "returncode": proc.returncode}
 
 
-def ours(task: Task, budget: float, work: Path) -> dict:
+def ours(task: Task, algo: str, budget: float, interval: int, work: Path) -> dict:
+    """coma-dist inline; the sampled test only where it differs from the greedy one (not epsilon-greedy)."""
     run_dir = work / "ours"
     cmd = [
         sys.executable,
@@ -138,32 +147,34 @@ def ours(task: Task, budget: float, work: Path) -> dict:
         "--inline",
         "--quiet",
         *task.ours,
+        f"algo={algo}",
         "t_max=100000000",
-        f"eval.interval={task.eval_interval}",
+        f"eval.interval={interval}",
         "eval.episodes=32",
-        "eval.sampled=true",
+        f"eval.sampled={str(algo not in VALUE_ALGOS).lower()}",
         "eval.greedy=true",
         f"run_dir={run_dir}",
     ]
     stats = run_for(cmd, Path.cwd(), budget, signal.SIGINT, work / "ours.log")
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines() if line]
     evals = [r for r in records if r.get("kind") == "eval" and not r.get("final")]
-    curve = [(r["t_env"], r["greedy_return"], r["sampled_return"]) for r in evals]
+    curve = [(r["t_env"], r["greedy_return"], r.get("sampled_return")) for r in evals]
     steps = max((r.get("t_env", 0) for r in records), default=0)
     return {**stats, "env_steps": steps, "curve": curve}
 
 
-def theirs(task: Task, budget: float, work: Path, checkout: Path, python: str) -> dict:
+def theirs(task: Task, algo: str, budget: float, interval: int, work: Path, checkout: Path, python: str) -> dict:
+    """EPyMARL's main.py; its curve from the sacred observer's info.json (the same keys for every algorithm)."""
     results = checkout / "results" / "sacred"  # where EPyMARL's sacred observer writes, whatever the options
     before = set(results.glob("*/*/*/info.json"))
     cmd = [
         python,
         "src/main.py",
-        "--config=coma",
+        f"--config={algo}",
         *task.theirs,
         "t_max=100000000",
         "use_cuda=False",
-        f"test_interval={task.eval_interval}",
+        f"test_interval={interval}",
         "test_nepisode=32",
         "test_greedy=True",
         "save_model=False",
@@ -173,18 +184,19 @@ def theirs(task: Task, budget: float, work: Path, checkout: Path, python: str) -
     if not info_files:
         raise RuntimeError(f"EPyMARL wrote no new info.json under {results}; see {work / 'epymarl.log'}")
     info = json.loads(info_files[-1].read_text())
-
-    def series(key: str) -> list[tuple[int, float]]:
-        values = [v["value"] if isinstance(v, dict) else v for v in info.get(key, [])]
-        return list(zip(info.get(f"{key}_T", []), values, strict=False))
-
-    tests, train = series("test_return_mean"), series("return_mean")
+    tests, train = series(info, "test_return_mean"), series(info, "return_mean")
     curve = []
-    for t, greedy in tests:  # the sampled stand-in: the training return logged nearest before the test
+    for t, greedy in tests:  # COMA's sampled stand-in: the training return logged nearest before the test
         before = [r for s, r in train if s <= t]
-        curve.append((t, greedy, before[-1] if before else None))
+        curve.append((t, greedy, before[-1] if before and algo not in VALUE_ALGOS else None))
     steps = max([t for t, _ in train] + [t for t, _ in tests] + [0])
     return {**stats, "env_steps": steps, "curve": curve}
+
+
+def series(info: dict, key: str) -> list[tuple[int, float]]:
+    """(t_env, value) of one of EPyMARL's logged stats; sacred writes numpy scalars as {"py/object", "value"}."""
+    values = [v["value"] if isinstance(v, dict) else v for v in info.get(key, [])]
+    return list(zip(info.get(f"{key}_T", []), values, strict=False))
 
 
 def at_steps(curve: list, steps: int) -> tuple | None:
@@ -192,16 +204,21 @@ def at_steps(curve: list, steps: int) -> tuple | None:
     return points[-1] if points else None
 
 
-def fmt(point: tuple | None) -> str:
+def fmt(point: tuple | None, sampled: bool = True) -> str:
+    """Greedy / sampled return of an evaluation; greedy alone where the algorithm has no sampled figure."""
     if point is None:
         return "no evaluation yet"
-    sampled = f"{point[2]:.3f}" if point[2] is not None else "n/a"
-    return f"{point[1]:.3f} / {sampled} (at {point[0]:,})"
+    if not sampled:
+        return f"{point[1]:.3f} (at {point[0]:,})"
+    second = f"{point[2]:.3f}" if point[2] is not None else "n/a"
+    return f"{point[1]:.3f} / {second} (at {point[0]:,})"
 
 
-def table(results: dict) -> str:
+def table(results: dict, algo: str = "coma") -> str:
+    sampled = algo not in VALUE_ALGOS
+    returns = "greedy / sampled return" if sampled else "greedy return"
     lines = [
-        "| task | tool | env steps/s | peak memory | greedy / sampled return at equal env steps | at equal wall time |",
+        f"| task | tool | env steps/s | peak memory | {returns} at equal env steps | at equal wall time |",
         "|" + " --- |" * 6,
     ]
     for key, pair in results.items():
@@ -209,8 +226,8 @@ def table(results: dict) -> str:
         for tool, r in pair.items():
             lines.append(
                 f"| {TASKS[key].name} | {tool} | {r['env_steps'] / r['wall_s']:,.0f} | "
-                f"{r['peak_rss_bytes'] / 2**20:,.0f} MiB | {fmt(at_steps(r['curve'], fewer))} | "
-                f"{fmt(r['curve'][-1] if r['curve'] else None)} |"
+                f"{r['peak_rss_bytes'] / 2**20:,.0f} MiB | {fmt(at_steps(r['curve'], fewer), sampled)} | "
+                f"{fmt(r['curve'][-1] if r['curve'] else None, sampled)} |"
             )
     return "\n".join(lines)
 
@@ -220,27 +237,37 @@ def main() -> int:
     ap.add_argument("--epymarl", type=Path, required=True, help="a checkout of EPyMARL")
     ap.add_argument("--epymarl-python", required=True, help="the interpreter of EPyMARL's venv")
     ap.add_argument("--budget", type=float, default=300.0, help="wall-clock seconds per tool and task")
+    ap.add_argument("--algo", choices=ALGOS, default="coma", help="the algorithm, on both sides")
     ap.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {','.join(TASKS)}")
+    ap.add_argument("--eval-interval", type=int, help="env steps between evaluations (default: the task's)")
     ap.add_argument("--out", type=Path, default=Path("runs/peer_epymarl"))
     args = ap.parse_args()
     if not (args.epymarl / "src" / "main.py").is_file():
         ap.error(f"{args.epymarl}: no src/main.py (expected a checkout of EPyMARL)")
+    if not (args.epymarl / "src" / "config" / "algs" / f"{args.algo}.yaml").is_file():
+        ap.error(f"{args.epymarl}: no src/config/algs/{args.algo}.yaml (this EPyMARL has no {args.algo})")
+    keys = args.tasks.split(",")
+    if unknown := [k for k in keys if k not in TASKS]:
+        ap.error(f"--tasks: unknown {','.join(unknown)} (choose from {','.join(TASKS)})")
+    if args.eval_interval is not None and args.eval_interval <= 0:
+        ap.error(f"--eval-interval must be > 0, got {args.eval_interval}")
     args.out.mkdir(parents=True, exist_ok=True)
     write_env_config(args.epymarl)
     results = {}
-    for key in args.tasks.split(","):
+    for key in keys:
         task = TASKS[key]
-        work = Path(tempfile.mkdtemp(prefix=f"peer_{key}_", dir=args.out))
-        print(f"peer_epymarl: {task.name}: coma-dist for {args.budget:.0f} s", file=sys.stderr, flush=True)
-        mine = ours(task, args.budget, work)
-        print(f"peer_epymarl: {task.name}: EPyMARL for {args.budget:.0f} s", file=sys.stderr, flush=True)
-        results[key] = {
-            "coma-dist": mine,
-            "EPyMARL": theirs(task, args.budget, work, args.epymarl, args.epymarl_python),
-        }
+        interval = args.eval_interval or task.eval_interval
+        work = Path(tempfile.mkdtemp(prefix=f"peer_{args.algo}_{key}_", dir=args.out))
+        say = f"peer_epymarl: {args.algo} on {task.name}:"
+        print(f"{say} coma-dist for {args.budget:.0f} s", file=sys.stderr, flush=True)
+        mine = ours(task, args.algo, args.budget, interval, work)
+        print(f"{say} EPyMARL for {args.budget:.0f} s", file=sys.stderr, flush=True)
+        other = theirs(task, args.algo, args.budget, interval, work, args.epymarl, args.epymarl_python)
+        setting = {"algo": args.algo, "eval_interval": interval}  # in each tool's row: report.json keeps its shape
+        results[key] = {"coma-dist": {**mine, **setting}, "EPyMARL": {**other, **setting}}
         (args.out / "report.json").write_text(json.dumps(results, indent=2) + "\n")
-    text = table(results) + (
-        f"\n\nBudget {args.budget:.0f} s per tool and task, one after the other on this "
+    text = table(results, args.algo) + (
+        f"\n\n{args.algo.upper()}, budget {args.budget:.0f} s per tool and task, one after the other on this "
         "machine; returns are each env's team return per episode.\n"
     )
     (args.out / "report.md").write_text(text)

@@ -3,7 +3,7 @@
     python bench/sc2_curves.py ~/MARL-Algorithms [3m 8m 2s3z 2s_vs_1sc] --seeds 3 --steps 1000000 [--algo qmix]
     python bench/sc2_curves.py ~/MARL-Algorithms 2s_vs_1sc --first-seed 1 --seeds 1   # split over processes
 
-Trains ``--algo`` (coma by default; qmix, vdn, qtran_base, qtran_alt: that repository ships SC2 runs of each)
+Trains ``--algo`` (coma by default; qmix, vdn, qtran_base, qtran_alt, maven: that repository ships SC2 runs of each)
 with our defaults on each map (inline, or ``--cluster``), evaluated as that repository's runs were: every
 5,000 env steps, 32 battles, sampled from the policy (epsilon 0; for the epsilon-greedy value learners that
 is the greedy policy, so only greedy is played), and greedy as ours is. Then per map: the curve mean over the
@@ -151,9 +151,15 @@ def plot(map_name: str, sc2: np.ndarray | None, ours: list[dict], out: Path, nam
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its result/<algo>/ folders)")
-    ap.add_argument("--algo", default="coma", help="coma, qmix, vdn, qtran_base or qtran_alt")
+    ap.add_argument("--algo", default="coma", help="coma, qmix, vdn, qtran_base, qtran_alt or maven")
     ap.add_argument("maps", nargs="*", default=list(MAPS))
     ap.add_argument("--report-only", action="store_true", help="tabulate the finished runs in --out, train nothing")
+    ap.add_argument(
+        "--runs-from",
+        type=Path,
+        help="with --report-only: the folder holding the finished runs (default --out), e.g. bench/de_vs_coma.py's "
+        "--out, whose value-learner runs are evaluated on this bench's schedule",
+    )
     add_experiment_args(ap, "runs/sc2_curves")
     args, maps, overrides = parse_experiment_args(ap)
     maps = maps or list(MAPS)
@@ -164,7 +170,7 @@ def main() -> int:
     runs = {}
     for map_name in maps:
         if args.report_only:
-            found = out.glob(f"{map_name}_{args.algo}_s*")
+            found = (args.runs_from or out).glob(f"{map_name}_{args.algo}_s*")
             runs[map_name] = sorted(p for p in found if (p / "summary.json").is_file())
         else:
             runs[map_name] = [train_one(map_name, seed, args, overrides) for seed in experiment_seeds(args)]

@@ -30,6 +30,15 @@ def test_equal_steps_takes_each_tools_last_evaluation_within_the_fewer_steps():
     assert peer_epymarl.fmt(None) == "no evaluation yet"
 
 
+def test_a_value_learner_is_reported_greedy_only_and_its_settings_reach_both_tools():
+    """QMIX / VDN: no sampled figure (greedy at epsilon 0; EPyMARL's training return is its exploration's)."""
+    point = {"env_steps": 100, "wall_s": 1.0, "peak_rss_bytes": 2**20, "curve": [(50, 0.25, None)]}
+    text = peer_epymarl.table({"lbforaging": {"coma-dist": point, "EPyMARL": point}}, "qmix")
+    assert "| greedy return at equal env steps |" in text and "0.250 (at 50) | 0.250 (at 50) |" in text
+    assert " / " not in text.splitlines()[2]
+    assert set(peer_epymarl.VALUE_ALGOS) < set(peer_epymarl.ALGOS) and "coma" in peer_epymarl.ALGOS
+
+
 def test_tree_rss_counts_the_children():
     child = subprocess.Popen([sys.executable, "-c", "import time; b = bytearray(64 << 20); time.sleep(30)"])
     try:
