@@ -302,6 +302,8 @@ def parse_override(text: str) -> tuple[list[str], object]:
         value = yaml.safe_load(raw) if raw != "" else ""
     except yaml.YAMLError:
         value = raw
+    if isinstance(value, dict | list) and not raw.lstrip().startswith(("{", "[")):
+        value = raw  # a mapping or list on a command line is written in braces; '::' (IPv6's any) is an address
     return key.split("."), value
 
 

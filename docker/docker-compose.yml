@@ -67,7 +67,7 @@ services:
 
   # Scale with --scale worker=N: no container_name and no host ports, so replicas never clash.
   # on-failure: a worker exits 0 only when the learner's run has finished; through a learner stop, restart or
-  # crash it stays up and reconnects by itself.
+  # crash it stays up and reconnects by itself; a worker stopped by a signal mid-run exits 143 and comes back.
   worker:
     <<: *coma-image
     command: >-

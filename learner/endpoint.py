@@ -114,7 +114,7 @@ class LearnerEndpoint:
             self.auth.stop()
             self.auth = None
         if self.ctx is not None:
-            self.ctx.term()
+            self.ctx.destroy(linger=0)  # closes any socket still open (a failed bind): term() alone would wait
             self.ctx = None
 
     # ------------------------------------------------------------ sending

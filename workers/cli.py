@@ -2,7 +2,10 @@
 
 With no ``--config`` the worker takes the learner's config at hello; with one, its
 env spec is checked against the learner's and a mismatch is refused on both sides.
-SIGTERM or Ctrl-C stops it cleanly (a goodbye to the learner, sockets closed).
+SIGTERM or Ctrl-C stops it cleanly (a goodbye to the learner, sockets closed). Exit status: 0 when the
+learner finished the run, 2 when refused (another env spec, a bad config), 3 after ``--give-up-s`` without a
+learner, 128 + the signal when stopped by one (143 for SIGTERM): a worker stopped mid-run did not finish, so a
+restart policy on failure brings it back. A key the learner's allow-list refuses is retried, as silence is.
 """
 
 from __future__ import annotations

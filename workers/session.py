@@ -54,7 +54,9 @@ MAX_BACKOFF_S = 32.0
 MAX_GRANT = 1 << 16  # a larger credit grant is ignored (a bad learner cannot make the worker hold unbounded)
 MAX_CREDIT = 1 << 20
 
-EXIT_CODES = {"stop": 0, "shutdown": 0, "refused": 2}  # the outcomes that end the worker, and its exit status
+# the outcomes that end the worker and its exit status; "stop" (a signal) is 128 + the signal: a worker stopped
+# before the run finished did not finish, so restart policies that restart on failure bring it back
+EXIT_CODES = {"stop": None, "shutdown": 0, "refused": 2}
 HAD_A_SESSION = ("lost", "dropped")  # ... and those after which the back-off and the give-up clock start over
 
 
@@ -163,7 +165,8 @@ class LearnerSession:
     def run(self, serve: Callable[[], str]) -> int:
         """Connect, ``serve()`` the connection (its outcome), and again, until the worker ends; the exit status.
 
-        0 when stopped or the learner finished, 2 when refused, 3 after ``--give-up-s`` without a learner.
+        0 when the learner finished the run, 2 when refused, 3 after ``--give-up-s`` without a learner, 128 + the
+        signal when stopped by one (143 for SIGTERM, 130 for Ctrl-C).
         """
         backoff = Backoff(self.opts.give_up_s, self.clock)
         while not self.stop:
@@ -171,7 +174,7 @@ class LearnerSession:
             if problem is None:
                 outcome = self._connection(serve)
                 if outcome in EXIT_CODES:
-                    return EXIT_CODES[outcome]
+                    return self._stopped() if outcome == "stop" else EXIT_CODES[outcome]
                 if outcome in HAD_A_SESSION:
                     backoff.reset()
                 problem = self.why(outcome)
@@ -182,7 +185,12 @@ class LearnerSession:
             wait_s = backoff.next()
             self.say(f"{problem}; retrying in {wait_s:.0f}s")
             self._sleep(wait_s)
-        return 0
+        return self._stopped()
+
+    def _stopped(self) -> int:
+        """The exit status of a stop: 128 + the signal that asked for it (0 when none did)."""
+        signum = getattr(self.stop, "signal", None)
+        return 128 + int(signum) if signum else 0
 
     def _connection(self, serve: Callable[[], str]) -> str:
         self.connect()
@@ -221,7 +229,7 @@ class LearnerSession:
             self.sleep(max(0.0, min(0.1, end - self.clock())))
 
     def close(self) -> None:
-        self.ctx.term()
+        self.ctx.destroy(linger=0)  # closes what a failed connection left open: term() alone would wait for it
 
     # ------------------------------------------------------------ one connection's sockets
     def adopt_cluster(self, cluster: ClusterConfig) -> None:

@@ -74,7 +74,8 @@ class RolloutWorker:
         )
 
     def run(self) -> int:
-        """0 after a clean stop or the learner's shutdown, 2 when refused, 3 after ``--give-up-s`` alone."""
+        """0 after the learner's shutdown (the run finished), 2 when refused, 3 after ``--give-up-s`` alone,
+        128 + the signal after a stop by one (143: SIGTERM)."""
         try:
             return self.session.run(self._serve)
         finally:

@@ -11,6 +11,10 @@ reason                 learner sees                                 worker sees
 ``plaintext``          a peer without CURVE (mechanism mismatch)    the same
 ``wrong_server_key``   a client encrypting for another server key   FAILED_NO_DETAIL
 =====================  ===========================================  =====================
+
+The learner's side cannot always tell the last two apart: libzmq reports some plaintext peers
+with a cryptographic protocol error rather than a mechanism mismatch, so the learner's line for
+``wrong_server_key`` names both causes. A worker knows whether it uses CURVE, so its own line is sure.
 """
 
 from __future__ import annotations
@@ -30,7 +34,11 @@ FAILURE_REASONS = ("unknown_key", "plaintext", "wrong_server_key", "other")
 # the learner's log line for each failure it sees (an unknown key is named with the key itself)
 LEARNER_HINTS = {
     "plaintext": "a peer without CURVE keys (a worker started without --keys-dir / --client-key?)",
-    "wrong_server_key": "the client encrypted for another server key (a stale server.key on that worker?)",
+    "wrong_server_key": (
+        "the handshake failed in its cryptography: a client that encrypted for another server key (a stale "
+        "server.key on that worker?) or, as libzmq reports some of them, a peer without CURVE keys (a worker "
+        "started without --keys-dir / --client-key?)"
+    ),
     "other": "a malformed or unexpected handshake",
 }
 

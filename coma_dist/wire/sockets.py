@@ -73,10 +73,20 @@ def bind_learner(ctx: zmq.Context, ends: Endpoints, max_message_bytes: int, keys
     from coma_dist.wire.auth import secure_server
 
     episodes, params, control = ctx.socket(zmq.PULL), ctx.socket(zmq.PUB), ctx.socket(zmq.ROUTER)
+    try:
+        return _bind_learner(episodes, params, control, ends, max_message_bytes, keys, secure_server)
+    except BaseException:  # a port taken or an address that cannot be bound: no socket left open to block term()
+        for sock in (episodes, params, control):
+            sock.close(linger=0)
+        raise
+
+
+def _bind_learner(episodes, params, control, ends: Endpoints, max_message_bytes: int, keys, secure) -> LearnerSockets:
     for sock in (episodes, params, control):
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.IPV6, 1)  # also binds IPv6 addresses (::1, ::); IPv4 ones work as before
         if keys is not None:
-            secure_server(sock, keys)
+            secure(sock, keys)
     for sock in (episodes, control):
         sock.setsockopt(zmq.MAXMSGSIZE, max_message_bytes)
     episodes.setsockopt(zmq.RCVHWM, 2)  # 1 starves a CURVE PULL in libzmq 4.3.5 (poll says POLLIN, recv EAGAIN)
@@ -105,6 +115,7 @@ def connect_worker(
     episodes, params, control = ctx.socket(zmq.PUSH), ctx.socket(zmq.SUB), ctx.socket(zmq.DEALER)
     for sock in (episodes, params, control):
         sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.IPV6, 1)  # a learner at an IPv6 address (--learner ::1)
         if keys is not None:
             secure_client(sock, keys)
     episodes.setsockopt(zmq.SNDHWM, send_hwm)

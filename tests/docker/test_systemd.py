@@ -141,7 +141,8 @@ def test_learner_unit(learner_unit):
 
 
 def test_worker_unit(worker_unit):
-    check_common(worker_unit, "on-failure")  # a worker exits 0 only when the run has finished
+    check_common(worker_unit, "always")  # after a finished run (exit 0) a worker waits for the next one
+    assert dict(worker_unit["Service"])["SuccessExitStatus"] == "143"  # systemctl stop: SIGTERM, exit 143, no failure
     daemon = parse_daemon("coma-worker@.service", exec_argv(worker_unit, f"coma-worker@{INSTANCE}.service", WORKER_ENV))
     check_worker(daemon)
     credential_dir = f"/run/credentials/coma-worker@{INSTANCE}.service"

@@ -397,7 +397,7 @@ def test_a_blackholed_worker_is_declared_dead_and_rejoins_when_the_link_heals(tm
             )
             # with the direct worker gone (a clean goodbye), only the linked worker's episodes can train
             direct.send(signal.SIGTERM)
-            assert direct.wait(20) == 0, direct.tail()
+            assert direct.wait(20) == 143, direct.tail()  # 128 + SIGTERM: stopped, not finished
             wait_until(connected_is(learner, 1), 10, "the direct worker left", d, watch=[learner, linked])
             dropped = metric_sum(learner.metrics(), DROPPED, reason="no_credit")
             before = learner.metric(UPDATES)
@@ -446,7 +446,7 @@ def test_a_worker_frozen_past_the_liveness_window_rejoins_cleanly_after_sigcont(
         wait_until(connected_is(learner, 2), 20, "the frozen worker rejoined", d, watch=everyone)
         assert joins(learner, "frozen") == 2
         direct.send(signal.SIGTERM)
-        assert direct.wait(20) == 0, direct.tail()
+        assert direct.wait(20) == 143, direct.tail()  # 128 + SIGTERM: stopped, not finished
         wait_until(connected_is(learner, 1), 10, "the direct worker left", d, watch=[learner, frozen])
         before = learner.metric(UPDATES)
         wait_until(

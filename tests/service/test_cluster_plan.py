@@ -120,3 +120,30 @@ def test_the_bench_reads_threads_and_context_switches_from_proc():
     assert snap is not None and str(os.getpid()) in snap["threads"] and snap["cpu"] >= 0
     assert snap["nvcsw"] >= 0 and snap["vcsw"] > 0
     assert cluster_speed._proc_snapshot(2**22 + 12345) is None  # no such process
+
+
+class FakeChild(local_cluster.Child):
+    """A daemon whose exit statuses are scripted: ``codes`` are what successive poll() calls return."""
+
+    def __init__(self, name: str, codes: list) -> None:
+        super().__init__(name, [], {})
+        self.codes, self.starts = codes, 0
+
+    def start(self) -> None:
+        self.starts += 1
+
+    def poll(self):
+        return self.codes.pop(0) if len(self.codes) > 1 else self.codes[0]
+
+
+def test_a_worker_that_stops_mid_run_is_restarted_and_one_that_finished_is_not():
+    """A worker SIGTERM'd mid-run exits 143 (workers/session.py): restarted; before, it exited 0 and the cluster
+    idled without it."""
+    cluster = LocalCluster(cfg("run_dir=/nonexistent/never-made"), quiet=True)
+    cluster.learner = FakeChild("learner", [None] * 15 + [0])  # runs 1.5 s (the supervisor polls every 0.1 s)
+    stopped, finished = FakeChild("w0", [143]), FakeChild("w1", [0])
+    cluster.workers = [stopped, finished]
+    cluster._wait_workers = lambda: None
+    assert cluster._supervise() == 0
+    assert stopped.starts == 1 and stopped.restarts == 1  # after the 1 s back-off
+    assert finished.starts == 0  # exit 0: the run is over for it

@@ -137,15 +137,27 @@ def test_a_refusal_ends_the_worker_with_2_and_says_why(capsys):
     assert s.sockets is None
 
 
-def test_a_stop_while_waiting_to_retry_ends_the_worker_with_0():
+def test_a_stop_while_waiting_to_retry_ends_the_worker_with_128_plus_the_signal():
+    """Not 0: a worker stopped mid-run did not finish, and a restart policy on failure must bring it back
+    (before: exit 0, and a local cluster or an on-failure unit left the run without it)."""
     s = session()
 
     def serve() -> str:
         s.stop.signal = 15
         return "silent"
 
-    assert s.run(serve) == 0
+    assert s.run(serve) == 143
     assert s.clock.t < 0.5  # the wait ended at the stop
+
+
+def test_a_stop_during_a_connection_ends_the_worker_with_128_plus_the_signal():
+    s = session()
+
+    def serve() -> str:
+        s.stop.signal = 2  # Ctrl-C
+        return "stop"
+
+    assert s.run(serve) == 130
 
 
 def test_a_host_name_that_does_not_resolve_yet_is_retried_like_silence(monkeypatch, capsys):
