@@ -315,7 +315,7 @@ class RunDriver(RunLifecycle):
             self.de.load_state_dict(ckpt["de"])
             self.de_env_steps = int(ckpt["de_env_steps"])
         self.load_extra(ckpt)
-        self.after_resume()
+        self.after_resume(ckpt.get("metrics_lines"))
         self._say(f"resumed from t_env {self.t_env:,} ({self.updates:,} updates, version {self.version:,})")
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:

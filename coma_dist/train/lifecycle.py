@@ -85,7 +85,8 @@ class RunLifecycle:
         """
         started = time.perf_counter()
         try:
-            path = self.run.save_checkpoint(self.checkpoint_payload(), self.t_env, self.cfg.logging.keep_checkpoints)
+            payload = {**self.checkpoint_payload(), "metrics_lines": self.run.metrics_lines()}
+            path = self.run.save_checkpoint(payload, self.t_env, self.cfg.logging.keep_checkpoints)
         except OSError as err:
             self.checkpoint_failures += 1
             kept = self.run.latest_checkpoint()
@@ -111,9 +112,10 @@ class RunLifecycle:
         """A line the operator must see, ``--quiet`` or not (stderr)."""
         print(text, file=sys.stderr, flush=True)
 
-    def after_resume(self) -> None:
-        """Drop the metric lines written after the checkpoint; pick up the last test win rate for progress lines."""
-        self.run.truncate_metrics(self.t_env)
+    def after_resume(self, metrics_lines: int | None = None) -> None:
+        """Drop the metric lines written after the checkpoint (it holds their count, ``metrics_lines``); pick up the
+        last test win rate for progress lines."""
+        self.run.truncate_metrics(self.t_env, metrics_lines)
         evals = [r for r in self.run.read_metrics() if r.get("kind") == "eval"]
         self.last_test_win = evals[-1].get("greedy_win_rate", evals[-1].get("sampled_win_rate")) if evals else None
 

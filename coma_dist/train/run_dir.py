@@ -233,17 +233,31 @@ class RunDir:
         with self.metrics_path.open("a") as handle:
             handle.write(json.dumps(record) + "\n")
 
-    def truncate_metrics(self, t_env: int) -> None:
+    def metrics_lines(self) -> int:
+        """How many lines metrics.jsonl holds now (a checkpoint records it: what a resume keeps)."""
+        if not self.metrics_path.exists():
+            return 0
+        with self.metrics_path.open("rb") as handle:
+            return sum(1 for line in handle if line.strip())
+
+    def truncate_metrics(self, t_env: int, lines: int | None = None) -> None:
         """On resume, drop metric lines written after the checkpoint.
 
-        A final evaluation at or before it stays: resuming a finished run must not replace its
-        larger final test by the last periodic one.
+        ``lines``: how many the file held when the checkpoint was written; the rest go, whatever their
+        t_env (an evaluation logged just after a checkpoint at the same step would otherwise stay, and the
+        resumed run, whose state has it still due, would write it again). Without it (checkpoints from
+        before the count) lines with a t_env beyond the checkpoint's go. A final evaluation at the
+        checkpoint's step stays either way: resuming a finished run must not replace its larger final test.
         """
         if not self.metrics_path.exists():
             return
         records = [json.loads(line) for line in self.metrics_path.read_text().splitlines() if line.strip()]
-        kept = [json.dumps(r) for r in records if r.get("t_env", 0) <= t_env]
-        atomic_write_text(self.metrics_path, "".join(line + "\n" for line in kept))
+        if lines is None:
+            kept = [r for r in records if r.get("t_env", 0) <= t_env]
+        else:
+            final = [r for r in records[lines:] if r.get("kind") == "eval" and r.get("final") and r["t_env"] == t_env]
+            kept = records[:lines] + final
+        atomic_write_text(self.metrics_path, "".join(json.dumps(r) + "\n" for r in kept))
 
     def read_metrics(self) -> list[dict]:
         if not self.metrics_path.exists():
