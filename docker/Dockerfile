@@ -34,12 +34,13 @@ print('\n'.join(p['dependencies'] + p['optional-dependencies']['viz']))" > /tmp/
     && rm /tmp/requirements.txt
 
 # The runtime user (uid/gid 10001), made before anything is compiled so that what it must write is its own:
-# /runs (run directories), /keys (a compose volume made by `coma keys`), the numba cache.
+# /runs (run directories), /keys and /worker-keys (compose volumes made by `coma keys`: the learner's set and a
+# worker's), /grafana-secret (the compose Grafana password, which Grafana's own user must read), the numba cache.
 RUN groupadd --gid 10001 coma \
     && useradd --uid 10001 --gid 10001 --create-home --shell /usr/sbin/nologin coma \
-    && mkdir -p /runs /keys "${NUMBA_CACHE_DIR}" \
-    && chown coma:coma /runs /keys "${NUMBA_CACHE_DIR}" \
-    && chmod 0700 /keys
+    && mkdir -p /runs /keys /worker-keys /grafana-secret "${NUMBA_CACHE_DIR}" \
+    && chown coma:coma /runs /keys /worker-keys /grafana-secret "${NUMBA_CACHE_DIR}" \
+    && chmod 0700 /keys /worker-keys && chmod 0755 /grafana-secret
 
 COPY README.md setup.py /tmp/src/
 COPY coma_dist /tmp/src/coma_dist

@@ -1,18 +1,24 @@
 # A coma-dist cluster with monitoring on ONE Docker host. From the repository root:
 #
-#   export GRAFANA_ADMIN_PASSWORD='a long random string'
 #   docker-compose -f docker/docker-compose.yml up --build --scale worker=4
+#   docker-compose -f docker/docker-compose.yml run --rm keys "cat /grafana-secret/admin_password"  # Grafana's
 #
 # GPU learner: add -f docker/docker-compose.gpu.yml. Several hosts: docker/docker-stack.yml (Swarm) or
 # docker/k8s/ (Kubernetes); docs/deploy.md has all of them.
 #
 # Security: CURVE is on. The one-shot `keys` service runs `coma keys` as uid 10001 into the `keys` volume
-# the first time (and never again), so the files belong to the containers' user: nothing to chmod. The
-# learner's ZMQ ports are not published on the host at all (workers reach it on the compose network);
-# only Prometheus (9090) and Grafana (3000) are, on 127.0.0.1. The daemons' /metrics, /healthz and /readyz
-# are unauthenticated and listen on 0.0.0.0 inside the compose network only.
+# the first time (and never again), so the files belong to the containers' user: nothing to chmod. Only the
+# learner mounts `keys` (the server secret and the allow-list); the workers mount `worker-keys`, into which
+# the same service copies the server's public key and the workers' client pair, so no worker container holds
+# the server secret. The replicas of `worker` share that one client pair (compose cannot hand each replica its
+# own; revoking it revokes them all: per-host keys are the systemd and Swarm recipes'). The learner's ZMQ
+# ports are not published on the host at all (workers reach it on the compose network); only Prometheus
+# (9090) and Grafana (3000) are, on 127.0.0.1. The daemons' /metrics, /healthz and /readyz are
+# unauthenticated and listen on 0.0.0.0 inside the compose network only.
 #
-# Grafana: the admin password must be set (GRAFANA_ADMIN_PASSWORD); anonymous access is off.
+# Grafana: the same one-shot service makes a random admin password once, in the `grafana-secret` volume that
+# only it and Grafana mount; Grafana reads it from the file (GF_SECURITY_ADMIN_PASSWORD__FILE), so neither the
+# environment nor `docker-compose config` shows it. Log in as admin; anonymous access is off.
 # Prometheus finds every worker replica through the `tasks.worker` alias (docker/prometheus.yml), the same
 # name Swarm gives the replicas, so one Prometheus config serves both files.
 
@@ -23,14 +29,24 @@ x-coma-image: &coma-image
     dockerfile: docker/Dockerfile
 
 services:
-  # Makes the CURVE key set once: server pair, one client pair ("worker", shared by the replicas), allowed/.
+  # Makes the CURVE key set once (server pair, one client pair "worker" shared by the replicas, allowed/), copies
+  # what a worker needs into worker-keys, and makes Grafana's admin password once.
   keys:
     <<: *coma-image
     user: "10001:10001"
     entrypoint: ["/bin/sh", "-c"]
-    command: ["test -f /keys/server.key_secret || coma keys /keys --clients worker"]
+    command:
+      - >-
+        (test -f /keys/server.key_secret || coma keys /keys --clients worker)
+        && mkdir -p /worker-keys/clients
+        && cp -p /keys/server.key /worker-keys/
+        && cp -p /keys/clients/worker.key /keys/clients/worker.key_secret /worker-keys/clients/
+        && (test -f /grafana-secret/admin_password
+        || python3 -c "import secrets; print(secrets.token_urlsafe(24))" > /grafana-secret/admin_password)
     volumes:
       - keys:/keys
+      - worker-keys:/worker-keys
+      - grafana-secret:/grafana-secret
     restart: "no"
     healthcheck:
       disable: true
@@ -71,7 +87,7 @@ services:
   worker:
     <<: *coma-image
     command: >-
-      coma-worker --learner learner --keys-dir /keys --client-name worker --threads 1
+      coma-worker --learner learner --keys-dir /worker-keys --client-name worker --threads 1
       --metrics-port 9101 --metrics-bind 0.0.0.0
     restart: on-failure
     cpus: 1
@@ -79,7 +95,7 @@ services:
     environment:
       COMA_HEALTH_PORT: "9101"
     volumes:
-      - keys:/keys:ro
+      - worker-keys:/worker-keys:ro
     expose:
       - "9101"
     networks:
@@ -126,7 +142,7 @@ services:
     mem_limit: 512m
     environment:
       GF_SECURITY_ADMIN_USER: admin
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD}
+      GF_SECURITY_ADMIN_PASSWORD__FILE: /grafana-secret/admin_password
       GF_AUTH_ANONYMOUS_ENABLED: "false"
       GF_USERS_ALLOW_SIGN_UP: "false"
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /etc/grafana/dashboards/coma.json
@@ -134,10 +150,14 @@ services:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboards:/etc/grafana/dashboards:ro
       - grafana-data:/var/lib/grafana
+      - grafana-secret:/grafana-secret:ro
     ports:
       - "127.0.0.1:3000:3000"
     depends_on:
-      - prometheus
+      prometheus:
+        condition: service_started
+      keys:
+        condition: service_completed_successfully
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:3000/api/health"]
       interval: 30s
@@ -147,5 +167,7 @@ services:
 volumes:
   runs:
   keys:
+  worker-keys:
+  grafana-secret:
   prometheus-data:
   grafana-data:

@@ -231,10 +231,22 @@ def _only_client(folder: Path) -> str:
 def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
     if not path.is_file():
         raise AuthError(f"{what} not found: {path} (make one with `coma keys {path.parent}`)")
+    _check_private(path, what)
     public, secret = _read_certificate(path)
     if secret is None:
         raise AuthError(f"{path} holds no secret-key line; is it the public {PUBLIC_SUFFIX} file?")
     return public, secret
+
+
+def _check_private(path: Path, what: str) -> None:
+    """A secret key every user of the machine may read (or write) is refused, as ssh refuses such a key: group
+    access stays allowed (Kubernetes hands a secret to the pod's fsGroup as 0440)."""
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o007:
+        raise AuthError(
+            f"{what} {path} is open to every user (mode {mode:04o}): anyone on this machine could read the key and "
+            f"join or impersonate the learner; chmod 600 {path} (0640 / 0440 where a group must read it)"
+        )
 
 
 def _read_text(path: Path, what: str) -> str:

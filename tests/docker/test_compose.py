@@ -42,8 +42,7 @@ PARSERS = {"coma-learner": "coma_dist.learner.cli", "coma-worker": "coma_dist.wo
 LEARNER_ZMQ_PORTS = {5555, 5556, 5557}
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 COMA_UID = 10001
-# docker-compose refuses docker-compose.yml without the Grafana password (tested below); any value will do here
-COMPOSE_ENV = {**os.environ, "GRAFANA_ADMIN_PASSWORD": "test-only-password"}
+COMPOSE_ENV = dict(os.environ)
 NOT_METRICS = {
     "by",
     "without",
@@ -257,10 +256,11 @@ def test_docker_compose_accepts_the_file(files):
     assert run.returncode == 0, run.stderr
 
 
-def test_compose_refuses_to_start_without_a_grafana_password():
-    env = {k: v for k, v in COMPOSE_ENV.items() if k != "GRAFANA_ADMIN_PASSWORD"}
-    run = compose_config(COMPOSE, env=env)
-    assert run.returncode != 0 and "set GRAFANA_ADMIN_PASSWORD" in run.stderr
+def test_compose_config_shows_no_grafana_password():
+    """Before: GF_SECURITY_ADMIN_PASSWORD from the environment, printed by `docker-compose config`."""
+    run = compose_config(COMPOSE, env={**COMPOSE_ENV, "GRAFANA_ADMIN_PASSWORD": "a-password-nobody-sees"})
+    assert run.returncode == 0 and "a-password-nobody-sees" not in run.stdout
+    assert "GF_SECURITY_ADMIN_PASSWORD:" not in run.stdout
 
 
 def recipes(compose: dict, gpu_merged: dict, stack: dict) -> dict[str, dict]:
@@ -325,28 +325,41 @@ def test_compose_worker_service_can_scale(compose, daemons):
     assert daemons["coma-worker"].args.metrics_port in exposed(worker)
 
 
-def test_compose_makes_the_keys_once_as_the_container_user(compose, daemons):
+KEY_STEPS = [
+    "(test -f /keys/server.key_secret || coma keys /keys --clients worker)",
+    "mkdir -p /worker-keys/clients",
+    "cp -p /keys/server.key /worker-keys/",
+    "cp -p /keys/clients/worker.key /keys/clients/worker.key_secret /worker-keys/clients/",
+]
+
+
+def test_compose_makes_the_keys_once_as_the_container_user_and_gives_workers_no_server_secret(compose, daemons):
     from coma_dist.cli import build_parser
 
     keys = compose["services"]["keys"]
     assert keys["user"] == f"{COMA_UID}:{COMA_UID}"
     script = command_argv(keys["command"])
     assert keys["entrypoint"] == ["/bin/sh", "-c"] and len(script) == 1
-    guard, _, make = script[0].partition("||")
-    assert guard.split() == ["test", "-f", "/keys/server.key_secret"], "make keys only when there are none"
+    steps = script[0].split(" && ")
+    assert steps[:4] == KEY_STEPS, "make keys only when there are none, then copy a worker's share"
+    make = steps[0].strip("()").partition("||")[2]
     made = build_parser().parse_args(shlex.split(make)[1:])
     assert shlex.split(make)[0] == "coma" and made.command == "keys" and not made.force
-    assert mounts(keys)[made.dir] == ("keys", "rw")
+    assert mounts(keys)[made.dir] == ("keys", "rw") and mounts(keys)["/worker-keys"] == ("worker-keys", "rw")
     learner, worker = daemons["coma-learner"], daemons["coma-worker"]
+    learner_mounts = mounts(compose["services"][learner.service])
+    worker_mounts = mounts(compose["services"][worker.service])
+    assert learner_mounts[learner.args.keys_dir] == ("keys", "ro"), "the learner reads the key set read-only"
+    assert worker_mounts[worker.args.keys_dir] == ("worker-keys", "ro")
+    assert "keys" not in {source for source, _ in worker_mounts.values()}, "no worker mounts the server secret"
     for daemon in (learner, worker):
-        service = compose["services"][daemon.service]
-        assert mounts(service)[daemon.args.keys_dir] == ("keys", "ro"), "the daemons read the keys read-only"
-        assert service["depends_on"]["keys"] == {"condition": "service_completed_successfully"}
-    assert learner.args.keys_dir == worker.args.keys_dir == made.dir
-    assert worker.args.client_name in made.clients
-    assert "keys" in compose["volumes"]
-    # the image makes /keys (the volume's mount point) the container user's, so the new volume is too
-    assert re.search(r"mkdir -p /runs /keys", DOCKERFILE.read_text())
+        assert compose["services"][daemon.service]["depends_on"]["keys"] == {
+            "condition": "service_completed_successfully"
+        }
+    assert learner.args.keys_dir == made.dir and worker.args.client_name in made.clients
+    assert {"keys", "worker-keys", "grafana-secret"} <= set(compose["volumes"])
+    # the image makes the volumes' mount points the container user's, so new volumes are too
+    assert re.search(r"mkdir -p /runs /keys /worker-keys /grafana-secret", DOCKERFILE.read_text())
 
 
 def test_compose_healthchecks_use_coma_health_on_the_metrics_ports(compose, daemons):
@@ -384,9 +397,15 @@ def test_compose_restart_policies_and_limits(compose, daemons):
             assert "healthcheck" in service, name
 
 
-def test_compose_grafana_needs_a_password_and_has_no_anonymous_admin(compose):
-    env = compose["services"]["grafana"]["environment"]
-    assert env["GF_SECURITY_ADMIN_PASSWORD"] == "${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD}"
+def test_compose_grafana_reads_a_generated_password_from_a_file_and_has_no_anonymous_admin(compose):
+    grafana, keys = compose["services"]["grafana"], compose["services"]["keys"]
+    env = grafana["environment"]
+    assert env["GF_SECURITY_ADMIN_PASSWORD__FILE"] == "/grafana-secret/admin_password"
+    assert "GF_SECURITY_ADMIN_PASSWORD" not in env
+    assert mounts(grafana)["/grafana-secret"] == ("grafana-secret", "ro")
+    made = command_argv(keys["command"])[0].split(" && ")[-1]
+    assert made.startswith("(test -f /grafana-secret/admin_password") and "secrets.token_urlsafe" in made
+    assert grafana["depends_on"]["keys"] == {"condition": "service_completed_successfully"}
     check_grafana_env(env)
 
 

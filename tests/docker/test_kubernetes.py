@@ -239,14 +239,18 @@ def test_worker_runs_curve_from_its_secret_and_finds_the_learner_service(worker,
 
 
 def test_the_secrets_hold_keys_the_daemons_can_load(learner, worker, objects, tmp_path):
-    """Write each Secret out as the kubelet would and load it with the daemons' own key loaders."""
+    """Write each Secret out as the kubelet would (its volume's defaultMode) and load it with the daemons' own key
+    loaders, which refuse a secret key every user may read."""
     files = {}
     for workload in (learner, worker):
         path, secret = secret_mount(workload, objects)
+        volumes = workload["spec"]["template"]["spec"]["volumes"]
+        mode = next(v["secret"]["defaultMode"] for v in volumes if "secret" in v)
         folder = tmp_path / workload["metadata"]["name"]
         folder.mkdir()
         for key, value in secret["data"].items():
             (folder / key).write_bytes(base64.b64decode(value))
+            (folder / key).chmod(mode)
             files[f"{path}/{key}"] = folder / key
     cluster = daemon_of(learner).cluster()
     server = load_server_keys(server_key_file=files[cluster.server_key_file], allowed=files[cluster.allowed_keys])

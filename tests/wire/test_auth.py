@@ -271,6 +271,20 @@ def test_keys_command(tmp_path, capsys):
 # -- keys as single files (Docker / Kubernetes secrets) ---------------------------------------------
 
 
+def test_a_secret_key_every_user_may_read_is_refused_and_a_groups_is_not(tmp_path):
+    root = tmp_path / "keys"
+    make_keys(root, ["a"])
+    secret = root / "server.key_secret"
+    secret.chmod(0o644)
+    with pytest.raises(AuthError, match=r"server.key_secret is open to every user \(mode 0644\).*chmod 600"):
+        load_server_keys(root)
+    secret.chmod(0o440)  # Kubernetes' secret volume for the pod's fsGroup
+    assert load_server_keys(root).server_secret
+    (root / "clients/a.key_secret").chmod(0o606)
+    with pytest.raises(AuthError, match="open to every user"):
+        load_client_keys(root, "a")
+
+
 def test_keys_load_from_single_files_as_secrets_mount_them(tmp_path):
     root = tmp_path / "keys"
     make_keys(root, ["a", "b"])
