@@ -1,6 +1,6 @@
 # Prometheus alerting rules for a coma-dist cluster (docs/metrics.md, "Alerts").
 # Mounted by docker/docker-compose.yml at /etc/prometheus/alerts.yml and listed under rule_files in
-# docker/prometheus.yml; the job names are that file's (coma-learner, coma-worker).
+# docker/prometheus.yml; the job names are that file's (coma-learner, coma-worker), and docker/k8s/prometheus-scrape.yml's.
 # promtool check rules docker/alerts.yml; promtool test rules docker/alerts_test.yml
 groups:
   - name: coma-learner

@@ -391,3 +391,47 @@ def test_network_policies_let_only_workers_reach_zmq_and_only_prometheus_reach_m
     # and everything else in the namespace is closed by default
     assert allowed(policies, pods["worker"], {"app": "anything"}, 80) is False
     assert (K8S / "networkpolicy.yaml").read_text().count("app.kubernetes.io/name: prometheus") == 2
+
+
+# ------------------------------------------------------------------ Prometheus on Kubernetes
+
+
+def relabel(labels: dict[str, str], rules: list[dict]) -> dict[str, str] | None:
+    """Prometheus' relabelling (keep and replace, anchored regexes, $N groups): the target's labels, or None
+    when a keep rule drops it."""
+    out = dict(labels)
+    for rule in rules:
+        value = rule.get("separator", ";").join(out.get(name, "") for name in rule["source_labels"])
+        match = re.fullmatch(rule.get("regex", "(.*)"), value)
+        if rule.get("action", "replace") == "keep":
+            if match is None:
+                return None
+        elif match is not None:
+            out[rule["target_label"]] = re.sub(r"\$(\d+)", r"\\\1", rule.get("replacement", "$1"))
+            out[rule["target_label"]] = match.expand(out[rule["target_label"]])
+    return out
+
+
+def pod_target(workload: dict, ip: str = "10.0.0.7") -> dict[str, str]:
+    """The labels Prometheus' pod discovery gives a pod of ``workload`` (one target per container port)."""
+    meta = workload["spec"]["template"]["metadata"]
+    clean = lambda key: re.sub(r"[^a-zA-Z0-9_]", "_", key)  # noqa: E731
+    labels = {f"__meta_kubernetes_pod_label_{clean(k)}": v for k, v in meta["labels"].items()}
+    labels.update({f"__meta_kubernetes_pod_annotation_{clean(k)}": v for k, v in meta["annotations"].items()})
+    return {**labels, "__address__": f"{ip}:5555", "__meta_kubernetes_pod_name": workload["metadata"]["name"] + "-0"}
+
+
+def test_the_kubernetes_scrape_job_names_the_jobs_the_alert_rules_match(learner, worker):
+    """Before: only pod annotations, scraped by a generic job as job="kubernetes-pods", where ComaLearnerAbsent
+    fired with the learner up and ComaLearnerDown could never fire."""
+    config = yaml.safe_load((K8S / "prometheus-scrape.yml").read_text())
+    (job,) = config["scrape_configs"]
+    assert job["kubernetes_sd_configs"] == [{"role": "pod", "namespaces": {"names": ["coma"]}}]
+    rules = job["relabel_configs"]
+    alerts = (DOCKER / "alerts.yml").read_text()
+    for workload, port in ((learner, "9100"), (worker, "9101")):
+        target = relabel(pod_target(workload), rules)
+        assert target["job"] in ("coma-learner", "coma-worker") and f'job="{target["job"]}"' in alerts
+        assert target["__address__"] == f"10.0.0.7:{port}" and target["__metrics_path__"] == "/metrics"
+    other = {"__meta_kubernetes_pod_label_app_kubernetes_io_name": "prometheus", "__address__": "10.0.0.9:9090"}
+    assert relabel(other, rules) is None
