@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from coma_dist.config import RESUME_MODES, resume_argv
+from coma_dist.service.logs import add_log_format_flag, emit, set_log_format
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,6 +83,7 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--endpoints-file", help="write the bound ports (JSON) here once listening")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object at the end")
+    add_log_format_flag(p)
 
 
 FLAG_KEYS = {
@@ -116,13 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     more, extra = split_overrides(extra)
     if extra:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    set_log_format(args.log_format)
     if args.config and "=" in args.config and not Path(args.config).is_file():  # no file, only overrides
         args.overrides, args.config = [args.config, *args.overrides], None
     try:
         cfg = load_config(args.config, [*args.overrides, *more, *flag_overrides(args)])
         return serve(cfg, args)
     except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
-        print(f"coma-learner: error: {exc}", file=sys.stderr)
+        emit("coma-learner", f"error: {exc}", "error", sys.stderr)
         return 2
 
 
@@ -155,7 +158,7 @@ def serve(cfg, args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
-        print(f"coma-learner: {summary_line(summary)}", flush=True)
+        emit("coma-learner", summary_line(summary))
     return 1 if summary.get("error") else 0
 
 

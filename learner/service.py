@@ -34,6 +34,7 @@ from coma_dist.algo.learner import make_learner
 from coma_dist.config import VALUE_ALGOS, Config, config_to_dict
 from coma_dist.envs.factory import make_env
 from coma_dist.service.http import Health
+from coma_dist.service.logs import emit
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.train.driver import Batch, RunDriver
@@ -238,8 +239,8 @@ class LearnerService(RunDriver):
         }
 
     def _warn(self, text: str) -> None:
-        print(f"coma-learner: {text}", file=sys.stderr, flush=True)
+        emit("coma-learner", text, "warning", sys.stderr)
 
     def _say(self, text: str) -> None:
         if not self.quiet:
-            print(f"coma-learner: {text}", flush=True)
+            emit("coma-learner", text)

@@ -14,6 +14,8 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from coma_dist.service.logs import add_log_format_flag, emit, set_log_format
+
 if TYPE_CHECKING:  # the CLI imports its daemon lazily: --help answers without torch
     from coma_dist.workers.options import WorkerOptions
 
@@ -55,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="exit (status 3) after this many seconds without a learner (0: keep trying)",
     )
     p.add_argument("--quiet", action="store_true")
+    add_log_format_flag(p)
     return p
 
 
@@ -91,13 +94,14 @@ def main(argv: list[str] | None = None) -> int:
     overrides, extra = split_overrides(extra)
     if extra:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    set_log_format(args.log_format)
     _check_args(parser, args)
     try:
         cfg = load_config(args.config, overrides) if args.config else None
         set_threads(args.threads)
         return RolloutWorker(options(args, cfg), StopFlag().install()).run()
     except (ConfigError, UnknownNameError, FileNotFoundError, ValueError, OSError) as exc:
-        print(f"coma-worker: error: {exc}", file=sys.stderr)
+        emit("coma-worker", f"error: {exc}", "error", sys.stderr)
         return 2
 
 

@@ -40,6 +40,7 @@ from coma_dist.workers.options import Refused, WorkerOptions
 from coma_dist.config import ClusterConfig
 from coma_dist.metrics import WorkerMetrics
 from coma_dist.service.http import Health
+from coma_dist.service.logs import emit
 from coma_dist.service.process import StopFlag
 from coma_dist.service.ratelog import RateLimitedLog
 from coma_dist.wire import messages as m
@@ -159,7 +160,7 @@ class LearnerSession:
 
     def say(self, text: str) -> None:
         if not self.opts.quiet:
-            print(f"coma-worker {self.name}: {text}", flush=True)
+            emit(f"coma-worker {self.name}", text)
 
     # ------------------------------------------------------------ connection after connection
     def run(self, serve: Callable[[], str]) -> int:

@@ -123,8 +123,9 @@ class LocalCluster:
 
     # ------------------------------------------------------------ starting
     def _env(self, threads: int) -> dict[str, str]:
-        """The daemons run from the installed package (editable or not): no PYTHONPATH needed."""
-        return dict(os.environ, **thread_env(threads))
+        """The daemons run from the installed package (editable or not): no PYTHONPATH needed. Their lines are
+        the cluster's progress, printed plain (no timestamps) unless ``COMA_LOG_FORMAT`` says otherwise."""
+        return dict(os.environ, **thread_env(threads), COMA_LOG_FORMAT=os.environ.get("COMA_LOG_FORMAT", "plain"))
 
     def _start_learner(self) -> dict:
         self.run_dir.mkdir(parents=True, exist_ok=True)

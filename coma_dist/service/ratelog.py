@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import time
 
+from coma_dist.service.logs import emit
+
 
 class RateLimitedLog:
     """At most one line per ``key`` every ``interval_s``; the next line says how many were folded."""
@@ -21,6 +23,6 @@ class RateLimitedLog:
             return False
         more = self.folded.pop(key, 0)
         suffix = f" (+{more} more like it since the last line)" if more else ""
-        print(f"{self.prefix}: {text}{suffix}", file=self.stream, flush=True)
+        emit(self.prefix, f"{text}{suffix}", "warning", self.stream)
         self.last[key] = now
         return True

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from coma_dist.config import Config, algo_label
+from coma_dist.service.logs import emit
 from coma_dist.train.episodes import action_names
 from coma_dist.train.plots import plot_action_frequencies, plot_curves
 from coma_dist.train.run_dir import RunDir, env_label
@@ -110,7 +111,7 @@ class RunLifecycle:
 
     def _warn(self, text: str) -> None:
         """A line the operator must see, ``--quiet`` or not (stderr)."""
-        print(text, file=sys.stderr, flush=True)
+        emit("", text, "warning", sys.stderr)
 
     def after_resume(self, metrics_lines: int | None = None) -> None:
         """Drop the metric lines written after the checkpoint (it holds their count, ``metrics_lines``); pick up the

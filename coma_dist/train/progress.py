@@ -6,6 +6,8 @@ import sys
 import time
 from collections import deque
 
+from coma_dist.service.logs import emit
+
 
 def format_duration(seconds: float) -> str:
     seconds = max(0, int(seconds))
@@ -56,5 +58,5 @@ class Progress:
             f"{extra + ' | ' if extra else ''}"
             f"ETA {format_duration(eta) if eta != float('inf') else '?'}"
         )
-        print(line, file=self.stream, flush=True)
+        emit("", line, stream=self.stream)
         return line

@@ -147,3 +147,12 @@ def test_a_worker_that_stops_mid_run_is_restarted_and_one_that_finished_is_not()
     assert cluster._supervise() == 0
     assert stopped.starts == 1 and stopped.restarts == 1  # after the 1 s back-off
     assert finished.starts == 0  # exit 0: the run is over for it
+
+
+def test_the_local_clusters_daemons_print_plain_lines_unless_told_otherwise(monkeypatch):
+    """Their lines are `coma train`'s progress: no timestamps on a laptop; COMA_LOG_FORMAT still wins."""
+    cluster = LocalCluster(cfg("run_dir=/nonexistent/never-made"), quiet=True)
+    monkeypatch.delenv("COMA_LOG_FORMAT", raising=False)
+    assert cluster._env(1)["COMA_LOG_FORMAT"] == "plain"
+    monkeypatch.setenv("COMA_LOG_FORMAT", "json")
+    assert cluster._env(1)["COMA_LOG_FORMAT"] == "json"
