@@ -110,6 +110,7 @@ def check_common(unit: dict, restart: str) -> None:
     assert service["User"] == "coma" and service["Group"] == "coma"
     assert service["Restart"] == restart and service["RestartSec"]
     assert service["RestartPreventExitStatus"] == "2", "a bad config or key (exit 2) is not retried forever"
+    assert service["MemoryMax"] and service["MemoryHigh"] and int(service["TasksMax"]) > 0, "no unit runs unbounded"
     for key, value in HARDENING.items():
         assert service.get(key) == value, key
     assert "network-online.target" in single(unit, "Unit", "After")
