@@ -11,8 +11,14 @@
 # (https://download.pytorch.org/whl/cuXXX, any variant published for this torch version) works as well.
 #
 # Layers, slowest-changing first: torch, then the other dependencies (read from pyproject.toml, without
-# the package), then the code, so a code change rebuilds only the last layers.
-FROM python:3.11-slim
+# the package, at the exact versions of docker/constraints.txt), then the code, so a code change rebuilds only
+# the last layers. BASE_IMAGE is a fixed patch release, so a rebuild gets the same Python; for a release, pin
+# it by digest too (python:3.11.11-slim-bookworm@sha256:..., from `docker buildx imagetools inspect`), or
+# give a locally made base (e.g. debootstrap + docker import, with a python3 that has pip) where no registry
+# is reachable.
+ARG BASE_IMAGE=python:3.11.11-slim-bookworm
+# checkov:skip=CKV_DOCKER_7: the base is the BASE_IMAGE argument, a fixed patch release by default (never latest)
+FROM ${BASE_IMAGE}
 
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 ENV PYTHONUNBUFFERED=1 \
@@ -26,11 +32,11 @@ ENV PYTHONUNBUFFERED=1 \
 RUN pip install --index-url "${TORCH_INDEX}" "torch==2.13.0"
 
 WORKDIR /opt/coma-dist
-COPY pyproject.toml /tmp/src/
+COPY pyproject.toml docker/constraints.txt /tmp/src/
 # The dependency list (and the viz extra: replay GIFs) straight from pyproject.toml.
 RUN python -c "import tomllib; p = tomllib.load(open('/tmp/src/pyproject.toml', 'rb'))['project']; \
 print('\n'.join(p['dependencies'] + p['optional-dependencies']['viz']))" > /tmp/requirements.txt \
-    && pip install -r /tmp/requirements.txt \
+    && pip install -c /tmp/src/constraints.txt -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 
 # The runtime user (uid/gid 10001), made before anything is compiled so that what it must write is its own:

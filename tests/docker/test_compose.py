@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import tomllib
 import yaml
 
 from coma_dist.config import ClusterConfig, Config, resume_argv, split_overrides
@@ -591,8 +592,26 @@ def test_dockerfile_installs_cpu_torch_by_default_and_can_build_cuda():
     assert install == 'pip install --index-url "${TORCH_INDEX}" "torch==2.13.0"'
 
 
+def test_the_image_installs_exact_versions_that_meet_pyproject_on_a_fixed_base():
+    """Before: the >= ranges of pyproject.toml on a floating base tag, so a rebuild of a release was another image."""
+    from packaging.requirements import Requirement
+
+    assert re.fullmatch(r"python:3\.11\.\d+-slim-bookworm", dockerfile_args()["BASE_IMAGE"])
+    assert dockerfile_instructions()[0] == ("ARG", f"BASE_IMAGE={dockerfile_args()['BASE_IMAGE']}")
+    install = dockerfile_instructions()[first("RUN", "requirements.txt")][1]
+    assert "pip install -c /tmp/src/constraints.txt -r /tmp/requirements.txt" in install
+    lines = (DOCKER / "constraints.txt").read_text().splitlines()
+    pins = dict(line.split("==") for line in lines if line and not line.startswith("#"))
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    for text in project["dependencies"] + project["optional-dependencies"]["viz"]:
+        req = Requirement(text)
+        if req.name == "torch":
+            continue  # pinned in the Dockerfile, from its own index
+        assert req.name in pins and req.specifier.contains(pins[req.name]), f"{req} not pinned in constraints.txt"
+
+
 def test_dockerfile_layers_dependencies_before_the_code():
-    deps = first("RUN", "pip install -r")
+    deps = first("RUN", "/tmp/requirements.txt")
     assert first("COPY", "pyproject.toml") < deps < first("COPY", "coma_dist")
     install = first("RUN", "pip install --no-deps /tmp/src")
     assert install > first("COPY", "learner") and "rm -rf /tmp/src" in dockerfile_instructions()[install][1]
@@ -651,14 +670,21 @@ def test_dockerignore_keeps_secrets_and_local_state_out_but_not_the_sources():
     ):
         assert needed in patterns, needed
 
+    def matches(path: str, pattern: str) -> bool:
+        bare = pattern.rstrip("/")
+        if fnmatch.fnmatch(path, bare) or path.startswith(bare + "/"):
+            return True
+        return bare.startswith("**/") and fnmatch.fnmatch(Path(path).name, bare[3:])
+
     def ignored(path: str) -> bool:
+        """Docker's rule: the last pattern that matches decides; a '!' pattern lets a path back in."""
+        verdict = False
         for pattern in patterns:
-            bare = pattern.rstrip("/")
-            if fnmatch.fnmatch(path, bare) or path.startswith(bare + "/"):
-                return True
-            if bare.startswith("**/") and fnmatch.fnmatch(Path(path).name, bare[3:]):
-                return True
-        return False
+            if matches(path, pattern.removeprefix("!")):
+                verdict = not pattern.startswith("!")
+        return verdict
+
+    assert ignored("docker/prometheus.yml") and not ignored("docker/constraints.txt")
 
     for word, rest in dockerfile_instructions():
         if word == "COPY":
