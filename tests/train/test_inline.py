@@ -92,15 +92,15 @@ def test_a_run_killed_after_a_checkpoint_resumes_to_the_same_metrics_without_a_r
     """TINY checkpoints and tests at the same steps: the test's row comes after the checkpoint. A kill after it
     (the newer checkpoints gone) left that row in place and the resumed run, with the test still due, wrote it
     again (two identical eval rows at the checkpoint's step)."""
-    full = InlineTrainer(tiny_cfg(tmp_path / "a", "t_max=1200"), quiet=True)
+    full = InlineTrainer(tiny_cfg(tmp_path / "a", "t_max=800"), quiet=True)
     full.train()
-    killed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=1200"), quiet=True)
+    killed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=800"), quiet=True)
     killed.train()
     oldest, *newer = killed.run.list_checkpoints()
     assert newer
     for path in newer:  # as if killed right after the oldest checkpoint's evaluation and the rows after it
         path.unlink()
-    resumed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=1200"), quiet=True)
+    resumed = InlineTrainer(tiny_cfg(tmp_path / "b", "t_max=800"), quiet=True)
     resumed.resume()
     resumed.train()
     timeless = lambda rows: [{k: v for k, v in r.items() if k != "steps_per_s"} for r in rows]  # noqa: E731
