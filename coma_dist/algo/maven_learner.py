@@ -38,6 +38,7 @@ from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.q_learner import NAN, QLearner, available_or_all, td_loss_and_figures
 from coma_dist.config import Config
 from coma_dist.envs.protocol import EnvInfo
+from coma_dist.nn.inputs import noise_onehot
 from coma_dist.nn.mixers import QMixer
 
 NOISE_SEED_OFFSET = 5_000_011  # the noise policy's sampling stream shares no seed with battles or the replay
@@ -135,8 +136,8 @@ class MavenLearner(QLearner):
         return QMixer(env_info["n_agents"], env_info["state_shape"] + self.cfg.actor.noise_dim, self.v)
 
     def mixer_state(self, b: EpisodeBatch) -> torch.Tensor:
-        z = F.one_hot(b.noise, self.cfg.actor.noise_dim).to(b.state.dtype)
-        return torch.cat([b.state, z[:, None].expand(-1, b.state.shape[1], -1)], dim=-1)
+        z = noise_onehot(b.noise, b.state.shape[1], self.cfg.actor.noise_dim).to(b.state.dtype)
+        return torch.cat([b.state, z], dim=-1)
 
     def loss(self, b: EpisodeBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         q_tot, y, q = self.joint_values(b)
