@@ -16,11 +16,18 @@
 # it by digest too (python:3.11.11-slim-bookworm@sha256:..., from `docker buildx imagetools inspect`), or
 # give a locally made base (e.g. debootstrap + docker import, with a python3 that has pip) where no registry
 # is reachable.
+#
+# PACKAGES_FROM says where pip finds packages: `index` (the default: torch from TORCH_INDEX, the rest from PyPI)
+# or `wheelhouse`: only the wheels in docker/wheelhouse/ (pip download of the same pins), so that
+# `docker build --network none` works where no index is reachable. scripts/check_deploy.sh builds so, on a
+# debootstrapped base. The wheels stay in one layer of such an image (about 300 MB); an index build copies
+# only the folder's README.
 ARG BASE_IMAGE=python:3.11.11-slim-bookworm
 # checkov:skip=CKV_DOCKER_7: the base is the BASE_IMAGE argument, a fixed patch release by default (never latest)
 FROM ${BASE_IMAGE}
 
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ARG PACKAGES_FROM=index
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
@@ -29,6 +36,13 @@ ENV PYTHONUNBUFFERED=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
     COMA_HEALTH_PORT=9100
 
+COPY docker/wheelhouse /tmp/wheelhouse
+# A wheelhouse build points every pip call below at the wheels alone (pip reads /etc/pip.conf in a venv too).
+RUN case "${PACKAGES_FROM}" in \
+      index) ;; \
+      wheelhouse) printf '[global]\nno-index = true\nfind-links = /tmp/wheelhouse\n' > /etc/pip.conf ;; \
+      *) echo "PACKAGES_FROM must be index or wheelhouse, not '${PACKAGES_FROM}'" >&2; exit 2 ;; \
+    esac
 RUN pip install --index-url "${TORCH_INDEX}" "torch==2.13.0"
 
 WORKDIR /opt/coma-dist
@@ -58,7 +72,7 @@ COPY configs /tmp/src/configs
 # by the source file's path); /opt/coma-dist keeps configs/ for the command lines (configs/3m.yaml).
 RUN pip install --no-deps /tmp/src \
     && cp -r /tmp/src/configs /opt/coma-dist/configs \
-    && rm -rf /tmp/src \
+    && rm -rf /tmp/src /tmp/wheelhouse && { [ "${PACKAGES_FROM}" = index ] || rm /etc/pip.conf; } \
     && coma --help >/dev/null && coma-learner --help >/dev/null && coma-worker --help >/dev/null
 
 USER coma

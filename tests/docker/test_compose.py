@@ -35,6 +35,7 @@ DOCKER = REPO / "docker"
 DOCKERFILE = DOCKER / "Dockerfile"
 COMPOSE = DOCKER / "docker-compose.yml"
 GPU_COMPOSE = DOCKER / "docker-compose.gpu.yml"
+CHECK_COMPOSE = DOCKER / "docker-compose.check.yml"
 STACK = DOCKER / "docker-stack.yml"
 PROMETHEUS_YML = DOCKER / "prometheus.yml"
 ALERTS_YML = DOCKER / "alerts.yml"
@@ -250,7 +251,9 @@ def stack_daemons(stack) -> dict[str, Daemon]:
 
 
 @pytest.mark.parametrize(
-    "files", [(COMPOSE,), (COMPOSE, GPU_COMPOSE), (STACK,)], ids=["compose", "compose+gpu", "stack"]
+    "files",
+    [(COMPOSE,), (COMPOSE, GPU_COMPOSE), (COMPOSE, CHECK_COMPOSE), (STACK,)],
+    ids=["compose", "compose+gpu", "compose+check", "stack"],
 )
 def test_docker_compose_accepts_the_file(files):
     run = compose_config(*files)
@@ -306,6 +309,36 @@ def test_no_recipe_publishes_a_learner_zmq_port_off_loopback(compose, gpu_merged
     for service_name, service in compose["services"].items():
         for port, (ip, _) in published(service).items():
             assert is_loopback(ip), f"compose/{service_name} publishes {port} off loopback"
+
+
+def merged_services(*files: Path) -> dict:
+    run = compose_config(*files)
+    assert run.returncode == 0, run.stderr
+    return yaml.safe_load(run.stdout)["services"]
+
+
+def test_the_deploy_check_changes_only_the_images_and_the_learners_size():
+    """scripts/check_deploy.sh runs this very stack: its override may swap what no registry gives, nothing else."""
+    base, check = merged_services(COMPOSE), merged_services(COMPOSE, CHECK_COMPOSE)
+    assert set(check) == set(base)
+    allowed = {"learner": {"image", "command", "cpus"}, "worker": {"image", "command"}, "prometheus": {"image"}}
+    for name, service in check.items():
+        for merged in (service, base[name]):
+            merged["volumes"] = sorted(merged.get("volumes", []))  # docker-compose merges them in another order
+        changed = {key for key in service.keys() | base[name].keys() if service.get(key) != base[name].get(key)}
+        assert changed <= allowed.get(name, {"image"}), f"{name}: {changed}"
+    assert check["prometheus"]["image"] != base["prometheus"]["image"]
+    assert len({check[name]["image"] for name in ("keys", "learner", "worker")}) == 1
+    learner, base_learner = (service_daemons(s)["coma-learner"] for s in (check, base))
+    cluster = check_learner(learner)
+    assert float(check["learner"]["cpus"]) == cluster.learner_threads == 1, "one thread beside two 1-core workers"
+    assert {o.partition("=")[0] for o in learner.overrides} == {"t_max"}
+    assert learner.config().t_max == base_learner.config().t_max == 1_000_000, "the default trains 3m to its end"
+    assert learner.config().run_dir == base_learner.config().run_dir and learner.args.resume == "auto"
+    worker, base_worker = (service_daemons(s)["coma-worker"] for s in (check, base))
+    check_worker(worker)
+    assert worker.args.envs * 2 == learner.config().env.n_envs and base_worker.args.envs == 0
+    assert {**vars(worker.args), "envs": 0} == vars(base_worker.args), "only the battles per worker differ"
 
 
 # ------------------------------------------------------------------ docker-compose.yml (one host)
