@@ -7,7 +7,8 @@ learner's talks to the learner through it. One proxy is one *link*: give each wo
 own proxy to break one worker's link and not the others'. What the link does can be
 changed at any time from the test:
 
-* ``latency_ms``: one-way delay added to every byte, in both directions. Chunks are held
+* ``latency_ms`` (and ``jitter_ms``: each chunk's delay drawn uniformly within +- that much):
+  one-way delay added to every byte, in both directions. Chunks are held
   in a FIFO with the time they may leave, so byte order is kept (lowering the delay
   never lets a later chunk overtake an earlier one).
 * ``bandwidth``: bytes per second, per direction, shared by every connection of the
@@ -41,6 +42,9 @@ the outage). ``blackhole(True, drop=True)`` instead reads and throws away every 
 empty); since a stream with a hole is garbage to ZMTP, healing a dropping outage always
 resets the connections that lost bytes, so both ends reconnect cleanly.
 
+``listen_host`` and ``upstream_host`` (both 127.0.0.1 by default) let one run as the router between
+network namespaces (tests/helpers/netns.py starts ``python -m tests.helpers.fault_proxy`` there).
+
 Everything is plain threads and ``select`` on 127.0.0.1: one acceptor thread for the
 listening ports and one thread per proxied connection (both directions), each woken by
 its own socket pair when a setting changes.
@@ -48,9 +52,12 @@ its own socket pair when a setting changes.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import errno
+import random
 import select
+import signal
 import socket
 import struct
 import threading
@@ -151,7 +158,7 @@ class _Connection(threading.Thread):
     def _connect_upstream(self) -> bool:
         port = self.proxy.upstream_ports[self.port_index]
         try:
-            up = socket.create_connection((HOST, port), timeout=2.0)
+            up = socket.create_connection((self.proxy.upstream_host, port), timeout=2.0)
         except OSError:
             return False
         up.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -231,7 +238,7 @@ class _Connection(threading.Thread):
                     self.reset_requested = True
                     p._stats[self.port_index]["resets"] += 1
             return not self.reset_requested
-        d.push(data, now, self.proxy.latency_ms / 1000.0)
+        d.push(data, now, self.proxy.delay_s())
         return True
 
     def _write(self, d: _Direction, now: float) -> bool:
@@ -281,9 +288,15 @@ class FaultProxy:
         latency_ms: float = 0.0,
         bandwidth: float | None = None,
         listen_ports: Sequence[int] | None = None,
+        listen_host: str = HOST,
+        upstream_host: str = HOST,
+        jitter_ms: float = 0.0,
+        seed: int = 0,
     ) -> None:
         self.upstream_ports = tuple(int(p) for p in upstream_ports)
-        self.latency_ms = float(latency_ms)
+        self.upstream_host = upstream_host
+        self.latency_ms, self.jitter_ms = float(latency_ms), float(jitter_ms)
+        self._jitter = random.Random(seed)
         self.bandwidth = bandwidth
         self._blackholed = False
         self._drop = False
@@ -300,7 +313,7 @@ class FaultProxy:
             for port in listen_ports:
                 s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                s.bind((HOST, port))
+                s.bind((listen_host, port))
                 s.listen(64)
                 s.setblocking(False)
                 self._listeners.append(s)
@@ -346,6 +359,12 @@ class FaultProxy:
     @property
     def blackholed(self) -> bool:
         return self._blackholed
+
+    def delay_s(self) -> float:
+        """One chunk's one-way delay: the latency, give or take a uniform jitter (never below 0)."""
+        if not self.jitter_ms:
+            return self.latency_ms / 1000.0
+        return max(0.0, self.latency_ms + self._jitter.uniform(-self.jitter_ms, self.jitter_ms)) / 1000.0
 
     def set_latency(self, ms: float) -> None:
         self.latency_ms = float(ms)
@@ -465,3 +484,32 @@ class FaultProxy:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """One link as a process (a router namespace's): prints its ports, forwards until SIGTERM."""
+    p = argparse.ArgumentParser(description="a fault-injecting TCP proxy (tests only)")
+    p.add_argument("--listen-host", default=HOST)
+    p.add_argument("--upstream-host", default=HOST)
+    p.add_argument("--ports", required=True, help="upstream ports, comma-separated (listened on the same numbers)")
+    p.add_argument("--latency-ms", type=float, default=0.0)
+    p.add_argument("--jitter-ms", type=float, default=0.0)
+    args = p.parse_args(argv)
+    ports = [int(port) for port in args.ports.split(",")]
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with FaultProxy(
+        ports,
+        latency_ms=args.latency_ms,
+        jitter_ms=args.jitter_ms,
+        listen_ports=ports,
+        listen_host=args.listen_host,
+        upstream_host=args.upstream_host,
+    ) as proxy:
+        print(f"listening {args.listen_host} {','.join(map(str, proxy.ports))}", flush=True)
+        while not stop.wait(0.5):
+            pass
+
+
+if __name__ == "__main__":
+    main()
