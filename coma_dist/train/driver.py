@@ -68,6 +68,10 @@ class RunDriver(RunLifecycle):
         self.de = None
         self.de_env_steps = 0  # env steps played in DE fitness battles
         self.final_record: dict | None = None
+        # Scheduled tests whose rows are not written yet, in submission order (job id -> (job, its row once
+        # played)). Rows leave in that order, so a test a slow or stopped worker held is never logged after a
+        # later one; a checkpoint keeps the jobs, so a resume plays again exactly those it would have lost.
+        self.pending_evals: dict[str, tuple[BattleJob, dict | None]] = {}
         self._started = time.monotonic()  # set again when the loop starts
 
     def start_de(self) -> None:
@@ -241,17 +245,39 @@ class RunDriver(RunLifecycle):
             eval_modes(ev),
             {"t_env": self.t_env, "episodes": self.episodes},
         )
+        return self._submit_test(job)
+
+    def _submit_test(self, job: BattleJob) -> str:
         job_id = self.farm.submit(job)
+        if job.kind == "eval":
+            self.pending_evals[job_id] = (job, None)
         self.farm.run_pending()
         return job_id
+
+    def _log_tests_in_order(self) -> None:
+        """Write the played tests' rows up to the first one still out."""
+        while self.pending_evals:
+            job_id, (_, record) = next(iter(self.pending_evals.items()))
+            if record is None:
+                return
+            del self.pending_evals[job_id]
+            self.run.log(record)
 
     def run_final_evaluation(self) -> bool:
         """The final test; True when its row is in metrics.jsonl."""
         self.submit_evaluation(final=True)
-        if self.farm.wait(lambda: self.final_record is not None):
-            self.run.log(self.final_record)
-            return True
-        return False
+        self.farm.wait(lambda: self.final_record is not None and not self.pending_evals)
+        if self.final_record is None:
+            return False
+        if self.pending_evals:  # the farm gave up on a scheduled test: the rows of the others, then the final
+            lost = [job.meta["t_env"] for job, record in self.pending_evals.values() if record is None]
+            self._say(f"no result for the test(s) at t_env {lost}: their rows are missing")
+            for _, record in self.pending_evals.values():
+                if record is not None:
+                    self.run.log(record)
+            self.pending_evals.clear()
+        self.run.log(self.final_record)
+        return True
 
     def job_done(self, result: JobResult) -> None:
         """A finished job from the farm: a test becomes an eval row, a fitness score goes to DE."""
@@ -267,6 +293,9 @@ class RunDriver(RunLifecycle):
         self.on_eval_record(record)
         if result.kind == "final":
             self.final_record = record  # logged once the final test is whole
+        elif result.id in self.pending_evals:
+            self.pending_evals[result.id] = (self.pending_evals[result.id][0], record)
+            self._log_tests_in_order()
         else:
             self.run.log(record)
 
@@ -295,6 +324,7 @@ class RunDriver(RunLifecycle):
             "counters": self.counters(),
             **self.checkpoint_extra(),
             **de,
+            "pending_evals": [job_state(job) for job, _ in self.pending_evals.values()],
             "config": config_to_dict(self.cfg),
             "env_info": dict(self.info),
         }
@@ -316,6 +346,8 @@ class RunDriver(RunLifecycle):
             self.de_env_steps = int(ckpt["de_env_steps"])
         self.load_extra(ckpt)
         self.after_resume(ckpt.get("metrics_lines"))
+        for state in ckpt.get("pending_evals", []):  # tests out when it was written: their rows come after it
+            self._submit_test(job_from_state(state))
         self._say(f"resumed from t_env {self.t_env:,} ({self.updates:,} updates, version {self.version:,})")
 
     def finish(self, interrupted: bool = False, error: str | None = None) -> dict:
@@ -329,6 +361,31 @@ class RunDriver(RunLifecycle):
             else {}
         )
         return self.finish_run(self.MODE, interrupted, error, **self.summary_extra(), **de)
+
+
+def job_state(job: BattleJob) -> dict:
+    """A test job as checkpoint data (tensors and plain values: loads with ``weights_only=True``)."""
+    return {
+        "kind": job.kind,
+        "params": torch.from_numpy(np.asarray(job.params, dtype=np.float32).copy()),
+        "version": int(job.version),
+        "episodes": int(job.episodes),
+        "seed": int(job.seed),
+        "modes": list(job.modes),
+        "meta": {key: int(value) for key, value in job.meta.items()},
+    }
+
+
+def job_from_state(state: dict) -> BattleJob:
+    return BattleJob(
+        state["kind"],
+        state["params"].numpy(),
+        state["version"],
+        state["episodes"],
+        state["seed"],
+        list(state["modes"]),
+        dict(state["meta"]),
+    )
 
 
 def eval_record(result: JobResult) -> dict:

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from coma_dist.config import Config
-from coma_dist.nn.actor import RNNActor
+from coma_dist.nn.actor import RNNActor, flat_parameters, load_flat_parameters
 from coma_dist.train.evaluate import evaluate, play_battles, summarise_battles
 from coma_dist.train.rollout import RolloutCollector
 
@@ -96,7 +96,19 @@ class LocalFarm:
         return done()
 
     def _evaluate(self, job: BattleJob) -> tuple[dict, np.ndarray]:
-        modes = {mode: evaluate(self.eval_collector, job.episodes, greedy=mode == "greedy") for mode in job.modes}
+        """The job's vector on the eval collector: the live actor's as it is, unless the job was taken earlier (a
+        test held over a stop and played on resume), whose vector the actor plays for the test alone."""
+        actor = self.eval_collector.actor
+        live = flat_parameters(actor)
+        vector = torch.from_numpy(np.asarray(job.params, dtype=np.float32))
+        earlier = not torch.equal(live.cpu().float(), vector)
+        if earlier:
+            load_flat_parameters(actor, vector.to(live.dtype))
+        try:
+            modes = {mode: evaluate(self.eval_collector, job.episodes, greedy=mode == "greedy") for mode in job.modes}
+        finally:
+            if earlier:
+                load_flat_parameters(actor, live)
         return modes, np.zeros(0)
 
     def _fitness(self, job: BattleJob) -> tuple[dict, np.ndarray]:

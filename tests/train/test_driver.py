@@ -89,6 +89,42 @@ def test_a_resumed_finished_run_keeps_its_final_test(tmp_path):
     assert again.farm.jobs == [] and not summary["interrupted"]
 
 
+def eval_rows(t: InlineTrainer) -> list[dict]:
+    return [r for r in t.run.read_metrics() if r["kind"] == "eval"]
+
+
+def test_test_rows_are_written_in_the_order_the_tests_were_due(tmp_path):
+    """Before: a row was written when its battles came back, so a test a slow worker held landed after later ones."""
+    t = trainer(tmp_path, "t_max=40")
+    t.farm = SilentFarm()
+    first, second = t.submit_evaluation(), t.submit_evaluation()
+    figures = {"win_rate": 0.5, "mean_return": 1.0, "mean_length": 5.0, "episodes": 4, "env_steps": 20}
+
+    def answer(job_id: str, t_env: int) -> JobResult:
+        return JobResult(job_id, "eval", 0, {"t_env": t_env, "episodes": 0}, {"greedy": figures}, np.zeros(4))
+
+    t.job_done(answer(second, 60))
+    assert eval_rows(t) == [], "the later test waits for the earlier one"
+    t.job_done(answer(first, 0))
+    assert [r["t_env"] for r in eval_rows(t)] == [0, 60] and t.pending_evals == {}
+
+
+def test_tests_out_at_a_stop_are_played_on_resume_as_the_uninterrupted_run_played_them(tmp_path):
+    """Before: a test still out when the checkpoint was written was lost for good: its row never came."""
+    extra = ("t_max=200", "eval.interval=60")
+    whole = trainer(tmp_path / "whole", *extra)
+    whole.train()
+    held = trainer(tmp_path / "held", *extra)
+    held.farm = SilentFarm()  # a cluster whose workers never answer, then the learner is stopped
+    assert held.train()["interrupted"] and eval_rows(held) == []
+    assert len(load_checkpoint(tmp_path / "held" / "run")["pending_evals"]) == len(eval_rows(whole)) - 1
+    again = trainer(tmp_path / "held", *extra)
+    again.resume()
+    summary = again.train()
+    assert not summary["interrupted"]
+    assert eval_rows(again) == eval_rows(whole), "the same tests, in the same order, with the same results"
+
+
 def test_de_fitness_counts_in_the_budget_only_when_asked(tmp_path):
     for count, name in ((True, "in"), (False, "out")):
         t = trainer(
