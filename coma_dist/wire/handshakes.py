@@ -14,7 +14,10 @@ reason                 learner sees                                 worker sees
 
 The learner's side cannot always tell the last two apart: libzmq reports some plaintext peers
 with a cryptographic protocol error rather than a mechanism mismatch, so the learner's line for
-``wrong_server_key`` names both causes. A worker knows whether it uses CURVE, so its own line is sure.
+``wrong_server_key`` names both causes. Nor can a worker be sure of its FAILED_NO_DETAIL: libzmq
+reports the same event for a connection closed during the handshake, which is what a TCP proxy or
+load balancer in front of a learner that is down or restarting does (accept, then close), so the
+worker's line names both causes too.
 """
 
 from __future__ import annotations
@@ -94,7 +97,11 @@ def refusal_hint(reason: str, client_public: bytes | None) -> str:
             "client's .key to the learner's allowed keys and restart it with --resume auto)"
         )
     if reason == "wrong_server_key":
-        return "CURVE handshake failed: this worker's server public key is not the learner's (copy its server.key)"
+        return (
+            "CURVE handshake failed: this worker's server public key is not the learner's (copy its server.key), "
+            "or the connection closed during the handshake (a proxy or load balancer whose learner is down or "
+            "restarting; that passes by itself)"
+        )
     if reason == "plaintext":
         return (
             "CURVE handshake failed: one side uses CURVE and the other does not (give both keys, or neither "

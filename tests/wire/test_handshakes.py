@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import queue
+import socket
+import threading
 import time
 
 import pytest
@@ -85,3 +87,34 @@ def test_unknown_events_are_other_and_hints_say_what_to_change():
     assert "allow-list" in refusal_hint("unknown_key", b"K" * 40) and "K" * 40 in refusal_hint("unknown_key", b"K" * 40)
     assert "server.key" in refusal_hint("wrong_server_key", None)
     assert "CURVE" in refusal_hint("plaintext", None)
+
+
+def test_a_connection_closed_during_the_handshake_reads_as_a_wrong_server_key_so_the_hint_names_both(ctx, keys):
+    """A proxy whose learner is down accepts the TCP connection and closes it: the worker sees FAILED_NO_DETAIL,
+    the event of a wrong server key. Before, its line named only the key, with confidence."""
+    _, client = keys
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(8)
+
+        def accept_and_close() -> None:
+            while True:
+                try:
+                    conn, _ = listener.accept()
+                except OSError:
+                    return
+                conn.close()
+
+        threading.Thread(target=accept_and_close, daemon=True).start()
+        worker = ctx.socket(zmq.DEALER)
+        worker.linger = 0
+        secure_client(worker, client)
+        watch = HandshakeWatch({"control": worker})
+        worker.connect(f"{HOST}:{listener.getsockname()[1]}")
+        try:
+            assert "wrong_server_key" in _outcomes(watch, "wrong_server_key")
+        finally:
+            watch.close()
+            worker.close()
+    hint = refusal_hint("wrong_server_key", None)
+    assert "server.key" in hint and "closed during the handshake" in hint
