@@ -227,15 +227,18 @@ class Daemons:
         wait: bool = True,
         config: str = CONFIG,
         quiet: bool = True,
+        prefix: Iterable[str] = (),
     ) -> Learner:
         """``coma-learner`` on loopback; ports 0 pick free ones (read them from ``.endpoints``).
 
-        ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout.
+        ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout; ``prefix``
+        runs it through another command (``ip netns exec NS``: tests/helpers/netns.py), never forked.
         """
         run_dir = Path(run_dir) if run_dir is not None else self.tmp / "run"
         ends = self.tmp / f"{name}.endpoints.json"
         ends.unlink(missing_ok=True)
         argv = [
+            *prefix,
             sys.executable,
             "-m",
             "coma_dist.learner.cli",
@@ -272,15 +275,18 @@ class Daemons:
         envs: int = 4,
         metrics_port: int = 0,
         quiet: bool = False,
+        host: str = "127.0.0.1",
+        prefix: Iterable[str] = (),
     ) -> Daemon:
-        """``coma-worker`` against a learner (or explicit episode/param/control ports)."""
+        """``coma-worker`` against a learner (or explicit episode/param/control ports) at ``host``."""
         ports = learner.ports if isinstance(learner, Learner) else learner
         argv = [
+            *prefix,
             sys.executable,
             "-m",
             "coma_dist.workers.cli",
             "--learner",
-            "127.0.0.1",
+            host,
             "--episode-port",
             str(ports[0]),
             "--param-port",

@@ -18,17 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers.daemons import (
-    CONFIG,
-    LIVENESS_S,
-    REPO,
-    SMALL,
-    Daemon,
-    Daemons,
-    Learner,
-    daemon_env,
-    wait_until,
-)
+from tests.helpers.daemons import LIVENESS_S, REPO, Daemon, Daemons, Learner, daemon_env, wait_until
 from tests.helpers.netns import Hosts, unavailable
 
 WHY_NOT = unavailable()
@@ -57,44 +47,23 @@ def coma_keys(tmp_path: Path) -> Path:
 
 
 def start_learner(d: Daemons, net: Hosts, *flags: str, t_max: int = 0, name: str = "learner") -> Learner:
-    """coma-learner bound to the learner host's own address (no --quiet: its join and time-out lines are read)."""
-    ends = d.tmp / f"{name}.endpoints.json"
-    ends.unlink(missing_ok=True)
-    argv = [
-        sys.executable,
-        "-m",
-        "coma_dist.learner.cli",
-        CONFIG,
-        *SMALL,
-        f"t_max={t_max}",
-        f"run_dir={d.tmp / 'run'}",
+    """coma-learner bound to the learner host's own address (not quiet: its join and time-out lines are read)."""
+    return d.learner(
         "logging.progress_interval_s=0.5",
-        "--bind",
-        net.addr("learner"),
-        *(f"--{kind}-port={port}" for kind, port in zip(("episode", "param", "control"), PORTS, strict=True)),
-        f"--endpoints-file={ends}",
-        "--threads=1",
-        *flags,
-    ]
-    return d.track(Learner(name, net.argv("learner", argv), d.logs, ends, d.tmp / "run"))
+        name=name,
+        t_max=t_max,
+        ports=tuple(PORTS),
+        extra=["--bind", net.addr("learner"), *flags],
+        wait=False,
+        quiet=False,
+        prefix=net.argv("learner", []),
+    )
 
 
 def start_worker(d: Daemons, net: Hosts, host: str, keys: Path, seed: int) -> Daemon:
     """coma-worker on its own host, reaching the learner at its gateway (the router's proxy)."""
-    argv = [
-        sys.executable,
-        "-m",
-        "coma_dist.workers.cli",
-        f"--learner={net.gateway(host)}",
-        *(f"--{kind}-port={port}" for kind, port in zip(("episode", "param", "control"), PORTS, strict=True)),
-        "--envs=4",
-        f"--seed={seed}",
-        "--threads=1",
-        f"--id={host}",
-        f"--keys-dir={keys}",
-        f"--client-name={host}",
-    ]
-    return d.track(Daemon(host, net.argv(host, argv), d.logs, daemon_env()))
+    flags = [f"--keys-dir={keys}", f"--client-name={host}"]
+    return d.worker(tuple(PORTS), *flags, name=host, seed=seed, host=net.gateway(host), prefix=net.argv(host, []))
 
 
 def t_env(learner: Learner) -> int:
