@@ -156,6 +156,7 @@ class LearnerSession:
         self.sockets: WorkerSockets | None = None
         self.handshakes: HandshakeWatch | None = None  # the control socket's handshakes and dropped connections
         self.drops: HandshakeWatch | None = None  # the episodes socket's dropped connections
+        self.carried: set[str] = set()  # the sockets of this connection whose handshake succeeded
         self.handshake_failure = ""  # what the last connection's CURVE handshakes failed with, if they did
 
     def say(self, text: str) -> None:
@@ -251,7 +252,10 @@ class LearnerSession:
             watch=self._watch,
         )
         self.handshake_failure = ""
-        self.drops = HandshakeWatch({"episodes": self.sockets.episodes}, zmq.EVENT_DISCONNECTED)
+        self.drops = HandshakeWatch(
+            {"episodes": self.sockets.episodes}, zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED
+        )
+        self.carried = set()
 
     def _watch(self, control: zmq.Socket) -> None:
         """Monitor the control socket's handshakes (before it connects), so a refusal can be named."""
@@ -355,9 +359,18 @@ class LearnerSession:
         grants, an episodes message) is gone, and the learner would go on counting credit this worker does not
         hold until ``cluster.credit_timeout_s`` revokes it. So a drop ends the connection: a new identity, a new
         hello, credit 0 on both sides (the old identity's credit returns when the learner expires it).
+
+        A TCP connection closed before its handshake carried nothing: a proxy or load balancer in front of a
+        learner that is not listening yet accepts one and closes it. That is not a drop (before, every worker
+        behind such a proxy started its session twice after each learner restart).
         """
         events = self.drops.poll() + (self.handshakes.poll() if self.handshakes is not None else [])
-        return any(outcome == "disconnected" for _, outcome in events)
+        for name, outcome in events:
+            if outcome == "ok":
+                self.carried.add(name)
+            elif outcome == "disconnected" and name in self.carried:
+                return True
+        return False
 
     def _drain(self, role: Role) -> tuple[bool, str | None]:
         """Read everything waiting; (heard from the learner, outcome or None).

@@ -83,7 +83,10 @@ def fork_server() -> ForkServer:
 class Daemon:
     """One subprocess with its output in files."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, name: str, argv: list[str], log_dir: Path, env: dict[str, str] | None = None, netns: str | None = None
+    ) -> None:
+        """``netns``: run inside that named network namespace (forked into it, else through `ip netns exec`)."""
         self.name, self.argv = name, argv
         log_dir.mkdir(parents=True, exist_ok=True)
         n = 0
@@ -92,8 +95,11 @@ class Daemon:
         self.out_path, self.err_path = log_dir / f"{name}.{n}.out", log_dir / f"{name}.{n}.err"
         module = argv[2] if argv[:2] == [sys.executable, "-m"] and len(argv) > 2 else None
         if module in FORKED and env is None and os.environ.get("COMA_TEST_FORK", "1") != "0":
-            self.proc = fork_server().start(module, argv[3:], daemon_env(), REPO, self.out_path, self.err_path)
+            server = fork_server()
+            self.proc = server.start(module, argv[3:], daemon_env(), REPO, self.out_path, self.err_path, netns=netns)
             return
+        if netns:
+            argv = ["ip", "netns", "exec", netns, *argv]
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
             self.proc = subprocess.Popen(
                 argv, cwd=REPO, env=env or daemon_env(), stdout=out, stderr=err, stdin=subprocess.DEVNULL
@@ -145,10 +151,12 @@ class Daemon:
 class Learner(Daemon):
     """A ``coma-learner`` and what its endpoints file says (ports, pid, session)."""
 
-    def __init__(self, name: str, argv: list[str], log_dir: Path, endpoints_file: Path, run_dir: Path) -> None:
+    def __init__(
+        self, name: str, argv: list[str], log_dir: Path, endpoints_file: Path, run_dir: Path, netns: str | None = None
+    ) -> None:
         self.endpoints_file, self.run_dir = endpoints_file, run_dir
         self.endpoints: dict = {}
-        super().__init__(name, argv, log_dir)
+        super().__init__(name, argv, log_dir, netns=netns)
 
     def wait_listening(self, timeout_s: float = START_TIMEOUT_S) -> dict:
         deadline = time.monotonic() + timeout_s
@@ -227,18 +235,17 @@ class Daemons:
         wait: bool = True,
         config: str = CONFIG,
         quiet: bool = True,
-        prefix: Iterable[str] = (),
+        netns: str | None = None,
     ) -> Learner:
         """``coma-learner`` on loopback; ports 0 pick free ones (read them from ``.endpoints``).
 
-        ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout; ``prefix``
-        runs it through another command (``ip netns exec NS``: tests/helpers/netns.py), never forked.
+        ``quiet=False`` keeps its log lines (workers joining, timing out, leaving) in its stdout; ``netns`` runs
+        it inside that network namespace (tests/helpers/netns.py).
         """
         run_dir = Path(run_dir) if run_dir is not None else self.tmp / "run"
         ends = self.tmp / f"{name}.endpoints.json"
         ends.unlink(missing_ok=True)
         argv = [
-            *prefix,
             sys.executable,
             "-m",
             "coma_dist.learner.cli",
@@ -260,7 +267,7 @@ class Daemons:
             *(["--quiet"] if quiet else []),
             *extra,
         ]
-        learner = Learner(name, argv, self.logs, ends, run_dir)
+        learner = Learner(name, argv, self.logs, ends, run_dir, netns=netns)
         self.track(learner)
         if wait:
             learner.wait_listening()
@@ -276,12 +283,11 @@ class Daemons:
         metrics_port: int = 0,
         quiet: bool = False,
         host: str = "127.0.0.1",
-        prefix: Iterable[str] = (),
+        netns: str | None = None,
     ) -> Daemon:
         """``coma-worker`` against a learner (or explicit episode/param/control ports) at ``host``."""
         ports = learner.ports if isinstance(learner, Learner) else learner
         argv = [
-            *prefix,
             sys.executable,
             "-m",
             "coma_dist.workers.cli",
@@ -306,7 +312,7 @@ class Daemons:
             argv += ["--metrics-port", str(metrics_port)]
         if quiet:
             argv.append("--quiet")
-        return self.track(Daemon(name, argv, self.logs))
+        return self.track(Daemon(name, argv, self.logs, netns=netns))
 
     def process(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Daemon:
         """Any other command (e.g. ``coma train``), tracked like the daemons."""

@@ -10,7 +10,8 @@ own status. Nothing in the server runs a torch operation before forking (an Open
 not survive a fork), and the server is single-threaded.
 
 Protocol (JSON lines): the client writes ``{"id", "module", "argv", "env", "cwd", "stdout",
-"stderr"}``; the server answers ``{"id", "pid"}`` and, when a child ends, ``{"exit": pid, "code"}``
+"stderr", "netns"}`` (``netns``: a named network namespace the child joins first, or null); the
+server answers ``{"id", "pid"}`` and, when a child ends, ``{"exit": pid, "code"}``
 with ``code`` as ``subprocess.Popen.returncode`` would be (``-N`` for a signal).
 """
 
@@ -44,6 +45,22 @@ def _status_code(status: int) -> int:
     return -os.WTERMSIG(status) if os.WIFSIGNALED(status) else os.WEXITSTATUS(status)
 
 
+CLONE_NEWNET = 0x40000000
+
+
+def _join_netns(name: str) -> None:
+    """Move this (single-threaded) child into ``ip netns``' namespace ``name``, as `ip netns exec` would."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    fd = os.open(f"/run/netns/{name}", os.O_RDONLY)
+    try:
+        if libc.setns(fd, CLONE_NEWNET) != 0:
+            raise OSError(ctypes.get_errno(), f"setns into network namespace {name}")
+    finally:
+        os.close(fd)
+
+
 def _child(req: dict) -> None:
     """In the forked child: become ``python -m module argv`` and exit with its status."""
     import runpy
@@ -53,6 +70,8 @@ def _child(req: dict) -> None:
     try:
         for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
             signal.signal(sig, signal.SIG_DFL)
+        if req.get("netns"):
+            _join_netns(req["netns"])
         stdin = os.open(os.devnull, os.O_RDONLY)
         out = os.open(req["stdout"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         err = os.open(req["stderr"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -195,6 +214,7 @@ class ForkServer:
         stdout: Path,
         stderr: Path,
         timeout_s: float = 30.0,
+        netns: str | None = None,
     ) -> ForkedProcess:
         with self.lock:
             self.next_id += 1
@@ -207,6 +227,7 @@ class ForkServer:
                 "cwd": str(cwd),
                 "stdout": str(stdout),
                 "stderr": str(stderr),
+                "netns": netns,
             }
             self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()

@@ -12,13 +12,12 @@ from __future__ import annotations
 import os
 import re
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.helpers.daemons import LIVENESS_S, REPO, Daemon, Daemons, Learner, daemon_env, wait_until
+from coma_dist.wire.auth import make_keys
+from tests.helpers.daemons import LIVENESS_S, Daemon, Daemons, Learner, wait_until
 from tests.helpers.netns import Hosts, unavailable
 
 WHY_NOT = unavailable()
@@ -39,11 +38,9 @@ def net():
 
 
 def coma_keys(tmp_path: Path) -> Path:
-    """The server pair and one client pair per worker host, as an operator makes them."""
-    keys = tmp_path / "keys"
-    argv = [sys.executable, "-m", "coma_dist.cli", "keys", str(keys), "--clients", *WORKERS]
-    subprocess.run(argv, check=True, capture_output=True, env=daemon_env(), cwd=REPO, timeout=60)
-    return keys
+    """The server pair and one client pair per worker host, as `coma keys` makes them."""
+    make_keys(tmp_path / "keys", WORKERS)
+    return tmp_path / "keys"
 
 
 def start_learner(d: Daemons, net: Hosts, *flags: str, t_max: int = 0, name: str = "learner") -> Learner:
@@ -56,14 +53,14 @@ def start_learner(d: Daemons, net: Hosts, *flags: str, t_max: int = 0, name: str
         extra=["--bind", net.addr("learner"), *flags],
         wait=False,
         quiet=False,
-        prefix=net.argv("learner", []),
+        netns=net.ns("learner"),
     )
 
 
 def start_worker(d: Daemons, net: Hosts, host: str, keys: Path, seed: int) -> Daemon:
     """coma-worker on its own host, reaching the learner at its gateway (the router's proxy)."""
     flags = [f"--keys-dir={keys}", f"--client-name={host}"]
-    return d.worker(tuple(PORTS), *flags, name=host, seed=seed, host=net.gateway(host), prefix=net.argv(host, []))
+    return d.worker(tuple(PORTS), *flags, name=host, seed=seed, host=net.gateway(host), netns=net.ns(host))
 
 
 def t_env(learner: Learner) -> int:

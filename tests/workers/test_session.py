@@ -420,6 +420,48 @@ def test_broadcasts_reach_the_role_and_one_it_cannot_use_is_counted(learner, con
     assert connected.metrics.bad_messages.labels(reason="shape")._value.get() >= 1
 
 
+def test_a_connection_a_proxy_closes_before_its_handshake_is_not_a_drop():
+    """A proxy in front of a learner that is not listening yet accepts TCP and closes it: nothing was carried,
+    so the session goes on. Before, each such close ended it ('dropped'): after every learner restart behind a
+    proxy, the workers started their sessions twice (and one that was between sessions missed the goodbye)."""
+    listeners = []
+    for _ in range(3):
+        listener = socket.socket()
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(16)
+        listener.settimeout(0.05)
+        listeners.append(listener)
+    stop = threading.Event()
+
+    def accept_and_close() -> None:
+        while not stop.is_set():
+            for listener in listeners:
+                try:
+                    conn, _ = listener.accept()
+                except OSError:
+                    continue
+                conn.close()
+
+    closer = threading.Thread(target=accept_and_close, daemon=True)
+    closer.start()
+    s = session(ports=tuple(listener.getsockname()[1] for listener in listeners))
+    s.connect()
+    s.welcomed("s1", 0.25, 1000)
+    s.established(0)
+    try:
+        for _ in range(40):
+            s.clock.t += 0.25
+            assert s.pump(Role()) is None
+            time.sleep(0.01)
+    finally:
+        stop.set()
+        closer.join(2)
+        s.disconnect()
+        s.close()
+        for listener in listeners:
+            listener.close()
+
+
 def test_a_dropped_connection_ends_the_connection_at_the_next_heartbeat():
     learner = FakeLearner()
     s = session(ports=learner.ports)
