@@ -231,10 +231,10 @@ def _only_client(folder: Path) -> str:
 def _read_pair(path: Path, what: str) -> tuple[bytes, bytes]:
     if not path.is_file():
         raise AuthError(f"{what} not found: {path} (make one with `coma keys {path.parent}`)")
-    _check_private(path, what)
     public, secret = _read_certificate(path)
-    if secret is None:
+    if secret is None:  # before the mode: a public key (0644 by design) is the wrong file, not a loose one
         raise AuthError(f"{path} holds no secret-key line; is it the public {PUBLIC_SUFFIX} file?")
+    _check_private(path, what)
     return public, secret
 
 

@@ -285,6 +285,14 @@ def test_a_secret_key_every_user_may_read_is_refused_and_a_groups_is_not(tmp_pat
         load_client_keys(root, "a")
 
 
+def test_a_public_key_given_as_the_secret_is_named_as_the_wrong_file_not_as_a_loose_one(tmp_path):
+    """Before: the public server.key (0644, as it should be) given as --server-key was refused for its mode."""
+    root = tmp_path / "keys"
+    make_keys(root, ["a"])
+    with pytest.raises(AuthError, match=r"server.key holds no secret-key line; is it the public .key file"):
+        load_server_keys(server_key_file=root / "server.key", allowed=root / "allowed")
+
+
 def test_keys_load_from_single_files_as_secrets_mount_them(tmp_path):
     root = tmp_path / "keys"
     make_keys(root, ["a", "b"])
