@@ -313,6 +313,7 @@ class LearnerSession:
 
     def established(self, version: int) -> None:
         """The welcome is adopted: the worker is connected and ready; the learner counts as just heard."""
+        self._link_events()  # what closed before the welcome carried nothing of this session
         self.metrics.learner_connected.set(1)
         self.health.set_ready(True)
         self.say(f"connected to {self.opts.learner} (session {self.session_id}, version {version})")
@@ -360,17 +361,27 @@ class LearnerSession:
         hold until ``cluster.credit_timeout_s`` revokes it. So a drop ends the connection: a new identity, a new
         hello, credit 0 on both sides (the old identity's credit returns when the learner expires it).
 
-        A TCP connection closed before its handshake carried nothing: a proxy or load balancer in front of a
-        learner that is not listening yet accepts one and closes it. That is not a drop (before, every worker
-        behind such a proxy started its session twice after each learner restart).
+        Neither is a drop: a TCP connection closed before its handshake (a proxy or load balancer in front of a
+        learner that is not listening yet accepts one and closes it), nor one that closed before this session's
+        welcome (a stopped learner still finishing its summary took a reconnect, then exited). Before, the
+        workers of a restarted learner often started their session twice, and one between sessions when the
+        run finished never heard the goodbye.
         """
+        return self._link_events()
+
+    def _link_events(self) -> bool:
+        """Follow which sockets hold a connection through its handshake; True when one of those closed."""
+        if self.drops is None:
+            return False
+        dropped = False
         events = self.drops.poll() + (self.handshakes.poll() if self.handshakes is not None else [])
         for name, outcome in events:
             if outcome == "ok":
                 self.carried.add(name)
             elif outcome == "disconnected" and name in self.carried:
-                return True
-        return False
+                self.carried.discard(name)
+                dropped = True
+        return dropped
 
     def _drain(self, role: Role) -> tuple[bool, str | None]:
         """Read everything waiting; (heard from the learner, outcome or None).

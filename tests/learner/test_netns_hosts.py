@@ -28,7 +28,7 @@ pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"network namespaces
 PORTS = [5555, 5556, 5557]  # each host has its own port space: no clash with anything on this machine
 WORKERS = ["w1", "w2"]
 FIRST_T_MAX = 1_000_000  # the first learner is stopped long before; the restarted one finishes soon after
-MORE_STEPS = 1_000
+MORE_STEPS = 2_000
 
 
 @pytest.fixture
