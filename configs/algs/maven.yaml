@@ -20,3 +20,8 @@ eval:
   sampled: false  # at epsilon 0 an epsilon-greedy agent is greedy: the sampled test would repeat the greedy one
 value:
   updates_per_batch: 8  # one gradient step per new episode, as QMIX here
+  # The MI term's weight: MARL-Algorithms' lambda_mi (the code whose argument names the DE-COMA paper's Table 2
+  # uses; noise_dim 16 there), not the authors' 1. At 1 the discriminator is perfect within 10k steps and the
+  # agents' Q values stay where that put them: 8m never won a battle in 200k steps (0.00), 3m 0.59. At 0.001:
+  # 8m 0.5+ from 85k, 3m 0.72 (docs/results/table3/maven_mi.md). value.maven_mi_loss=1 gives the authors' run.
+  maven_mi_loss: 0.001

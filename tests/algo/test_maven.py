@@ -126,7 +126,9 @@ def test_a_maven_update_trains_and_resumes_bit_exact():
     for k in range(3):
         stats = learner.train(batch_with_z(k), t_env=0, episode=0)
     assert stats["q_updates"] == 3 and all(math.isfinite(stats[k]) for k in ("td_loss", "mi_loss", "noise_loss"))
-    assert stats["loss"] == pytest.approx(stats["td_loss"] + stats["mi_loss"], rel=1e-5)
+    weight = learner.v.maven_mi_loss
+    assert weight == 0.001, "maven.yaml's weight (MARL-Algorithms' lambda_mi)"
+    assert stats["loss"] == pytest.approx(stats["td_loss"] + weight * stats["mi_loss"], rel=1e-5)
     twin = maven("value.target_update_interval=1000")
     twin.load_state_dict(copy.deepcopy(learner.state_dict()))  # as a checkpoint file: optimisers share no state
     a, b = learner.train(batch_with_z(5), 0, 0), twin.train(batch_with_z(5), 0, 0)
