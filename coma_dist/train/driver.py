@@ -269,13 +269,11 @@ class RunDriver(RunLifecycle):
         self.farm.wait(lambda: self.final_record is not None and not self.pending_evals)
         if self.final_record is None:
             return False
-        if self.pending_evals:  # the farm gave up on a scheduled test: the rows of the others, then the final
-            lost = [job.meta["t_env"] for job, record in self.pending_evals.values() if record is None]
+        lost = [job.meta["t_env"] for job, record in self.pending_evals.values() if record is None]
+        if lost:  # the farm gave up on a scheduled test: the rows of the others, then the final
             self._say(f"no result for the test(s) at t_env {lost}: their rows are missing")
-            for _, record in self.pending_evals.values():
-                if record is not None:
-                    self.run.log(record)
-            self.pending_evals.clear()
+            self.pending_evals = {key: entry for key, entry in self.pending_evals.items() if entry[1] is not None}
+            self._log_tests_in_order()
         self.run.log(self.final_record)
         return True
 

@@ -109,6 +109,25 @@ def test_test_rows_are_written_in_the_order_the_tests_were_due(tmp_path):
     assert [r["t_env"] for r in eval_rows(t)] == [0, 60] and t.pending_evals == {}
 
 
+def test_a_test_that_never_comes_back_is_named_and_the_others_and_the_final_are_still_written(tmp_path):
+    t = trainer(tmp_path, "t_max=40")
+    t.farm = SilentFarm()
+    figures = {"win_rate": 0.5, "mean_return": 1.0, "mean_length": 5.0, "episodes": 4, "env_steps": 20}
+
+    def answer(job_id: str, kind: str, t_env: int) -> JobResult:
+        return JobResult(job_id, kind, 0, {"t_env": t_env, "episodes": 0}, {"greedy": figures}, np.zeros(4))
+
+    t.submit_evaluation()  # never answered
+    played = t.submit_evaluation()
+    t.job_done(answer(played, "eval", 60))
+    t.farm.wait = lambda done: t.job_done(answer("final", "final", 90)) or done()  # the final alone comes back
+    said = []
+    t._say = said.append
+    assert t.run_final_evaluation()
+    assert [(r["t_env"], r["final"]) for r in eval_rows(t)] == [(60, False), (90, True)] and t.pending_evals == {}
+    assert said == ["no result for the test(s) at t_env [0]: their rows are missing"]
+
+
 def test_tests_out_at_a_stop_are_played_on_resume_as_the_uninterrupted_run_played_them(tmp_path):
     """Before: a test still out when the checkpoint was written was lost for good: its row never came."""
     extra = ("t_max=200", "eval.interval=60")
