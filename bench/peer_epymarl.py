@@ -8,8 +8,9 @@
 run from its checkout with its own interpreter (a venv with its requirements, without their torch lines, and
 the task packages), with its defaults for the algorithm (COMA: ten parallel env processes, n-step critic,
 standardised rewards; QMIX and VDN: one env, epsilon 1 -> 0.05 over 50k steps, a 5,000-episode replay) and
-its wrappers (``gymma``, ``smaclite``); coma-dist with its defaults (``coma train --inline``). Both are
-evaluated on the same schedule for the comparison (every ``--eval-interval`` env steps, by default the task's,
+its wrappers (``gymma``, ``smaclite``); coma-dist with its defaults (``coma train --inline``, or with
+``--mode cluster`` the local cluster of a learner and workers). Both are evaluated on the same schedule for
+the comparison (every ``--eval-interval`` env steps, by default the task's,
 32 episodes, greedy), the only settings changed from either tool's defaults; each run is stopped when its
 budget is spent (EPyMARL with SIGTERM, coma-dist with SIGINT, which checkpoints and writes its summary). Per
 task and tool: env steps/s over the budget, the peak resident memory of its process tree, the greedy test
@@ -136,15 +137,16 @@ def run_for(cmd: list[str], cwd: Path, budget: float, stop_signal: int, log: Pat
     return {"wall_s": stopped, "peak_rss_bytes": peak, "returncode": proc.returncode}
 
 
-def ours(task: Task, algo: str, budget: float, interval: int, work: Path) -> dict:
-    """coma-dist inline; the sampled test only where it differs from the greedy one (not epsilon-greedy)."""
+def ours(task: Task, algo: str, budget: float, interval: int, work: Path, mode: str, python: str) -> dict:
+    """coma-dist inline or as a local cluster (learner + workers sized to the cores); the sampled test only
+    where it differs from the greedy one (not epsilon-greedy)."""
     run_dir = work / "ours"
     cmd = [
-        sys.executable,
+        python,
         "-m",
         "coma_dist.cli",
         "train",
-        "--inline",
+        *(["--inline"] if mode == "inline" else []),
         "--quiet",
         *task.ours,
         f"algo={algo}",
@@ -240,6 +242,10 @@ def main() -> int:
     ap.add_argument("--algo", choices=ALGOS, default="coma", help="the algorithm, on both sides")
     ap.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated subset of {','.join(TASKS)}")
     ap.add_argument("--eval-interval", type=int, help="env steps between evaluations (default: the task's)")
+    ap.add_argument("--mode", choices=("inline", "cluster"), default="inline", help="how coma-dist runs")
+    ap.add_argument(
+        "--ours-python", default=sys.executable, help="coma-dist's interpreter (SMAClite: a venv that has it)"
+    )
     ap.add_argument("--out", type=Path, default=Path("runs/peer_epymarl"))
     args = ap.parse_args()
     if not (args.epymarl / "src" / "main.py").is_file():
@@ -260,15 +266,16 @@ def main() -> int:
         work = Path(tempfile.mkdtemp(prefix=f"peer_{args.algo}_{key}_", dir=args.out))
         say = f"peer_epymarl: {args.algo} on {task.name}:"
         print(f"{say} coma-dist for {args.budget:.0f} s", file=sys.stderr, flush=True)
-        mine = ours(task, args.algo, args.budget, interval, work)
+        mine = ours(task, args.algo, args.budget, interval, work, args.mode, args.ours_python)
         print(f"{say} EPyMARL for {args.budget:.0f} s", file=sys.stderr, flush=True)
         other = theirs(task, args.algo, args.budget, interval, work, args.epymarl, args.epymarl_python)
         setting = {"algo": args.algo, "eval_interval": interval}  # in each tool's row: report.json keeps its shape
+        mine["mode"] = args.mode
         results[key] = {"coma-dist": {**mine, **setting}, "EPyMARL": {**other, **setting}}
         (args.out / "report.json").write_text(json.dumps(results, indent=2) + "\n")
     text = table(results, args.algo) + (
-        f"\n\n{args.algo.upper()}, budget {args.budget:.0f} s per tool and task, one after the other on this "
-        "machine; returns are each env's team return per episode.\n"
+        f"\n\n{args.algo.upper()} (coma-dist {args.mode}), budget {args.budget:.0f} s per tool and task, one after "
+        "the other on this machine; returns are each env's team return per episode.\n"
     )
     (args.out / "report.md").write_text(text)
     print(text)

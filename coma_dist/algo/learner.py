@@ -54,6 +54,7 @@ from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_acto
 from coma_dist.algo.maven_learner import MavenLearner
 from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
+from coma_dist.algo.optim import make_optimizer
 from coma_dist.algo.q_learner import QLearner
 from coma_dist.algo.qtran_learner import QTRAN_ALGOS, QTranLearner
 from coma_dist.algo.returns import nstep_targets, td_lambda_targets
@@ -64,14 +65,6 @@ from coma_dist.nn.inputs import build_actor_inputs, make_actor, shift_in_time
 from coma_dist.registry import Registry
 
 NAN = float("nan")
-
-
-def make_optimizer(params, lr: float, cfg) -> torch.optim.Optimizer:
-    if cfg.optimizer == "rmsprop":
-        return torch.optim.RMSprop(params, lr=lr, alpha=cfg.optim_alpha, eps=cfg.optim_eps, foreach=True)
-    if cfg.optimizer == "adam":
-        return torch.optim.Adam(params, lr=lr, eps=cfg.optim_eps, foreach=True)
-    raise ValueError(f"optimizer must be 'rmsprop' or 'adam', got {cfg.optimizer!r}")
 
 
 def value_taken(out: CriticOutput, actions: torch.Tensor) -> torch.Tensor:

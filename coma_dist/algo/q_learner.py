@@ -15,9 +15,14 @@ epsilon-greedily on the workers (``actor.action_selector=epsilon_greedy``). One
    (``value.td_lambda`` > 0: TD(lambda) over those values), d_t a terminal, or a time-out
    when ``learner.timeout_bootstrap`` is False; the +1 row of an episode holds the state
    after its last step, so a bootstrapped time-out has its s_L.
-3. **Step.** Masked mean squared TD error over filled rows, RMSprop, gradient norm clipped
+3. **Step.** Masked mean squared TD error over filled rows, ``learner.optimizer``, gradient norm clipped
    at ``learner.grad_norm_clip``. Every ``value.target_update_interval`` episodes trained
-   on, the targets become hard copies of the online networks.
+   on, the targets become hard copies of the online networks; with ``learner.target_tau`` > 0
+   they follow them softly instead (Polyak, after every gradient step).
+
+``learner.standardise_rewards`` (EPyMARL's QMIX default, the gymnasium family's here): rewards
+are standardised by running moments of every reward that entered the replay, each counted once
+(EPyMARL updates its moments from each sampled batch, so a replayed step counts again).
 
 Non-finite targets or losses skip the step and are counted, as in the actor-critic learner.
 """
@@ -32,6 +37,8 @@ from torch import nn
 
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.errors import count_nonfinite
+from coma_dist.algo.normalise import RunningMeanStd
+from coma_dist.algo.optim import make_optimizer
 from coma_dist.algo.replay import EpisodeReplay
 from coma_dist.algo.returns import td_lambda_targets
 from coma_dist.config import ActorConfig, Config
@@ -98,6 +105,7 @@ class QLearner:
         self.params = [*self.actor.agent_parameters(), *self.mixer.parameters()]
         self.optimizer = self.make_optimizer()
         self.replay = EpisodeReplay(self.v.buffer_size, env_info["episode_limit"], cfg.seed + REPLAY_SEED_OFFSET)
+        self.reward_norm = RunningMeanStd()
         self.counters = {
             "nonfinite_skips": 0,
             "consecutive_nonfinite": 0,
@@ -107,8 +115,8 @@ class QLearner:
         }
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        """RMSprop over ``self.params`` (pymarl's)."""
-        return torch.optim.RMSprop(self.params, lr=self.v.lr, alpha=self.lcfg.optim_alpha, eps=self.lcfg.optim_eps)
+        """``learner.optimizer`` over ``self.params`` at ``value.lr`` (RMSprop: pymarl's; Adam: EPyMARL's)."""
+        return make_optimizer(self.params, self.v.lr, self.lcfg)
 
     def make_mixer(self, env_info: EnvInfo) -> nn.Module:
         """What joins the agents' Q values: the algorithm's mixer (QTRAN overrides it with its joint networks)."""
@@ -117,12 +125,15 @@ class QLearner:
     def train(self, batch: EpisodeBatch, t_env: int, episode: int) -> dict[str, float]:
         """Store the new episodes, then the configured gradient steps on sampled batches once there are enough."""
         self.replay.add(batch)
+        if self.lcfg.standardise_rewards and bool(torch.isfinite(batch.reward).all()):
+            self.reward_norm.update(batch.reward[batch.filled.bool()])
         stats = dict.fromkeys(self.STATS, NAN)
         if len(self.replay) >= self.v.batch_size:
             for _ in range(self.v.updates_per_batch):
                 stats = self._update(self.replay.sample(self.v.batch_size).to(self.device))
         self.counters["episodes_trained"] += batch.batch_size
-        if self.counters["episodes_trained"] - self.counters["last_target_update"] >= self.v.target_update_interval:
+        since = self.counters["episodes_trained"] - self.counters["last_target_update"]
+        if self.lcfg.target_tau == 0 and since >= self.v.target_update_interval:  # soft ones follow each step
             self.update_targets()
             self.counters["last_target_update"] = self.counters["episodes_trained"]
         return {**stats, "replay_episodes": float(len(self.replay)), **{k: float(v) for k, v in self.counters.items()}}
@@ -152,8 +163,11 @@ class QLearner:
         """y [B, T] from the target network's joint values of every row [B, T+1, 1]: one-step TD or TD(lambda),
         cut at a terminal (and at a time-out unless ``learner.timeout_bootstrap``)."""
         lr = self.lcfg
+        reward = b.reward
+        if lr.standardise_rewards:
+            reward = self.reward_norm.normalise(reward.float()) * b.filled.float()
         y = td_lambda_targets(
-            b.reward,
+            reward,
             target_values,
             b.terminated,
             b.truncated,
@@ -190,6 +204,8 @@ class QLearner:
             self._nonfinite()
             return None
         self.optimizer.step()
+        if self.lcfg.target_tau > 0:
+            self.soft_update_targets(self.lcfg.target_tau)
         self.counters["q_updates"] += 1
         self.counters["consecutive_nonfinite"] = 0
         return grad_norm
@@ -201,6 +217,13 @@ class QLearner:
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_mixer.load_state_dict(self.mixer.state_dict())
 
+    @torch.no_grad()
+    def soft_update_targets(self, tau: float) -> None:
+        """theta^- <- (1 - tau) theta^- + tau theta, for the target agent network and mixer."""
+        for target, online in ((self.target_actor, self.actor), (self.target_mixer, self.mixer)):
+            for tp, p in zip(target.parameters(), online.parameters(), strict=True):
+                tp.lerp_(p, tau)
+
     def state_dict(self) -> dict:
         """Networks, targets, optimiser, counters and the replay buffer (so a resume loses nothing)."""
         return {
@@ -211,6 +234,7 @@ class QLearner:
             "optimizer": self.optimizer.state_dict(),
             "counters": dict(self.counters),
             "replay": self.replay.state_dict(),
+            "reward_norm": self.reward_norm.state_dict(),
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -221,3 +245,5 @@ class QLearner:
         self.optimizer.load_state_dict(sd["optimizer"])
         self.counters.update({k: int(v) for k, v in sd["counters"].items()})
         self.replay.load_state_dict(sd["replay"])
+        if "reward_norm" in sd:  # checkpoints before standardisation reached the value learners start afresh
+            self.reward_norm.load_state_dict(sd["reward_norm"])

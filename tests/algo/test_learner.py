@@ -240,7 +240,7 @@ def test_running_mean_std_normalises_per_feature_in_float64() -> None:
 
 @pytest.mark.parametrize("name", ["rmsprop", "adam"])
 def test_optimizer_hyperparameters(name: str) -> None:
-    from coma_dist.algo.learner import make_optimizer
+    from coma_dist.algo.optim import make_optimizer
 
     lcfg = replace(Config().learner, optimizer=name, optim_alpha=0.9, optim_eps=1e-3)
     p = torch.nn.Parameter(torch.zeros(2))

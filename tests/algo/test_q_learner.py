@@ -157,6 +157,37 @@ def test_targets_are_copied_every_interval_of_episodes():
         assert torch.equal(p, t)
 
 
+def test_standardised_rewards_use_the_moments_of_every_stored_reward_once():
+    q = learner("learner.standardise_rewards=true", "value.batch_size=8")  # the replay never trains here
+    first, second = tiny_batch(0), tiny_batch(1)
+    q.train(first, 0, 0)
+    q.train(second, 0, 0)
+    seen = torch.cat([first.reward[first.filled], second.reward[second.filled]]).double()
+    mean, std = seen.mean(), seen.std(unbiased=False)
+    torch.testing.assert_close(q.reward_norm.mean, mean, atol=1e-3, rtol=1e-3)  # the 1e-4 prior count
+    plain = learner("value.batch_size=8")
+    scaled = tiny_batch(0)
+    scaled.reward = ((scaled.reward - mean) / std).float() * scaled.filled
+    zero_next = torch.zeros(B, T + 1, 1)  # targets from the rewards alone
+    torch.testing.assert_close(q.td_targets(first, zero_next), plain.td_targets(scaled, zero_next), atol=2e-3, rtol=0)
+    restored = learner("learner.standardise_rewards=true", "value.batch_size=8")
+    restored.load_state_dict(q.state_dict())
+    assert torch.equal(restored.reward_norm.mean, q.reward_norm.mean)
+    assert restored.reward_norm.count == q.reward_norm.count
+
+
+def test_a_soft_target_follows_every_gradient_step_and_is_never_copied():
+    tau = 0.25
+    q = learner(f"learner.target_tau={tau}", "value.target_update_interval=1")
+    online = [*q.actor.parameters(), *q.mixer.parameters()]
+    targets = [*q.target_actor.parameters(), *q.target_mixer.parameters()]
+    before = [t.clone() for t in targets]
+    q.train(tiny_batch(), 0, 0)  # one gradient step (batch 3 of 3 episodes)
+    assert q.counters["q_updates"] == 1
+    for t, t0, p in zip(targets, before, online, strict=True):
+        torch.testing.assert_close(t, t0 + tau * (p - t0))
+
+
 def test_options_of_another_algorithm_and_a_replay_too_small_are_refused():
     with pytest.raises(ConfigError, match=r"value.batch_size is an option of the value-based algorithms"):
         load_config(None, ["algo=coma", "value.batch_size=8"])
