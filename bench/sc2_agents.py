@@ -9,9 +9,13 @@ mean of the last ``--final`` evaluations in ``result/<algo>/<map>/win_rates_<run
 
     .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms
     .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --rules keep_in_reach,prefer_attackers
+    .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --rules defaults,windup,missiles,sc2_timing
+    .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --rules defaults,attack_windup=sc2+missiles=sc2
     .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --write-doc docs/simulator.md
 
-One column per ``--rules`` value (the simulator option ``enemy_targeting``; the first is the default's).
+One column per ``--rules`` value: a named rule set (``RULE_SETS``: ``defaults``; ``prefer_attackers`` and
+``keep_in_reach``, the enemy's targeting; ``windup``, ``missiles``, ``hit_timing``, ``cooldown_delay``, the
+game-data timing rules one at a time; ``sc2_timing``, all four) or simulator options joined by ``+``.
 ``--write-doc`` replaces the table between the ``sc2-agents`` markers of that file.
 """
 
@@ -32,11 +36,34 @@ from coma_dist.policies.rnn_agent import AgentFileError, rnn_policy  # noqa: E40
 from coma_dist.sim.bench import play_episodes  # noqa: E402
 from coma_dist.sim.engine import BatchedSim  # noqa: E402
 from coma_dist.sim.maps import list_maps  # noqa: E402
-from coma_dist.sim.options import CHOICES  # noqa: E402
+from coma_dist.sim.options import make_options  # noqa: E402
 
 SAMPLED = ("coma", "central_v", "reinforce")  # policy-gradient agents: their evaluation sampled the softmax
 AGENT_FILES = ("rnn_net_params.pkl", "rnn_params.pkl")  # Q-learners' file name, then the actor-critics'
 BEGIN, END = "<!-- sc2-agents:begin -->", "<!-- sc2-agents:end -->"
+TIMING = {"attack_windup": "sc2", "missiles": "sc2", "hit_timing": "sc2", "cooldown_delay": "sc2"}
+RULE_SETS: dict[str, dict[str, str]] = {  # a column: these simulator options over the map's defaults
+    "defaults": {},
+    "prefer_attackers": {"enemy_targeting": "prefer_attackers"},
+    "keep_in_reach": {"enemy_targeting": "keep_in_reach"},
+    "windup": {"attack_windup": "sc2"},
+    "missiles": {"missiles": "sc2"},
+    "hit_timing": {"hit_timing": "sc2"},
+    "cooldown_delay": {"cooldown_delay": "sc2"},
+    "sc2_timing": TIMING,
+}
+
+
+def rule_options(spec: str) -> dict[str, str]:
+    """A column's simulator options: a named set, or ``key=value`` pairs joined by ``+`` (checked here)."""
+    if spec in RULE_SETS:
+        return RULE_SETS[spec]
+    pairs = [part.split("=", 1) for part in spec.split("+")]
+    if any(len(p) != 2 for p in pairs):
+        raise ValueError(f"{spec!r} is neither a rule set ({', '.join(RULE_SETS)}) nor key=value[+key=value]")
+    options = dict(pairs)
+    make_options(**options)  # names and values, with the valid choices in the error
+    return options
 
 
 @dataclass(frozen=True)
@@ -73,8 +100,8 @@ def sc2_win_rate(checkout: Path, agent: Agent, final: int) -> dict | None:
 
 
 def replay(agent: Agent, rule: str, episodes: int, seed: int) -> dict:
-    """Win rate and mean return of ``episodes`` battles of ``agent`` under ``enemy_targeting=rule``."""
-    sim = BatchedSim(agent.map_name, n_envs=episodes, seed=seed, enemy_targeting=rule)
+    """Win rate and mean return of ``episodes`` battles of ``agent`` under the column ``rule``'s options."""
+    sim = BatchedSim(agent.map_name, n_envs=episodes, seed=seed, **rule_options(rule))
     policy = rnn_policy(f"{agent.path}?greedy={0 if agent.sampled else 1}", sim, seed)
     return play_episodes(sim, policy, episodes)
 
@@ -115,20 +142,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("checkout", type=Path, help="a checkout of MARL-Algorithms (its model/ and result/ folders)")
     ap.add_argument("--episodes", type=int, default=128)
     ap.add_argument("--final", type=int, default=10, help="SC2 evaluations per run averaged (the last ones)")
-    rules = CHOICES["enemy_targeting"]
     ap.add_argument(
         "--rules",
-        default=rules[0],
-        help=f"comma-separated enemy_targeting values, one column each ({', '.join(rules)})",
+        default="defaults",
+        help=f"comma-separated columns: rule sets ({', '.join(RULE_SETS)}) or key=value[+key=value] options",
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--write-doc", type=Path, help="write the table into this markdown file between the markers")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    for rule in args.rules.split(","):
-        if rule not in rules:
-            ap.error(f"--rules: {rule!r} is not one of {', '.join(rules)}")
     rules = args.rules.split(",")
+    for rule in rules:
+        try:
+            rule_options(rule)
+        except ValueError as exc:
+            ap.error(f"--rules: {exc}")
     if not (args.checkout / "model").is_dir():
         ap.error(f"{args.checkout}: no model/ folder (expected a checkout of MARL-Algorithms)")
     agents, skipped = find_agents(args.checkout, set(list_maps()))

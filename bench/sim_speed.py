@@ -9,6 +9,7 @@ cost grows with the number of units against the quadratic (pairwise) expectation
     .venv/bin/python bench/sim_speed.py                      # 3m, 2s3z, MMM, 27m_vs_30m x B = 1, 64, 1024
     .venv/bin/python bench/sim_speed.py --maps 3m --envs 1 64 --steps 50 --json
     .venv/bin/python bench/sim_speed.py --maps 3m 27m_vs_30m --envs 1024 256 --pairs --base HEAD~1  # vs a revision
+    .venv/bin/python bench/sim_speed.py --maps 3m --envs 1024 --base HEAD --set attack_windup=sc2  # a rule's cost
 
 ``--base REV`` times a ``git archive`` copy of revision REV against this tree, each configuration
 in fresh subprocesses taking turns (``--rounds`` each, best of), and reports the time ratios.
@@ -64,15 +65,18 @@ def steps_for(n_envs: int, steps: int | None) -> int:
     return 2000 if n_envs == 1 else 300 if n_envs <= 64 else 60
 
 
-def measure(map_name: str, n_envs: int, steps: int, seed: int) -> StepTiming:
-    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed)
+def measure(map_name: str, n_envs: int, steps: int, seed: int, options: dict | None = None) -> StepTiming:
+    sim = BatchedSim(map_name, n_envs=n_envs, seed=seed, **(options or {}))
     timing = time_steps(sim, random_valid_chooser(seed), steps)
     timing.extra["n_units"] = int(sim.n_agents + sim.n_enemies)
     return timing
 
 
-def base_ratios(rev: str, configs: list[tuple[str, int]], steps: int | None, seed: int, rounds: int) -> list[dict]:
-    """Step + features time of this tree over revision ``rev``'s, per (map, B): fresh subprocesses taking turns."""
+def base_ratios(
+    rev: str, configs: list[tuple[str, int]], steps: int | None, seed: int, rounds: int, sets: list[str]
+) -> list[dict]:
+    """Step + features time of this tree (with the ``--set`` options) over revision ``rev``'s (without them),
+    per (map, B): fresh subprocesses taking turns."""
     root = Path(__file__).resolve().parents[1]
     out = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,6 +100,7 @@ def base_ratios(rev: str, configs: list[tuple[str, int]], steps: int | None, see
                         str(steps_for(n_envs, steps)),
                         "--no-memory",
                         "--json",
+                        *(f"--set={kv}" for kv in (sets if name == "head" else [])),
                     ]
                     run = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tree)
                     best[name] = min(best[name], json.loads(run.stdout)["results"][0]["step_us"])
@@ -224,14 +229,22 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="--maps and --envs pair up (3m 27m_vs_30m with 1024 256) instead of crossing",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a simulator option for this tree's runs (with --base: the base runs without; --base HEAD: its cost)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = parser.parse_args(argv)
+    options = dict(kv.split("=", 1) for kv in args.set)
 
     configs = (
         list(zip(args.maps, args.envs, strict=True)) if args.pairs else [(m, b) for m in args.maps for b in args.envs]
     )
     if args.base:
-        ratios = base_ratios(args.base, configs, args.steps, args.seed, args.rounds)
+        ratios = base_ratios(args.base, configs, args.steps, args.seed, args.rounds, args.set)
         if args.json:
             print(json.dumps({"base": args.base, "ratios": ratios}))
         return 0
@@ -240,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     for map_name, n_envs in configs:
         steps = steps_for(n_envs, args.steps)
         t0 = time.perf_counter()
-        r = measure(map_name, n_envs, steps, args.seed)
+        r = measure(map_name, n_envs, steps, args.seed, options)
         results.append(r)
         log(
             f"[{len(results)}/{len(configs)}] {map_name} B={n_envs} steps={steps}: "

@@ -56,3 +56,13 @@ _.max_cd  # unit YAML field: SMAC's cooldown normaliser, read through the tables
 _.sight  # unit YAML field
 _.image_size  # Replay API: the size of the frames a replay draws (tests, callers sizing a canvas)
 get_unit  # public lookup of one unit type by name (tests, users inspecting the roster)
+
+# weapon timing fields: read and written through gamedata.TIMING_FIELDS with getattr / replace(**fields)
+damage_point  # UnitType and UnitTables field, gamedata.TIMING_FIELDS
+cooldown_delay_min  # TIMING_FIELDS
+cooldown_delay_max  # TIMING_FIELDS
+missile_speed  # TIMING_FIELDS
+missile_acceleration  # TIMING_FIELDS
+missile_max_speed  # TIMING_FIELDS
+hit_interval  # TIMING_FIELDS
+hit_max_range  # TIMING_FIELDS

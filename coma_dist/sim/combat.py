@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coma_dist.sim import rng
-from coma_dist.sim.consts import EPS6, F32, HALF, LOOP_DT, LOOPS, ZERO, at, jit
+from coma_dist.sim.consts import EPS6, F32, HALF, LOOP_DT, LOOPS, ZERO, at, flight_time, jit
 from coma_dist.sim.enemy_ai import first_in_reach, retarget
 
 if TYPE_CHECKING:
@@ -89,6 +89,90 @@ def _splash(k, b, s, t, lt, alive, x0, y0, x, y, t_stop, shield, health, damaged
 
 
 @jit
+def _apply(
+    k,
+    ai,
+    b,
+    s,
+    t,
+    loop,
+    one_hit,
+    x0,
+    y0,
+    x,
+    y,
+    t_stop,
+    health,
+    shield,
+    alive,
+    target,
+    ready,
+    fire_loop,
+    damaged,
+    pending,
+    tie,
+):
+    """Battle b's attack of s lands on t on ``loop`` (all its hits, or one): shield and armour, splash, deaths,
+    the baneling's end, and the enemies that lost their target and have not fired re-acquire (``pending``)."""
+    u, n, simple, max_hits = k.u, k.n, k.simple_hits, k.max_hits
+    if one_hit and not simple:
+        shield[b, t], health[b, t] = hit(k.damage_flat[s * u + t], 1, 1, k.armor[t], shield[b, t], health[b, t])
+    else:
+        _land(simple, u, b, s, t, k.loss_flat, k.damage_flat, k.hits, max_hits, k.armor, shield, health)
+    damaged[b, t] = True
+    ally_died = False
+    if k.splash_kind[s] > 0:
+        ally_died = _splash(k, b, s, t, k.loop_t[loop], alive, x0, y0, x, y, t_stop, shield, health, damaged)
+    if health[b, t] <= ZERO:
+        alive[b, t] = False
+        ally_died = ally_died or t < n
+    if k.splash_kind[s] == 2:  # the burst spends the baneling
+        alive[b, s] = False
+        ally_died = ally_died or s < n
+    if not ally_died:
+        return
+    for me in range(n, u):  # enemies that lost their target and have not fired re-acquire
+        tm = target[b, me]
+        if tm < 0 or alive[b, tm] or not alive[b, me] or fire_loop[b, me] != LOOPS:
+            continue
+        took, first = retarget(ai, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop)
+        if took:
+            pending[me] = (np.int64(first) << np.int64(24)) | tie[me]
+
+
+@jit
+def _effect_at(k, b, s, t, stage, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target):
+    """Schedule s's effect on t for loop ``when`` of this step, or carry it into the next one."""
+    if when < LOOPS:
+        eff[s] = (np.int64(when) << np.int64(24)) | tie[s]
+        eff_t[s], eff_s[s] = t, stage
+    else:
+        st_stage[b, s], st_loop[b, s], st_target[b, s] = stage, when - LOOPS, t
+
+
+@jit
+def _launch(k, b, s, t, loop, x0, y0, x, y, t_stop):
+    """The loop a missile launched by s at t on ``loop`` lands on: its flight over the centre distance less
+    t's radius at launch (the target's later motion is not followed)."""
+    lt = k.loop_t[loop]
+    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
+    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    d = np.sqrt(dx * dx + dy * dy) - k.radius[t]
+    d = d if d > ZERO else ZERO
+    fly = flight_time(d, k.missile_v0[s], k.missile_acc[s], k.missile_vmax[s])
+    return loop + np.int32(np.floor(fly * F32(1.0 / LOOP_DT) + HALF))
+
+
+@jit
+def _within(k, b, s, t, loop, x0, y0, x, y, t_stop):
+    """t is close enough to s on ``loop`` for a later hit of s's attack."""
+    lt = k.loop_t[loop]
+    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
+    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    return dx * dx + dy * dy <= k.hit_reach2_flat[s * k.u + t]
+
+
+@jit
 def _shots(
     k,
     ai,
@@ -109,16 +193,35 @@ def _shots(
     alive,
     fire_loop,
     damaged,
+    st_stage,
+    st_loop,
+    st_target,
+    refund,
 ):
-    u, n, armed_flat, loop_t, reach2_flat, purpose = k.u, k.n, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
-    simple, loss_flat, damage_flat, hits, max_hits = k.simple_hits, k.loss_flat, k.damage_flat, k.hits, k.max_hits
-    armor, splash_kind = k.armor, k.splash_kind
-    pending = np.empty(u, np.int64)
+    u, armed_flat, loop_t, reach2_flat, purpose = k.u, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
+    timed = k.timed
+    pending = np.empty(u, np.int64)  # each unit's next attack start (key: loop << 24 | tie)
     tie = np.empty(u, np.int64)
+    eff = np.empty(u, np.int64)  # each unit's next effect of an attack already started (weapon timing)
+    eff_t = np.empty(u, np.int32)
+    eff_s = np.empty(u, np.int8)
     for b in range(live.shape[0]):
         n_events = 0
         for i in range(u):  # who fires when: the first loop ready, allowed and in reach
             pending[i] = NONE
+            eff[i] = NONE
+            if timed and st_stage[b, i] > 0:  # an effect carried from the last step
+                stage, t = st_stage[b, i], st_target[b, i]
+                keep = t >= 0 and live[b, t] and (live[b, i] or stage == 2)  # a missile outlives its shooter
+                keep = keep and (stage != 1 or target[b, i] == t)  # a new order cancels a wind-up
+                if keep and st_loop[b, i] >= LOOPS:  # not due in this step either
+                    st_loop[b, i] -= LOOPS
+                else:
+                    st_stage[b, i] = 0
+                    if keep:
+                        eff[i] = np.int64(st_loop[b, i]) << np.int64(24)
+                        eff_t[i], eff_s[i] = t, stage
+                        n_events += 1
             t = target[b, i]
             if not live[b, i] or t < 0 or not live[b, t] or not armed_flat[i * u + t]:
                 continue
@@ -135,39 +238,132 @@ def _shots(
             tie[i] = np.int64(rng.mix(h ^ np.uint64(i)) >> np.uint64(40))
             if pending[i] < NONE:
                 pending[i] |= tie[i]
-        while True:  # the next shot in time (ties to the lower slot), lost if its shooter or target died
-            s, key = -1, NONE
+            if eff[i] < NONE:
+                eff[i] |= tie[i]
+        while True:  # the next event in time (effects before starts, ties to the lower slot)
+            s, key, is_eff = -1, NONE, False
+            if timed:
+                for i in range(u):
+                    if eff[i] < key:
+                        s, key, is_eff = i, eff[i], True
             for i in range(u):
                 if pending[i] < key:
-                    s, key = i, pending[i]
+                    s, key, is_eff = i, pending[i], False
             if s < 0:
                 break
-            pending[s] = NONE
+            loop = np.int32(key >> np.int64(24))
+            if is_eff:  # a wind-up ends, a missile arrives, or a later hit falls
+                eff[s] = NONE
+                t, stage = eff_t[s], eff_s[s]
+                if stage == 1 and alive[b, s] and not alive[b, t]:  # the target died during the swing: the
+                    refund[b, s] = True  # attack is cancelled before its damage point, no cooldown spent
+                    if fire_loop[b, s] < LOOPS:  # started in this step: it did not fire, and an enemy re-acquires
+                        fire_loop[b, s] = LOOPS
+                        if s >= k.n:
+                            took, first = retarget(ai, b, s, loop, target, alive, ready, x0, y0, x, y, t_stop)
+                            if took:
+                                pending[s] = (np.int64(max(first, loop)) << np.int64(24)) | tie[s]
+                    continue
+                if not alive[b, t]:
+                    continue
+                if stage == 1:
+                    if not alive[b, s]:
+                        continue
+                    if k.missile[s]:
+                        when = _launch(k, b, s, t, loop, x0, y0, x, y, t_stop)
+                        _effect_at(k, b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                        continue
+                elif stage == 3 and not (alive[b, s] and _within(k, b, s, t, loop, x0, y0, x, y, t_stop)):
+                    continue
+                later = stage == 1 and k.hit_loops[s] > 0
+                _apply(
+                    k,
+                    ai,
+                    b,
+                    s,
+                    t,
+                    loop,
+                    later or stage == 3,
+                    x0,
+                    y0,
+                    x,
+                    y,
+                    t_stop,
+                    health,
+                    shield,
+                    alive,
+                    target,
+                    ready,
+                    fire_loop,
+                    damaged,
+                    pending,
+                    tie,
+                )
+                if later:
+                    when = loop + k.hit_loops[s]
+                    _effect_at(k, b, s, t, 3, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                continue
+            pending[s] = NONE  # an attack starts: lost if its shooter or target died
             t = max(target[b, s], 0)
             if not (alive[b, s] and alive[b, t]):
                 continue
-            loop = np.int32(key >> np.int64(24))
-            _land(simple, u, b, s, t, loss_flat, damage_flat, hits, max_hits, armor, shield, health)
             fire_loop[b, s] = loop
-            damaged[b, t] = True
-            ally_died = False
-            if splash_kind[s] > 0:
-                ally_died = _splash(k, b, s, t, loop_t[loop], alive, x0, y0, x, y, t_stop, shield, health, damaged)
-            if health[b, t] <= ZERO:
-                alive[b, t] = False
-                ally_died = ally_died or t < n
-            if splash_kind[s] == 2:  # the burst spends the baneling
-                alive[b, s] = False
-                ally_died = ally_died or s < n
-            if not ally_died:
-                continue
-            for me in range(n, u):  # enemies that lost their target and have not fired re-acquire
-                tm = target[b, me]
-                if tm < 0 or alive[b, tm] or not alive[b, me] or fire_loop[b, me] != LOOPS:
-                    continue
-                took, first = retarget(ai, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop)
-                if took:
-                    pending[me] = (np.int64(first) << np.int64(24)) | tie[me]
+            if timed and k.windup_loops[s] > 0:
+                when = loop + k.windup_loops[s]
+                _effect_at(k, b, s, t, 1, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+            elif timed and k.missile[s]:
+                when = _launch(k, b, s, t, loop, x0, y0, x, y, t_stop)
+                _effect_at(k, b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+            else:
+                later = timed and k.hit_loops[s] > 0
+                _apply(
+                    k,
+                    ai,
+                    b,
+                    s,
+                    t,
+                    loop,
+                    later,
+                    x0,
+                    y0,
+                    x,
+                    y,
+                    t_stop,
+                    health,
+                    shield,
+                    alive,
+                    target,
+                    ready,
+                    fire_loop,
+                    damaged,
+                    pending,
+                    tie,
+                )
+                if later:
+                    when = loop + k.hit_loops[s]
+                    _effect_at(k, b, s, t, 3, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+
+
+def cancel_windups(k: Consts, st: SimState, sc: Scratch) -> None:
+    """A swing carried into this step is cancelled by an order for anything else, or its shooter's death,
+    before its damage point: nothing lands and its cooldown is refunded (the weapon is ready at once).
+    Runs after the orders and the enemy's choice, before the step reads the cooldowns."""
+    swing = st.unit_effect_stage == 1
+    if not swing.any():
+        return
+    cancel = swing & ((st.unit_target != st.unit_effect_target) | ~sc.live)
+    st.unit_effect_stage[cancel] = 0
+    np.minimum(st.unit_cooldown, 0.0, out=st.unit_cooldown, where=cancel & sc.live)
+
+
+@jit
+def _uniforms(seed, episode, step, u):
+    """[B, U] float32 uniforms in [0, 1), one per battle and slot for this step (their own rng stream)."""
+    out = np.empty((seed.shape[0], u), np.float32)
+    for b in range(seed.shape[0]):
+        for i in range(u):
+            out[b, i] = rng.uniform(seed[b], episode[b], np.int64(step[b]) * np.int64(u) + i, rng.COOLDOWN_DELAY)
+    return out
 
 
 def combat(k: Consts, st: SimState, sc: Scratch) -> None:
@@ -176,6 +372,7 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
     ready = sc.ready  # the engine's ready_loop of this step's cooldowns (shared with the mid-step reaction)
     sc.damaged[:] = False
     fire_loop = np.full(cd.shape, LOOPS, np.int32)  # the loop each unit fired on
+    refund = np.zeros(cd.shape, bool)  # a swing carried into this step lost its target: its cooldown is refunded
     alive = sc.live.copy()
     _shots(
         k.combat,
@@ -197,6 +394,10 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
         alive,
         fire_loop,
         sc.damaged,
+        st.unit_effect_stage,
+        st.unit_effect_loop,
+        st.unit_effect_target,
+        refund,
     )
     # a weapon that became ready after the last loop (cooldown in (7/16, 1/2]) fires at the next step's
     # loop 0 and keeps its negative remainder; a weapon ready earlier and not fired simply stays ready
@@ -204,7 +405,12 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
     t_fire = np.where(fire_loop == ready, cd, fire_loop.astype(np.float32) * np.float32(LOOP_DT))
     left = cd - k.dt
     left *= left > -np.float32(LOOP_DT)
-    st.unit_cooldown[:] = np.where(fired, t_fire + k.cooldown - k.dt, left)
+    if k.combat.timed:
+        np.minimum(left, 0.0, out=left, where=refund)
+    period = k.cooldown
+    if k.cooldown_delay:  # each attack's own random delay (a hash of battle, episode, step and slot)
+        period = k.cooldown + k.delay_min + k.delay_span * _uniforms(st.env_seed, st.episode_index, st.step_count, k.u)
+    st.unit_cooldown[:] = np.where(fired, t_fire + period - k.dt, left)
     shot = fired
     tgt = st.unit_target
     if k.any_healer:

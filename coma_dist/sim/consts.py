@@ -18,6 +18,7 @@ import numpy as np
 
 from coma_dist.sim import rng
 from coma_dist.sim.maps import Scenario
+from coma_dist.sim.options import SimOptions
 from coma_dist.sim.tables import UnitTables
 
 MOVE_AMOUNT = 2.0  # SMAC: a move order targets a point 2 away
@@ -174,6 +175,15 @@ class Combat(NamedTuple):
     splash_length: np.ndarray
     splash_width: np.ndarray
     purpose: np.uint64  # rng purpose of the same-loop tie order
+    # weapon timing (options attack_windup, missiles, hit_timing); all off: every effect lands when it starts
+    timed: bool  # any effect may come after its attack's start loop (the effect queue runs)
+    windup_loops: np.ndarray  # [U] int32 loops from an attack's start to its effect (damage point)
+    missile: np.ndarray  # [U] bool, the effect flies as a missile
+    missile_v0: np.ndarray  # [U] launch speed, distance per second
+    missile_acc: np.ndarray  # [U] acceleration
+    missile_vmax: np.ndarray  # [U] top speed
+    hit_loops: np.ndarray  # [U] int32 loops between an attack's first and second hit (0: together)
+    hit_reach2_flat: np.ndarray  # [U * U] squared centre distance within which a later hit lands
 
 
 @dataclass
@@ -208,11 +218,15 @@ class Consts:
     max_reward: float
     max_reward_coma: float
     b_off: np.ndarray  # [B, 1] flat offset of each battle's units
+    cooldown_delay: bool  # options.cooldown_delay == 'sc2' and some weapon has a delay
+    delay_min: np.ndarray  # [U] float32 least extra cooldown, seconds
+    delay_span: np.ndarray  # [U] float32 width of the uniform extra cooldown
 
 
-def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, enemy_targeting: str) -> Consts:
+def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOptions) -> Consts:
     """The map's ``Consts`` for a batch of ``n_envs`` battles (built from the tables: change those, then rebuild)
-    under the enemy's targeting rule (``SimOptions.enemy_targeting``)."""
+    under the options' rules (the enemy's targeting, weapon timing)."""
+    enemy_targeting = options.enemy_targeting
     n, m, u = t.n_agents, t.n_enemies, t.n_agents + t.n_enemies
     f32 = np.float32
     ground = ~t.flying
@@ -306,6 +320,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, enemy_targeting:
         splash_length=t.splash_length,
         splash_width=t.splash_width,
         purpose=np.uint64(rng.LOOP_TIES),
+        **weapon_timing(t, options, armed),
     )
     return Consts(
         n=n,
@@ -336,4 +351,62 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, enemy_targeting:
         max_reward=t.max_reward,
         max_reward_coma=t.max_reward_coma,
         b_off=(np.arange(n_envs, dtype=np.int64) * u)[:, None],
+        cooldown_delay=options.cooldown_delay == "sc2" and bool(timing(t, "cooldown_delay_max").any()),
+        delay_min=timing(t, "cooldown_delay_min") if options.cooldown_delay == "sc2" else np.zeros(u, f32),
+        delay_span=(timing(t, "cooldown_delay_max") - timing(t, "cooldown_delay_min")).astype(f32),
+    )
+
+
+def timing(t: UnitTables, name: str) -> np.ndarray:
+    """[U] float32 of one timing field (zeros for tables built without timing)."""
+    values = getattr(t, name)
+    return values.astype(np.float32) if values.size else np.zeros(t.n_agents + t.n_enemies, np.float32)
+
+
+@jit
+def flight_time(d, v0, acc, vmax):
+    """Seconds a missile launched at v0, accelerating at acc up to vmax, takes to fly distance d."""
+    if acc <= ZERO or v0 >= vmax:
+        return d / (v0 if v0 > ZERO else vmax)
+    t_top = (vmax - v0) / acc
+    d_top = v0 * t_top + HALF * acc * t_top * t_top
+    if d <= d_top:
+        return (np.sqrt(v0 * v0 + F32(2.0) * acc * d) - v0) / acc
+    return t_top + (d - d_top) / vmax
+
+
+def weapon_timing(t: UnitTables, options: SimOptions, armed: np.ndarray) -> dict:
+    """The shot queue's timing tables under the options; refuses a weapon whose effects would outlast its
+    cooldown (the queue holds one pending effect per unit)."""
+    u = t.n_agents + t.n_enemies
+    f32, per_s = np.float32, 1 / LOOP_DT
+    windup = options.attack_windup == "sc2"
+    flies = (options.missiles == "sc2") & (timing(t, "missile_max_speed") > 0) & armed
+    two_hits = (options.hit_timing == "sc2") & (t.hits > 1) & (timing(t, "hit_interval") > 0)
+    windup_loops = np.rint(timing(t, "damage_point") * per_s).astype(np.int32) * windup * armed
+    hit_loops = (np.rint(timing(t, "hit_interval") * per_s).astype(np.int32) * two_hits).astype(np.int32)
+    v0, acc, vmax = (timing(t, f"missile_{k}") for k in ("speed", "acceleration", "max_speed"))
+    # the farthest a launch may be from its target: weapon reach, and a unit of slack for a target walking away
+    reach = t.attack_range + t.radius + t.radius.max() + 1.0
+    span = np.zeros(u, f32)
+    for i in np.flatnonzero(flies):
+        span[i] = flight_time(f32(reach[i]), v0[i], acc[i], vmax[i])
+    span = span + windup_loops * f32(LOOP_DT) + hit_loops * f32(LOOP_DT)
+    least = t.cooldown + (timing(t, "cooldown_delay_min") if options.cooldown_delay == "sc2" else 0)
+    if (fast := armed & (least < DT)).any():
+        names = sorted({t.unit_names[i] for i in np.flatnonzero(fast)})
+        raise ValueError(f"weapon cooldown with its least delay must be >= {DT} s: {', '.join(names)}")
+    if (slow := armed & (span >= least)).any():
+        names = sorted({t.unit_names[i] for i in np.flatnonzero(slow)})
+        raise ValueError(f"weapon effects outlast the cooldown (one pending effect per unit): {', '.join(names)}")
+    hit_reach = timing(t, "hit_max_range")[:, None] + t.radius[:, None] + t.radius[None, :]
+    return dict(
+        timed=bool(windup_loops.any() or flies.any() or hit_loops.any()),
+        windup_loops=windup_loops.astype(np.int32),
+        missile=flies,
+        missile_v0=v0,
+        missile_acc=acc,
+        missile_vmax=vmax,
+        hit_loops=hit_loops,
+        hit_reach2_flat=np.square(hit_reach).astype(f32).reshape(-1),
     )

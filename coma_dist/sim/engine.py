@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from coma_dist.envs.protocol import EnvInfo, StepResult
-from coma_dist.sim.combat import combat
+from coma_dist.sim.combat import cancel_windups, combat
 from coma_dist.sim.consts import (
     ENERGY_RATE,
     SHIELD_DELAY,
@@ -112,6 +112,9 @@ def zero_state(k: Consts, b: int) -> SimState:
         won=((), bool),
         env_seed=((), i),
         episode_index=((), i),
+        unit_effect_stage=(u, np.int8),
+        unit_effect_loop=(u, np.int32),
+        unit_effect_target=(u, np.int32),
     )
     return SimState(**{name: np.zeros((b, *shape), dtype) for name, (shape, dtype) in layout.items()})
 
@@ -132,7 +135,7 @@ class BatchedSim:
         self.n_agents, self.n_enemies = self.scenario.n_agents, self.scenario.n_enemies
         self.n_actions = 6 + self.n_enemies
         self.episode_limit = self.scenario.episode_limit
-        self.k = make_consts(self.tables, self.scenario, self.n_envs, self.options.enemy_targeting)
+        self.k = make_consts(self.tables, self.scenario, self.n_envs, self.options)
         self.spawn = spawn_layout(self.scenario)
         self._avail_off = np.arange(self.n_envs * self.n_agents, dtype=np.int64).reshape(-1, self.n_agents)
         self._avail_off *= self.n_actions
@@ -200,6 +203,9 @@ class BatchedSim:
         st.unit_alive[idx] = True
         st.unit_target[idx] = -1
         st.unit_shot[idx] = -1
+        st.unit_effect_stage[idx] = 0
+        st.unit_effect_loop[idx] = 0
+        st.unit_effect_target[idx] = -1
         st.last_actions[idx] = -1  # no action yet: an all-zero one-hot in obs and state (SMAC)
         st.prev_hp_shield[idx] = t.health_max + t.shield_max
         st.step_count[idx] = 0
@@ -253,6 +259,8 @@ class BatchedSim:
         t2 = clock()
         move_units(k, st, sc)
         sc.from_loop.fill(0)
+        if k.combat.timed:
+            cancel_windups(k, st, sc)
         sc.ready = ready_loop(st.unit_cooldown)  # cooldowns do not change before combat
         enemy_midstep(k, st, sc)
         separate(k, st, sc)

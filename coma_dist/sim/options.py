@@ -46,6 +46,12 @@ class SimOptions:
     # attackers first, a target that stopped attacking is dropped while an attacker is in reach) or
     # 'keep_in_reach' (the rule before: a target is kept while it is in reach or attacks; SMAClite's)
     enemy_targeting: str = "prefer_attackers"
+    # weapon timing from the game's data (docs/simulator.md, "Weapon timing from the game's data"); the first
+    # value of each is the rule before it: an attack's whole damage lands on the loop it starts
+    attack_windup: str = "none"  # 'sc2': the effect comes a damage point after the start; a new order cancels it
+    missiles: str = "instant"  # 'sc2': a missile's damage lands after its flight (even when its shooter died)
+    hit_timing: str = "together"  # 'sc2': the zealot's second hit 0.28 s after the first, if still within 2.1
+    cooldown_delay: str = "none"  # 'sc2': each cooldown gets the weapon's random delay (-0.0625 to +0.125 s)
 
 
 # the valid values of each string option (the first is the default)
@@ -55,6 +61,10 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "attack_avail": ("smac", "can_damage"),
     "ally_order": ("smac", "spawn"),
     "enemy_targeting": ("prefer_attackers", "keep_in_reach"),
+    "attack_windup": ("none", "sc2"),
+    "missiles": ("instant", "sc2"),
+    "hit_timing": ("together", "sc2"),
+    "cooldown_delay": ("none", "sc2"),
 }
 
 

@@ -22,6 +22,7 @@ M2 = np.uint64(0x94D049BB133111EB)
 SPAWN_X = 1
 SPAWN_Y = 2
 LOOP_TIES = 3  # order of attacks that fall in the same game loop
+COOLDOWN_DELAY = 4  # each attack's random extra cooldown (options.cooldown_delay)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -35,6 +35,10 @@ class SimState:
     won: np.ndarray  # [B] bool, the episode ended in a win
     env_seed: np.ndarray  # [B] int64, per-battle seed (battle i of a batch seeded with seed + i)
     episode_index: np.ndarray  # [B] int64, episodes started by this battle slot (drives the RNG)
+    # an attack's effect still to come at the end of a step (weapon timing options; combat.py)
+    unit_effect_stage: np.ndarray  # [B, U] int8, 0 none, 1 wind-up, 2 missile in flight, 3 a later hit
+    unit_effect_loop: np.ndarray  # [B, U] int32, the loop of the next step it comes on
+    unit_effect_target: np.ndarray  # [B, U] int32, the unit it is for
 
     def copy(self) -> SimState:
         return SimState(**{f.name: getattr(self, f.name).copy() for f in fields(self)})

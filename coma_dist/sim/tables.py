@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from coma_dist.sim.gamedata import TIMING_FIELDS
 from coma_dist.sim.units import SPLASH_KINDS
 
 if TYPE_CHECKING:
@@ -65,6 +66,15 @@ class UnitTables:
     max_reward_coma: float = 1.0  # COMA reward: max_reward + sum ally (hp_max + shield_max)
     playable_area: tuple[float, float, float, float] | None = None  # (x0, y0, x1, y1); None: the whole map
     terrain_height: np.ndarray = _empty()  # [H, W] float32 SMAC height / 255, [y, x]; empty: 1.0 everywhere
+    # weapon timing from the game's data ([U] float32; units.py, gamedata.py); empty: no timing (all 0)
+    damage_point: np.ndarray = _empty()
+    cooldown_delay_min: np.ndarray = _empty()
+    cooldown_delay_max: np.ndarray = _empty()
+    missile_speed: np.ndarray = _empty()
+    missile_acceleration: np.ndarray = _empty()
+    missile_max_speed: np.ndarray = _empty()
+    hit_interval: np.ndarray = _empty()
+    hit_max_range: np.ndarray = _empty()
 
 
 def build_tables(scenario: Scenario, death_value: float = 10.0, win: float = 200.0) -> UnitTables:
@@ -126,4 +136,5 @@ def build_tables(scenario: Scenario, death_value: float = 10.0, win: float = 200
         max_reward_coma=max_reward + float((hp_max + sh_max)[:n].sum()),
         playable_area=scenario.playable_area,
         terrain_height=np.full(scenario.pathable_grid().shape, scenario.terrain_height, np.float32),
+        **{name: col(name) for name in TIMING_FIELDS},
     )

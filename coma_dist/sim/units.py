@@ -8,20 +8,18 @@ file raises an error naming the file and the field, so a typo is found at load t
 from __future__ import annotations
 
 import functools
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from coma_dist.registry import unknown_name_message
+from coma_dist.sim.errors import DataError
+from coma_dist.sim.gamedata import load_timing
 
 DATA_DIR = Path(__file__).parent / "data" / "units"
 SPLASH_KINDS = ("none", "line", "suicide")  # a kind's index is its code in ``UnitTables.splash_kind``
-
-
-class DataError(ValueError):
-    """A malformed data file; the message names the file and the field."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +55,15 @@ class UnitType:
     splash_width: float = 0.0  # line: beam width, along the shot
     hp_regen: float = 0.0  # HP per second (zerg)
     scan_range: float = 5.0  # enemy AI acquisition radius
+    # weapon timing from the game's data (gamedata.py; all 0 = today's rules: an attack lands when it starts)
+    damage_point: float = 0.0  # seconds from an attack's start to its effect
+    cooldown_delay_min: float = 0.0  # each cooldown gets a uniform extra delay in [min, max] seconds
+    cooldown_delay_max: float = 0.0
+    missile_speed: float = 0.0  # the effect flies as a missile: launch speed (distance / s) ...
+    missile_acceleration: float = 0.0  # ... acceleration ...
+    missile_max_speed: float = 0.0  # ... and top speed (0: no missile)
+    hit_interval: float = 0.0  # seconds between an attack's hits (zealot 0.28; 0: all at once)
+    hit_max_range: float = 0.0  # a later hit lands only while the target is this close, edge to edge
 
     def damage_against(self, other: UnitType) -> float:
         """Damage per hit of self against other incl. bonuses; 0 when it cannot hit other."""
@@ -116,7 +123,7 @@ def parse_unit(name: str, raw: Any, source: str) -> UnitType:
         elif key in _NUMBER_FIELDS:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise DataError(f"{where}.{key}: must be a number, got {value!r}")
-            if value < 0 and key != "damage_air":
+            if value < 0 and key not in ("damage_air", "cooldown_delay_min", "cooldown_delay_max"):
                 raise DataError(f"{where}.{key}: must be >= 0, got {value!r}")
             kw[key] = int(value) if key == "hits" else float(value)
         elif key == "race":
@@ -143,7 +150,26 @@ def load_roster_file(path: Path | str) -> dict[str, UnitType]:
         raise DataError(f"{path}: not valid YAML: {exc}") from exc
     if not isinstance(raw, dict) or not isinstance(raw.get("units"), dict) or not raw["units"]:
         raise DataError(f"{path}: units: must be a non-empty mapping name -> stats")
-    return {name: parse_unit(str(name), stats, str(path)) for name, stats in raw["units"].items()}
+    units = {name: parse_unit(str(name), stats, str(path)) for name, stats in raw["units"].items()}
+    if "timing" in raw:
+        units = with_timing(units, raw["timing"], str(path))
+    return units
+
+
+def with_timing(units: dict[str, UnitType], table: Any, source: str) -> dict[str, UnitType]:
+    """The units with their weapon timing from a game-data table (``timing: FILE`` in the roster file)."""
+    if not isinstance(table, str):
+        raise DataError(f"{source}: timing: must name a game-data table in coma_dist/sim/data, got {table!r}")
+    timing = load_timing(table)
+    out = {}
+    for name, unit in units.items():
+        if name not in timing:
+            if unit.hits > 0 and not unit.healer:
+                raise DataError(f"{source}: units.{name}: armed, but {table} has no entry for it")
+            out[name] = unit
+            continue
+        out[name] = replace(unit, **timing[name])
+    return out
 
 
 def list_rosters() -> list[str]:

@@ -115,6 +115,9 @@ def make_state(tables: UnitTables, pos: np.ndarray, batch: int = 1) -> SimState:
         won=np.zeros(b, dtype=bool),
         env_seed=np.arange(b, dtype=np.int64),
         episode_index=np.zeros(b, dtype=np.int64),
+        unit_effect_stage=np.zeros((b, u), dtype=np.int8),
+        unit_effect_loop=np.zeros((b, u), dtype=np.int32),
+        unit_effect_target=np.full((b, u), -1, dtype=np.int32),
     )
 
 

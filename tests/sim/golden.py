@@ -28,6 +28,7 @@ from coma_dist.sim.maps import list_maps, load_map_file
 from tests.helpers.sim_worlds import map_text
 
 DATA = Path(__file__).parent / "data" / "golden.json"
+EFFECT_FIELDS = ("unit_effect_stage", "unit_effect_loop", "unit_effect_target")  # weapon timing's state
 
 # splash and suicide on both sides (no shipped map has a colossus or a baneling)
 SPLASH_MAPS = {
@@ -58,6 +59,7 @@ OPTION_VARIANTS = {
     },
     "obs_state": {"obs_instead_of_state": True, "reward_scale": False},
     "keep_in_reach": {"enemy_targeting": "keep_in_reach"},
+    "sc2_timing": {"attack_windup": "sc2", "missiles": "sc2", "hit_timing": "sc2", "cooldown_delay": "sc2"},
 }
 
 
@@ -79,6 +81,8 @@ def traces() -> list[tuple[str, str, int, dict, str, int]]:
     }.items():
         for m in maps:
             out.append((f"{m}/B4/{policy}", m, 4, {}, policy, 100))
+    for m in ("2s_vs_1sc", "3s5z"):  # the spine's and stalkers' missiles, the zealots' later hits
+        out.append((f"{m}/B4/sc2_timing", m, 4, OPTION_VARIANTS["sc2_timing"], "random", 100))
     for m in SPLASH_MAPS:
         for b in (1, 3, 16):
             out.append((f"{m}/B{b}", m, b, {}, "random", 80))
@@ -100,6 +104,9 @@ def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: in
     rng = np.random.default_rng(11)
     policy = make_policy(actions, sim, seed=3) if actions not in ("random", "any") else None
     h = hashlib.blake2b(digest_size=16)
+    hashed = [f.name for f in fields(sim.state)]
+    if not sim.k.combat.timed:  # the effect queue's fields stay empty: the traces from before it hold
+        hashed = [name for name in hashed if name not in EFFECT_FIELDS]
     for _ in range(steps):
         avail = sim.get_avail_actions()
         _digest(h, sim.get_obs(), sim.get_state(), avail)
@@ -119,7 +126,7 @@ def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: in
             res.dead_allies,
             res.dead_enemies,
             res.active,
-            *(getattr(sim.state, f.name) for f in fields(sim.state)),
+            *(getattr(sim.state, name) for name in hashed),
         )
         done = sim.state.done
         if done.any():

@@ -57,7 +57,7 @@ def test_half_point_minimum_after_armour() -> None:
     sim = world("3m", {0: (10, 16), 3: (15, 16)})
     sim.tables.armor[:] = 10.0  # marine 6 damage vs armour 10 still does 0.5
     # the per-pair tables derive from the armour
-    sim.k = make_consts(sim.tables, sim.scenario, sim.n_envs, sim.options.enemy_targeting)
+    sim.k = make_consts(sim.tables, sim.scenario, sim.n_envs, sim.options)
     act(sim, 6)
     assert sim.state.unit_health[0, 3] == 45 - 0.5
 

@@ -153,15 +153,21 @@ def _trajectory(sim: BatchedSim, seeds: list[int], steps: int = 80) -> list:
     return out
 
 
-def test_batch_equals_single_with_jitter() -> None:
-    batch = BatchedSim("2s3z", n_envs=3, seed=10, spawn_jitter=1.0)
+SC2_TIMING = {"attack_windup": "sc2", "missiles": "sc2", "hit_timing": "sc2", "cooldown_delay": "sc2"}
+
+
+@pytest.mark.parametrize("options", [{}, SC2_TIMING], ids=["rules_before", "sc2_timing"])
+def test_batch_equals_single_with_jitter(options: dict) -> None:
+    batch = BatchedSim("2s3z", n_envs=3, seed=10, spawn_jitter=1.0, **options)
     traj = _trajectory(batch, [100, 101, 102])
     for i in range(3):
-        alone = BatchedSim("2s3z", n_envs=1, seed=10 + i, spawn_jitter=1.0)
+        alone = BatchedSim("2s3z", n_envs=1, seed=10 + i, spawn_jitter=1.0, **options)
         single = _trajectory(alone, [100 + i])
         for (bs, br), (ss, sr) in zip(traj, single, strict=True):
             np.testing.assert_array_equal(bs.unit_pos[i], ss.unit_pos[0])
             np.testing.assert_array_equal(bs.unit_health[i], ss.unit_health[0])
+            np.testing.assert_array_equal(bs.unit_cooldown[i], ss.unit_cooldown[0])
+            np.testing.assert_array_equal(bs.unit_effect_loop[i], ss.unit_effect_loop[0])
             assert br[i] == sr[0]
 
 

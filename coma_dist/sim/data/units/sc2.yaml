@@ -4,6 +4,9 @@
 # max_cd is SMAC's cooldown normaliser (loops) for the state feature; hp_regen is zerg regeneration per second.
 # scan_range is the enemy AI's target-acquisition radius (SMAClite minimum_scan_range, §2b/§7).
 roster: sc2
+# weapon timing (damage point, cooldown delay, missiles, the zealot's second hit) from the game's own data
+# files, each value with its origin there: coma_dist/sim/gamedata.py, docs/simulator.md
+timing: sc2_gamedata.yaml
 units:
   marine:
     race: terran

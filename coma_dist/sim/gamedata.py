@@ -1,0 +1,123 @@
+"""Weapon timing from StarCraft II's own data (``data/sc2_gamedata.yaml``), merged into a roster's unit types.
+
+The SC2 API gives a weapon's damage, range and period; the game's data files also give when an attack's
+effect happens (its damage point), the random delay added to every cooldown, whether the effect travels as a
+missile (and how fast), and the zealot's second hit. ``scripts/sc2_gamedata.py`` extracted those values, each
+with the layer, file and entry it came from; a roster file names the table with ``timing: FILE`` and every armed
+unit of the roster must then have an entry. What the data leave to the engine, and the simulator's choices
+there, are in docs/simulator.md ("Weapon timing from the game's data").
+
+A malformed entry (a timing that is missing or negative, a missile without speed) raises a ``DataError``
+naming the unit and the field, when the roster loads.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from coma_dist.sim.errors import DataError
+
+DATA_DIR = Path(__file__).parent / "data"
+TIMING_FIELDS = (  # a unit's weapon timing fields (UnitType, UnitTables), in their order there
+    "damage_point",
+    "cooldown_delay_min",
+    "cooldown_delay_max",
+    "missile_speed",
+    "missile_acceleration",
+    "missile_max_speed",
+    "hit_interval",
+    "hit_max_range",
+)
+
+
+def _value(where: str, entry: Any, key: str, required: bool = True) -> Any:
+    node = entry.get(key) if isinstance(entry, dict) else None
+    if node is None:
+        if required:
+            raise DataError(f"{where}.{key}: missing")
+        return None
+    if not isinstance(node, dict) or "value" not in node:
+        raise DataError(f"{where}.{key}: must be a mapping with a value and its origin, got {node!r}")
+    return node["value"]
+
+
+def _seconds(where: str, entry: Any, key: str, negative_ok: bool = False) -> float:
+    value = _value(where, entry, key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DataError(f"{where}.{key}: must be a number of seconds, got {value!r}")
+    if value < 0 and not negative_ok:
+        raise DataError(f"{where}.{key}: must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _mover(where: str, missile: Any, weapon_range: float) -> dict[str, float]:
+    """Launch speed, acceleration and top speed of the missile mover a shot at full range uses (movers may be
+    chosen by range: ``if_range_lte``; the last phase of that mover is the one that covers the distance)."""
+    movers = missile.get("movers") if isinstance(missile, dict) else None
+    if not isinstance(movers, list) or not movers:
+        raise DataError(f"{where}.missile.movers: missing (a missile needs a mover with a speed)")
+    chosen = None
+    for mover in movers:  # the first mover whose range condition admits the weapon's range
+        limit = _value(where, mover, "if_range_lte", required=False)
+        if limit is None or float(limit) >= weapon_range:
+            chosen = mover
+            break
+    if chosen is None or not isinstance(chosen.get("phases"), list) or not chosen["phases"]:
+        raise DataError(f"{where}.missile.movers: none covers the weapon's range {weapon_range} with a phase")
+    phase = chosen["phases"][-1]
+    speed = float(_value(where, phase, "speed", required=False) or 0.0)
+    acceleration = float(_value(where, phase, "acceleration", required=False) or 0.0)
+    top = float(_value(where, phase, "max_speed", required=False) or speed)
+    if min(speed, acceleration, top) < 0:
+        raise DataError(f"{where}.missile: speeds and acceleration must be >= 0, got {speed}, {acceleration}, {top}")
+    if top <= 0 or (speed <= 0 and acceleration <= 0):
+        raise DataError(f"{where}.missile.max_speed: a missile must move (speed {speed}, acceleration {acceleration})")
+    return {"missile_speed": speed, "missile_acceleration": acceleration, "missile_max_speed": top}
+
+
+def weapon_timing(name: str, raw: Any, source: str) -> dict[str, float]:
+    """The timing fields of one unit's table entry (all zero for a unit without a weapon)."""
+    where = f"{source}: units.{name}.weapon"
+    weapon = raw.get("weapon") if isinstance(raw, dict) else None
+    out = dict.fromkeys(TIMING_FIELDS, 0.0)
+    if not weapon:
+        return out
+    out["damage_point"] = _seconds(where, weapon, "damage_point")
+    out["cooldown_delay_min"] = _seconds(where, weapon, "random_delay_min", negative_ok=True)
+    out["cooldown_delay_max"] = _seconds(where, weapon, "random_delay_max", negative_ok=True)
+    if out["cooldown_delay_max"] < out["cooldown_delay_min"]:
+        raise DataError(f"{where}.random_delay_max: must be >= random_delay_min, got {out['cooldown_delay_max']}")
+    delivery = _value(where, weapon, "delivery")
+    if delivery not in ("instant", "missile", "beam"):
+        raise DataError(f"{where}.delivery: must be instant, missile or beam, got {delivery!r}")
+    if delivery == "missile":
+        out.update(_mover(where, weapon.get("missile"), _seconds(where, weapon, "range")))
+    periods = _value(where, weapon, "hit_periods", required=False)
+    if periods is not None:
+        if not isinstance(periods, list) or len(periods) < 2 or any(not isinstance(p, (int, float)) for p in periods):
+            raise DataError(f"{where}.hit_periods: must be a list of >= 2 times, got {periods!r}")
+        if any(p < 0 for p in periods):
+            raise DataError(f"{where}.hit_periods: must be >= 0, got {periods!r}")
+        out["hit_interval"] = float(periods[1])
+        out["hit_max_range"] = _seconds(where, weapon, "hit_max_range")
+    return out
+
+
+@functools.cache
+def load_timing(file_name: str) -> dict[str, dict[str, float]]:
+    """Every unit's timing fields from a game-data table in ``data/`` (``sc2_gamedata.yaml``)."""
+    path = DATA_DIR / file_name
+    if not path.is_file():
+        raise DataError(f"{path}: no such game-data table")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise DataError(f"{path}: not valid YAML: {exc}") from exc
+    if not isinstance(raw, dict) or not isinstance(raw.get("units"), dict):
+        raise DataError(f"{path}: units: must be a mapping name -> entry")
+    return {str(name): weapon_timing(str(name), entry, path.name) for name, entry in raw["units"].items()}
