@@ -13,6 +13,10 @@ mean of the last ``--final`` evaluations in ``result/<algo>/<map>/win_rates_<run
     .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --rules defaults,attack_windup=sc2+missiles=sc2
     .venv/bin/python bench/sc2_agents.py ~/MARL-Algorithms --write-doc docs/simulator.md
 
+``--peer smaclite`` adds a column of the same agents replayed in SMAClite (github.com/uoe-agents/smaclite, through
+``coma_dist/envs/smaclite_env.py``: SMAClite speaks SMAC's observation layout), for the maps it has; run it with an
+interpreter that has SMAClite installed (``scripts/check_smaclite.sh`` makes such a venv).
+
 One column per ``--rules`` value: a named rule set (``RULE_SETS``: ``defaults``; ``prefer_attackers`` and
 ``keep_in_reach``, the enemy's targeting; ``windup``, ``missiles``, ``hit_timing``, ``cooldown_delay``, the
 game-data timing rules one at a time; ``sc2_timing``, all four) or simulator options joined by ``+``.
@@ -27,6 +31,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
@@ -99,6 +104,43 @@ def sc2_win_rate(checkout: Path, agent: Agent, final: int) -> dict | None:
     return {"mean": float(np.mean(per_run)), "low": min(per_run), "high": max(per_run), "runs": len(per_run)}
 
 
+class PeerView:
+    """What ``play_episodes`` and the replay policy read of a simulator, over an env of our env protocol."""
+
+    def __init__(self, env) -> None:
+        self.env, self.n_envs = env, env.n_envs
+        self.n_agents, self.n_actions, self.episode_limit = env.n_agents, env.n_actions, env.episode_limit
+        self.features = SimpleNamespace(obs_size=env.obs_shape)
+        self.state = SimpleNamespace(step_count=env.t, done=env.done)  # the env updates both in place
+
+    def reset(self) -> None:
+        self.env.reset()
+
+    def step(self, actions: np.ndarray):
+        return self.env.step(actions)
+
+    def get_obs(self) -> np.ndarray:
+        return self.env.get_obs()
+
+    def get_avail_actions(self) -> np.ndarray:
+        return self.env.get_avail_actions()
+
+
+def replay_smaclite(agent: Agent, episodes: int, seed: int) -> dict | None:
+    """The agent's win rate and mean return in SMAClite (None: SMAClite has no such map)."""
+    from coma_dist.envs.smaclite_env import SMACliteEnv, map_names
+
+    if agent.map_name not in map_names():
+        return None
+    env = SMACliteEnv(n_envs=min(episodes, 32), seed=seed, map_name=agent.map_name)
+    try:
+        view = PeerView(env)
+        policy = rnn_policy(f"{agent.path}?greedy={0 if agent.sampled else 1}", view, seed)
+        return play_episodes(view, policy, episodes)
+    finally:
+        env.close()
+
+
 def replay(agent: Agent, rule: str, episodes: int, seed: int) -> dict:
     """Win rate and mean return of ``episodes`` battles of ``agent`` under the column ``rule``'s options."""
     sim = BatchedSim(agent.map_name, n_envs=episodes, seed=seed, **rule_options(rule))
@@ -106,14 +148,18 @@ def replay(agent: Agent, rule: str, episodes: int, seed: int) -> dict:
     return play_episodes(sim, policy, episodes)
 
 
-def table(rows: list[dict], rules: list[str], episodes: int, final: int) -> str:
-    """The markdown table: one row per agent, SC2's figure then one column per rule."""
+def table(rows: list[dict], rules: list[str], episodes: int, final: int, peer: bool = False) -> str:
+    """The markdown table: one row per agent, SC2's figure, one column per rule, then SMAClite's (``peer``)."""
     head = ["map", "agent", "actions", f"SC2 (last {final} evals, runs: low-high)", *[f"here, `{r}`" for r in rules]]
+    head += ["SMAClite"] * peer
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for row in rows:
         sc2 = row["sc2"]
         sc2_text = f"{sc2['mean']:.0%} ({sc2['low']:.0%}-{sc2['high']:.0%}, {sc2['runs']})" if sc2 else "n/a"
         cells = [f"{row['here'][r]['win_rate']:.0%} ({row['here'][r]['mean_return']:.1f})" for r in rules]
+        if peer:
+            other = row.get("smaclite")
+            cells.append(f"{other['win_rate']:.0%} ({other['mean_return']:.1f})" if other else "no such map")
         lines.append(
             f"| {row['map']} | {row['algo']} | {'sampled' if row['sampled'] else 'greedy'} | {sc2_text} | "
             + " | ".join(cells)
@@ -123,6 +169,16 @@ def table(rows: list[dict], rules: list[str], episodes: int, final: int) -> str:
     within = " ".join(
         f"`{r}`: {sum(g <= 0.10 for g in gaps[r])} of {len(gaps[r])}, mean gap {np.mean(gaps[r]):.2f};" for r in rules
     )
+    if peer:  # on the rows SMAClite can replay: its gap beside ours under each rule
+        both = [row for row in rows if row["sc2"] and row.get("smaclite")]
+        theirs = [abs(row["smaclite"]["win_rate"] - row["sc2"]["mean"]) for row in both]
+        ours = {r: [abs(row["here"][r]["win_rate"] - row["sc2"]["mean"]) for row in both] for r in rules}
+        if both:
+            within += (
+                f" On the {len(both)} rows SMAClite replays, its mean gap {np.mean(theirs):.2f}"
+                + "".join(f", `{r}` {np.mean(ours[r]):.2f}" for r in rules)
+                + ";"
+            )
     return "\n".join(lines) + (
         f"\n\nWin rate here (mean return) over {episodes} battles, seed 0. Within 0.10 of SC2: {within.rstrip(';')}."
     )
@@ -148,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma-separated columns: rule sets ({', '.join(RULE_SETS)}) or key=value[+key=value] options",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--peer", choices=("smaclite",), help="add a column of the agents replayed in this simulator")
     ap.add_argument("--write-doc", type=Path, help="write the table into this markdown file between the markers")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -169,15 +226,20 @@ def main(argv: list[str] | None = None) -> int:
             layers = sorted({key.split(".")[0] for key in str(exc).partition("found: ")[2].split(", ") if key})
             skipped.append(f"{agent.algo}/{agent.map_name}: another network ({', '.join(layers) or exc})")
             continue
-        rows.append(
-            {
-                "map": agent.map_name,
-                "algo": agent.algo,
-                "sampled": agent.sampled,
-                "here": here,
-                "sc2": sc2_win_rate(args.checkout, agent, args.final),
-            }
-        )
+        row = {
+            "map": agent.map_name,
+            "algo": agent.algo,
+            "sampled": agent.sampled,
+            "here": here,
+            "sc2": sc2_win_rate(args.checkout, agent, args.final),
+        }
+        if args.peer:
+            try:
+                row["smaclite"] = replay_smaclite(agent, args.episodes, args.seed)
+            except AgentFileError as exc:  # its observation differs in size for this map
+                row["smaclite"] = None
+                skipped.append(f"{agent.algo}/{agent.map_name} in SMAClite: {exc}")
+        rows.append(row)
         summary = " ".join(f"{r} {here[r]['win_rate']:.0%}" for r in rules)
         print(
             f"[{i}/{len(agents)}] {agent.map_name} {agent.algo}: {summary} ({time.perf_counter() - start:.1f} s)",
@@ -185,11 +247,13 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     rows.sort(key=lambda r: (r["map"], r["algo"]))
-    text = table(rows, rules, args.episodes, args.final)
+    text = table(rows, rules, args.episodes, args.final, peer=bool(args.peer))
     if args.write_doc:
         write_doc(args.write_doc, text)
     if args.json:
-        print(json.dumps({"rows": rows, "skipped": skipped, "episodes": args.episodes, "rules": rules}))
+        print(
+            json.dumps({"rows": rows, "skipped": skipped, "episodes": args.episodes, "rules": rules, "peer": args.peer})
+        )
     else:
         print(text)
         print("\nskipped: " + "; ".join(skipped) if skipped else "")

@@ -89,59 +89,7 @@ def _splash(k, b, s, t, lt, alive, x0, y0, x, y, t_stop, shield, health, damaged
 
 
 @jit
-def _apply(
-    k,
-    ai,
-    b,
-    s,
-    t,
-    loop,
-    one_hit,
-    x0,
-    y0,
-    x,
-    y,
-    t_stop,
-    health,
-    shield,
-    alive,
-    target,
-    ready,
-    fire_loop,
-    damaged,
-    pending,
-    tie,
-):
-    """Battle b's attack of s lands on t on ``loop`` (all its hits, or one): shield and armour, splash, deaths,
-    the baneling's end, and the enemies that lost their target and have not fired re-acquire (``pending``)."""
-    u, n, simple, max_hits = k.u, k.n, k.simple_hits, k.max_hits
-    if one_hit and not simple:
-        shield[b, t], health[b, t] = hit(k.damage_flat[s * u + t], 1, 1, k.armor[t], shield[b, t], health[b, t])
-    else:
-        _land(simple, u, b, s, t, k.loss_flat, k.damage_flat, k.hits, max_hits, k.armor, shield, health)
-    damaged[b, t] = True
-    ally_died = False
-    if k.splash_kind[s] > 0:
-        ally_died = _splash(k, b, s, t, k.loop_t[loop], alive, x0, y0, x, y, t_stop, shield, health, damaged)
-    if health[b, t] <= ZERO:
-        alive[b, t] = False
-        ally_died = ally_died or t < n
-    if k.splash_kind[s] == 2:  # the burst spends the baneling
-        alive[b, s] = False
-        ally_died = ally_died or s < n
-    if not ally_died:
-        return
-    for me in range(n, u):  # enemies that lost their target and have not fired re-acquire
-        tm = target[b, me]
-        if tm < 0 or alive[b, tm] or not alive[b, me] or fire_loop[b, me] != LOOPS:
-            continue
-        took, first = retarget(ai, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop)
-        if took:
-            pending[me] = (np.int64(first) << np.int64(24)) | tie[me]
-
-
-@jit
-def _effect_at(k, b, s, t, stage, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target):
+def _effect_at(b, s, t, stage, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target):
     """Schedule s's effect on t for loop ``when`` of this step, or carry it into the next one."""
     if when < LOOPS:
         eff[s] = (np.int64(when) << np.int64(24)) | tie[s]
@@ -198,8 +146,10 @@ def _shots(
     st_target,
     refund,
 ):
-    u, armed_flat, loop_t, reach2_flat, purpose = k.u, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
-    timed = k.timed
+    u, n, armed_flat, loop_t, reach2_flat, purpose = k.u, k.n, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
+    simple, loss_flat, damage_flat, hits, max_hits = k.simple_hits, k.loss_flat, k.damage_flat, k.hits, k.max_hits
+    armor, splash_kind, timed = k.armor, k.splash_kind, k.timed
+    windup_loops, missile, hit_loops = k.windup_loops, k.missile, k.hit_loops
     pending = np.empty(u, np.int64)  # each unit's next attack start (key: loop << 24 | tie)
     tie = np.empty(u, np.int64)
     eff = np.empty(u, np.int64)  # each unit's next effect of an attack already started (weapon timing)
@@ -252,6 +202,7 @@ def _shots(
             if s < 0:
                 break
             loop = np.int32(key >> np.int64(24))
+            one_hit, later = False, False  # this landing is one hit of several; another is to come
             if is_eff:  # a wind-up ends, a missile arrives, or a later hit falls
                 eff[s] = NONE
                 t, stage = eff_t[s], eff_s[s]
@@ -259,7 +210,7 @@ def _shots(
                     refund[b, s] = True  # attack is cancelled before its damage point, no cooldown spent
                     if fire_loop[b, s] < LOOPS:  # started in this step: it did not fire, and an enemy re-acquires
                         fire_loop[b, s] = LOOPS
-                        if s >= k.n:
+                        if s >= n:
                             took, first = retarget(ai, b, s, loop, target, alive, ready, x0, y0, x, y, t_stop)
                             if took:
                                 pending[s] = (np.int64(max(first, loop)) << np.int64(24)) | tie[s]
@@ -269,79 +220,56 @@ def _shots(
                 if stage == 1:
                     if not alive[b, s]:
                         continue
-                    if k.missile[s]:
+                    if missile[s]:
                         when = _launch(k, b, s, t, loop, x0, y0, x, y, t_stop)
-                        _effect_at(k, b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                        _effect_at(b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
                         continue
+                    later = hit_loops[s] > 0
                 elif stage == 3 and not (alive[b, s] and _within(k, b, s, t, loop, x0, y0, x, y, t_stop)):
                     continue
-                later = stage == 1 and k.hit_loops[s] > 0
-                _apply(
-                    k,
-                    ai,
-                    b,
-                    s,
-                    t,
-                    loop,
-                    later or stage == 3,
-                    x0,
-                    y0,
-                    x,
-                    y,
-                    t_stop,
-                    health,
-                    shield,
-                    alive,
-                    target,
-                    ready,
-                    fire_loop,
-                    damaged,
-                    pending,
-                    tie,
-                )
-                if later:
-                    when = loop + k.hit_loops[s]
-                    _effect_at(k, b, s, t, 3, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
-                continue
-            pending[s] = NONE  # an attack starts: lost if its shooter or target died
-            t = max(target[b, s], 0)
-            if not (alive[b, s] and alive[b, t]):
-                continue
-            fire_loop[b, s] = loop
-            if timed and k.windup_loops[s] > 0:
-                when = loop + k.windup_loops[s]
-                _effect_at(k, b, s, t, 1, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
-            elif timed and k.missile[s]:
-                when = _launch(k, b, s, t, loop, x0, y0, x, y, t_stop)
-                _effect_at(k, b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                one_hit = later or stage == 3
             else:
-                later = timed and k.hit_loops[s] > 0
-                _apply(
-                    k,
-                    ai,
-                    b,
-                    s,
-                    t,
-                    loop,
-                    later,
-                    x0,
-                    y0,
-                    x,
-                    y,
-                    t_stop,
-                    health,
-                    shield,
-                    alive,
-                    target,
-                    ready,
-                    fire_loop,
-                    damaged,
-                    pending,
-                    tie,
-                )
-                if later:
-                    when = loop + k.hit_loops[s]
-                    _effect_at(k, b, s, t, 3, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                pending[s] = NONE  # an attack starts: lost if its shooter or target died
+                t = max(target[b, s], 0)
+                if not (alive[b, s] and alive[b, t]):
+                    continue
+                fire_loop[b, s] = loop
+                if timed and windup_loops[s] > 0:
+                    _effect_at(b, s, t, 1, loop + windup_loops[s], eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                    continue
+                if timed and missile[s]:
+                    when = _launch(k, b, s, t, loop, x0, y0, x, y, t_stop)
+                    _effect_at(b, s, t, 2, when, eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+                    continue
+                later = timed and hit_loops[s] > 0
+                one_hit = later
+            # the attack of s lands on t (all its hits, or one): written here, not in a helper, because a call
+            # with this many arrays costs more per shot than the landing itself
+            if one_hit and not simple:
+                shield[b, t], health[b, t] = hit(damage_flat[s * u + t], 1, 1, armor[t], shield[b, t], health[b, t])
+            else:
+                _land(simple, u, b, s, t, loss_flat, damage_flat, hits, max_hits, armor, shield, health)
+            damaged[b, t] = True
+            if later:
+                _effect_at(b, s, t, 3, loop + hit_loops[s], eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
+            ally_died = False
+            if splash_kind[s] > 0:
+                ally_died = _splash(k, b, s, t, loop_t[loop], alive, x0, y0, x, y, t_stop, shield, health, damaged)
+            if health[b, t] <= ZERO:
+                alive[b, t] = False
+                ally_died = ally_died or t < n
+            if splash_kind[s] == 2:  # the burst spends the baneling
+                alive[b, s] = False
+                ally_died = ally_died or s < n
+            if not ally_died:
+                continue
+            for me in range(n, u):  # enemies that lost their target and have not fired re-acquire
+                tm = target[b, me]
+                if tm < 0 or alive[b, tm] or not alive[b, me] or fire_loop[b, me] != LOOPS:
+                    continue
+                took, first = retarget(ai, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop)
+                if took:
+                    pending[me] = (np.int64(first) << np.int64(24)) | tie[me]
 
 
 def cancel_windups(k: Consts, st: SimState, sc: Scratch) -> None:
