@@ -169,18 +169,18 @@ def table(rows: list[dict], rules: list[str], episodes: int, final: int, peer: b
     within = " ".join(
         f"`{r}`: {sum(g <= 0.10 for g in gaps[r])} of {len(gaps[r])}, mean gap {np.mean(gaps[r]):.2f};" for r in rules
     )
+    peer_text = ""
     if peer:  # on the rows SMAClite can replay: its gap beside ours under each rule
         both = [row for row in rows if row["sc2"] and row.get("smaclite")]
         theirs = [abs(row["smaclite"]["win_rate"] - row["sc2"]["mean"]) for row in both]
         ours = {r: [abs(row["here"][r]["win_rate"] - row["sc2"]["mean"]) for row in both] for r in rules}
         if both:
-            within += (
-                f" On the {len(both)} rows SMAClite replays, its mean gap {np.mean(theirs):.2f}"
-                + "".join(f", `{r}` {np.mean(ours[r]):.2f}" for r in rules)
-                + ";"
+            peer_text = f" On the {len(both)} rows SMAClite replays, its mean gap is {np.mean(theirs):.2f}; ours " + (
+                ", ".join(f"`{r}` {np.mean(ours[r]):.2f}" for r in rules) + "."
             )
     return "\n".join(lines) + (
         f"\n\nWin rate here (mean return) over {episodes} battles, seed 0. Within 0.10 of SC2: {within.rstrip(';')}."
+        + peer_text
     )
 
 

@@ -49,3 +49,23 @@ def test_tree_rss_counts_the_children():
     finally:
         child.kill()
         child.wait()
+
+
+def test_ours_runs_inline_or_as_the_local_cluster_with_the_interpreter_given(tmp_path, monkeypatch):
+    seen = []
+
+    def fake_run(cmd, cwd, budget, stop_signal, log):
+        seen.append(cmd)
+        run_dir = tmp_path / "ours"
+        run_dir.mkdir(exist_ok=True)
+        (run_dir / "metrics.jsonl").write_text('{"kind": "eval", "t_env": 50, "greedy_return": 1.5}\n')
+        return {"wall_s": 1.0, "peak_rss_bytes": 0, "returncode": 0}
+
+    monkeypatch.setattr(peer_epymarl, "run_for", fake_run)
+    task = peer_epymarl.TASKS["lbforaging"]
+    for mode in ("inline", "cluster"):
+        got = peer_epymarl.ours(task, "qmix", 1.0, 100, tmp_path, mode, "/venv/bin/python")
+        assert got["curve"] == [(50, 1.5, None)] and got["env_steps"] == 50
+    inline, cluster = seen
+    assert inline[:4] == ["/venv/bin/python", "-m", "coma_dist.cli", "train"] and "--inline" in inline
+    assert "--inline" not in cluster and "algo=qmix" in cluster and "eval.sampled=false" in cluster

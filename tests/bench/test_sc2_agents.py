@@ -64,3 +64,37 @@ def test_rows_skips_and_sc2_figures(tmp_path, capsys):
     text = doc.read_text()
     assert "old table" not in text and text.startswith("intro\n") and text.endswith(f"{sc2_agents.END}\nrest\n")
     assert "| 3m | qmix | greedy | 88% (75%-100%, 2) |" in text and "| 3m | coma | sampled | n/a |" in text
+
+
+def test_rule_columns_are_named_sets_or_checked_options():
+    assert sc2_agents.rule_options("windup") == {"attack_windup": "sc2"}
+    assert sc2_agents.rule_options("missiles=sc2+cooldown_delay=sc2") == {"missiles": "sc2", "cooldown_delay": "sc2"}
+    for bad, why in (("windupp", "neither a rule set"), ("missiles=fast", "missiles must be one of")):
+        try:
+            sc2_agents.rule_options(bad)
+        except ValueError as exc:
+            assert why in str(exc)
+        else:
+            raise AssertionError(f"{bad!r} was accepted")
+
+
+def test_the_smaclite_column_and_its_gap_beside_ours():
+    def fig(w):
+        return {"win_rate": w, "mean_return": 10.0}
+
+    sc2 = {"mean": 0.9, "low": 0.8, "high": 1.0, "runs": 2}
+    rows = [
+        {
+            "map": "3m",
+            "algo": "qmix",
+            "sampled": False,
+            "here": {"defaults": fig(0.85)},
+            "sc2": sc2,
+            "smaclite": fig(0.5),
+        },
+        {"map": "8m", "algo": "qmix", "sampled": False, "here": {"defaults": fig(0.6)}, "sc2": sc2, "smaclite": None},
+    ]
+    text = sc2_agents.table(rows, ["defaults"], 8, 10, peer=True)
+    assert "| 3m | qmix | greedy | 90% (80%-100%, 2) | 85% (10.0) | 50% (10.0) |" in text
+    assert "| 8m | qmix | greedy | 90% (80%-100%, 2) | 60% (10.0) | no such map |" in text
+    assert text.endswith("On the 1 rows SMAClite replays, its mean gap is 0.40; ours `defaults` 0.05.")
