@@ -4,7 +4,10 @@ The rules (fire time, shot order with hashed ties, lost shots, re-acquisition af
 per hit through shields and armour with the 0.5 minimum, the colossus beam, the baneling burst,
 healing) are in docs/simulator.md, "Combat" and "Time inside a step". Here each battle's shots are
 keyed by (loop, tie) and applied one by one; a re-acquiring enemy's shot moves to the new
-target's first loop in reach (``enemy_ai.retarget``).
+target's first loop in reach (``enemy_ai.retarget``). Under the weapon-timing options an attack's
+start and its effect are separate events (a wind-up's end, a missile's arrival, a later hit) in a
+second queue beside the starts, carried in the state when they fall after the step's last loop
+(docs/simulator.md, "Weapon timing from the game's data").
 """
 
 from __future__ import annotations

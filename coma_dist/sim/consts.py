@@ -46,6 +46,7 @@ def jit(fn):
     """A compiled per-battle kernel (cached beside the source; the first run after an edit recompiles)."""
     return numba.njit(cache=True, nogil=True)(fn)
 
+
 @jit
 def at(a0, a1, t_stop, loop_t):
     """One coordinate at a game loop: a straight walk from a0 at full speed until t_stop, then standing at a1."""

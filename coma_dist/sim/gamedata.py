@@ -18,9 +18,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from coma_dist.sim.errors import DataError
+from coma_dist.sim.errors import DataError, read_yaml
 
 DATA_DIR = Path(__file__).parent / "data"
 TIMING_FIELDS = (  # a unit's weapon timing fields (UnitType, UnitTables), in their order there
@@ -114,10 +112,7 @@ def load_timing(file_name: str) -> dict[str, dict[str, float]]:
     path = DATA_DIR / file_name
     if not path.is_file():
         raise DataError(f"{path}: no such game-data table")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise DataError(f"{path}: not valid YAML: {exc}") from exc
+    raw = read_yaml(path)
     if not isinstance(raw, dict) or not isinstance(raw.get("units"), dict):
         raise DataError(f"{path}: units: must be a mapping name -> entry")
     return {str(name): weapon_timing(str(name), entry, path.name) for name, entry in raw["units"].items()}

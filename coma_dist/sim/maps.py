@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from coma_dist.registry import Registry
-from coma_dist.sim.units import DataError, UnitType, load_roster
+from coma_dist.sim.errors import DataError, read_yaml
+from coma_dist.sim.units import UnitType, load_roster
 
 DATA_DIR = Path(__file__).parent / "data" / "maps"
 _KEYS = {
@@ -146,10 +146,7 @@ def _playable(path: Path, value: Any, size: list[int]) -> tuple[float, float, fl
 def load_map_file(path: Path | str) -> Scenario:
     """One map file; every error names the file and the field."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise DataError(f"{path}: not valid YAML: {exc}") from exc
+    raw = read_yaml(path)
     if not isinstance(raw, dict):
         raise DataError(f"{path}: must be a mapping of map fields")
     for key in raw:

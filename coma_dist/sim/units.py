@@ -12,10 +12,8 @@ from dataclasses import MISSING, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from coma_dist.registry import unknown_name_message
-from coma_dist.sim.errors import DataError
+from coma_dist.sim.errors import DataError, read_yaml
 from coma_dist.sim.gamedata import load_timing
 
 DATA_DIR = Path(__file__).parent / "data" / "units"
@@ -144,10 +142,7 @@ def parse_unit(name: str, raw: Any, source: str) -> UnitType:
 def load_roster_file(path: Path | str) -> dict[str, UnitType]:
     """All unit types in one roster file."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise DataError(f"{path}: not valid YAML: {exc}") from exc
+    raw = read_yaml(path)
     if not isinstance(raw, dict) or not isinstance(raw.get("units"), dict) or not raw["units"]:
         raise DataError(f"{path}: units: must be a non-empty mapping name -> stats")
     units = {name: parse_unit(str(name), stats, str(path)) for name, stats in raw["units"].items()}

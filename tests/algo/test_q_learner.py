@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from coma_dist.algo.episode import EpisodeBatch
+from coma_dist.algo.errors import NonFiniteError
 from coma_dist.algo.q_learner import QLearner, agent_qs, next_values
 from coma_dist.algo.replay import EpisodeReplay
 from coma_dist.config import ConfigError
@@ -229,3 +232,31 @@ def test_value_learners_find_the_optimum_of_a_tiny_cooperative_game(tmp_path, al
     VDN 14.3 after 6,000 steps, both at 15 by 9,000."""
     rounds = ["env.args.n_rounds=5", "t_max=9000", "exploration.epsilon_anneal_time=2000"]
     assert matrix_game_return(tmp_path, algo, *rounds) >= 0.95 * 15
+
+
+def test_a_train_call_reports_its_figures_and_nan_before_the_first_step():
+    q = learner("value.batch_size=6")
+    first = q.train(tiny_batch(0), 0, 0)  # 3 episodes of 6: nothing trained yet
+    assert all(math.isnan(first[key]) for key in QLearner.STATS)
+    assert (first["replay_episodes"], first["q_updates"], first["nonfinite_skips"]) == (3.0, 0.0, 0.0)
+    second = q.train(tiny_batch(1), 0, 0)
+    assert set(QLearner.STATS) <= set(second) and all(math.isfinite(second[key]) for key in QLearner.STATS)
+    assert second["td_loss"] >= 0 and second["grad_norm"] > 0 and second["q_updates"] == 1.0
+
+
+def test_a_non_finite_loss_changes_nothing_and_is_counted_until_too_many_in_a_row():
+    q = learner("learner.max_nonfinite_updates=2")
+    before = [p.clone() for p in q.params]
+    bad = tiny_batch(0)
+    bad.reward[0, 0] = float("inf")
+    stats = q.train(bad, 0, 0)  # the batch of 3 is the whole replay: the step sees the inf
+    assert math.isnan(stats["td_loss"]) and q.counters["nonfinite_skips"] == 1
+    assert all(torch.equal(a, b) for a, b in zip(before, q.params, strict=True))
+    q.replay = EpisodeReplay(q.v.buffer_size, T, 0)  # a good batch resets the run of skips
+    q.train(tiny_batch(1), 0, 0)
+    assert (q.counters["consecutive_nonfinite"], q.counters["nonfinite_skips"], q.counters["q_updates"]) == (0, 1, 1)
+    q.replay = EpisodeReplay(q.v.buffer_size, T, 0)
+    q.train(bad, 0, 0)
+    with pytest.raises(NonFiniteError, match="2 consecutive non-finite updates"):
+        q.replay = EpisodeReplay(q.v.buffer_size, T, 0)
+        q.train(bad, 0, 0)
