@@ -54,7 +54,7 @@ from coma_dist.algo.losses import coma_actor_loss, critic_td_loss, expected_acto
 from coma_dist.algo.maven_learner import MavenLearner
 from coma_dist.algo.normalise import RunningMeanStd
 from coma_dist.algo.off_policy import importance_ratios, truncated_importance_weights
-from coma_dist.algo.optim import make_optimizer
+from coma_dist.algo.optim import make_optimizer, soft_update
 from coma_dist.algo.q_learner import QLearner
 from coma_dist.algo.qtran_learner import QTRAN_ALGOS, QTranLearner
 from coma_dist.algo.returns import nstep_targets, td_lambda_targets
@@ -189,9 +189,7 @@ class ActorCriticLearner:
         c = self.counters
         c["critic_steps"] += 1
         if self.lcfg.target_tau > 0:
-            with torch.no_grad():
-                for tp, p in zip(self.target_critic.parameters(), self.critic.parameters(), strict=True):
-                    tp.lerp_(p, self.lcfg.target_tau)
+            soft_update(self.target_critic, self.critic, self.lcfg.target_tau)
             c["target_updates"] += 1
         elif c["critic_steps"] - c["last_target_update"] >= self.lcfg.target_update_interval:
             self.target_critic.load_state_dict(self.critic.state_dict())

@@ -12,3 +12,10 @@ def make_optimizer(params, lr: float, cfg) -> torch.optim.Optimizer:
     if cfg.optimizer == "adam":
         return torch.optim.Adam(params, lr=lr, eps=cfg.optim_eps, foreach=True)
     raise ValueError(f"optimizer must be 'rmsprop' or 'adam', got {cfg.optimizer!r}")
+
+
+@torch.no_grad()
+def soft_update(target: torch.nn.Module, online: torch.nn.Module, tau: float) -> None:
+    """theta^- <- (1 - tau) theta^- + tau theta (Polyak), parameter by parameter."""
+    for tp, p in zip(target.parameters(), online.parameters(), strict=True):
+        tp.lerp_(p, tau)

@@ -38,7 +38,7 @@ from torch import nn
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.errors import count_nonfinite
 from coma_dist.algo.normalise import RunningMeanStd
-from coma_dist.algo.optim import make_optimizer
+from coma_dist.algo.optim import make_optimizer, soft_update
 from coma_dist.algo.replay import EpisodeReplay
 from coma_dist.algo.returns import td_lambda_targets
 from coma_dist.config import ActorConfig, Config
@@ -217,12 +217,10 @@ class QLearner:
         self.target_actor.load_state_dict(self.actor.state_dict())
         self.target_mixer.load_state_dict(self.mixer.state_dict())
 
-    @torch.no_grad()
     def soft_update_targets(self, tau: float) -> None:
-        """theta^- <- (1 - tau) theta^- + tau theta, for the target agent network and mixer."""
-        for target, online in ((self.target_actor, self.actor), (self.target_mixer, self.mixer)):
-            for tp, p in zip(target.parameters(), online.parameters(), strict=True):
-                tp.lerp_(p, tau)
+        """The target agent network and mixer follow the online ones by ``tau`` (Polyak)."""
+        soft_update(self.target_actor, self.actor, tau)
+        soft_update(self.target_mixer, self.mixer, tau)
 
     def state_dict(self) -> dict:
         """Networks, targets, optimiser, counters and the replay buffer (so a resume loses nothing)."""

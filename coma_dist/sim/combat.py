@@ -166,7 +166,8 @@ def _shots(
             if timed and st_stage[b, i] > 0:  # an effect carried from the last step
                 stage, t = st_stage[b, i], st_target[b, i]
                 keep = t >= 0 and live[b, t] and (live[b, i] or stage == 2)  # a missile outlives its shooter
-                keep = keep and (stage != 1 or target[b, i] == t)  # a new order cancels a wind-up
+                keep = keep and (stage != 1 or target[b, i] == t)  # an enemy's reaction inside the step may
+                # still change its target after cancel_windups (which saw the orders): that swing is dropped too
                 if keep and st_loop[b, i] >= LOOPS:  # not due in this step either
                     st_loop[b, i] -= LOOPS
                 else:
