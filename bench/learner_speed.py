@@ -33,7 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import torch
@@ -41,12 +41,22 @@ from torch import nn
 
 from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.learner import make_learner
-from coma_dist.config import Config
+from coma_dist.config import (
+    Config,
+    build_dataclass,
+    config_to_dict,
+    deep_merge,
+    overrides_to_dict,
+    resolve_config,
+    validate,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
+VALUE_ALGOS = ("qmix", "vdn", "qtran_base", "qtran_alt", "maven")
 SHAPES = {  # name: (n_agents, n_actions, obs, state, episode_limit T, default batch B)
     "3m": (3, 9, 30, 48, 60, 8),
     "8m": (8, 14, 80, 168, 120, 8),
+    "lbforaging": (3, 6, 18, 54, 50, 32),  # Foraging-10x10-3p-3f-v3 through the gymnasium adapter
 }
 EPISODES = ("full", "short")
 
@@ -117,8 +127,10 @@ def update_flops(learner, batch: EpisodeBatch, mode: str) -> float:
 
     i.e. the work this learner needs; a tree that also runs padding rows does more arithmetic than
     counted. ``sequential`` mode: one step per timestep on B x N rows, counted as one update over
-    B x T x N rows. A recurrent (iac) critic is counted over R_a rows.
+    B x T x N rows. A recurrent (iac) critic is counted over R_a rows. Value learners: ``value_flops``.
     """
+    if hasattr(learner, "replay"):
+        return value_flops(learner, batch)
     n = learner.n_agents
     f_critic, f_actor = 2 * _linear_macs(learner.critic), 2 * _linear_macs(learner.actor)
     filled_steps = int(batch.filled.sum())
@@ -134,20 +146,49 @@ def update_flops(learner, batch: EpisodeBatch, mode: str) -> float:
     return float(flops)
 
 
+def value_flops(learner, batch: EpisodeBatch) -> float:
+    """One gradient step of a value learner on ``value.batch_size`` episodes of ``batch``'s shape: the online
+    agent network over the T+1 rows of every agent, forward and backward (3 F_agent), the target's forward
+    (F_agent), the mixer forward and backward on T rows and the target mixer on T+1 (the mixing bmm not counted)."""
+    b, t, n = learner.v.batch_size, batch.max_t, batch.n_agents
+    f_agent, f_mixer = 2 * _linear_macs(learner.actor), 2 * _linear_macs(learner.mixer)
+    return float(4 * f_agent * b * (t + 1) * n + f_mixer * b * (4 * t + 1))
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
 
 
-def build(shape: str, mode: str, algo: str, device: torch.device, batch_size: int, episodes: str) -> tuple:
-    """(learner, batch, description) for one configuration, the learner warmed up by one ``train`` call."""
-    n, a, o, s, t, _ = SHAPES[shape]
-    cfg = Config(algo=algo)
+def make_config(algo: str, mode: str, batch_size: int, sets: list[str]) -> Config:
+    """Today's defaults for ``algo`` (COMA's dataclass defaults; a value learner's with its configs/algs file, which
+    it needs), the bench's batch, ``--set``."""
+    cfg = resolve_config(None, [f"algo={algo}"]) if algo in VALUE_ALGOS else Config(algo=algo)
     cfg = replace(cfg, learner=replace(cfg.learner, critic_train_mode=mode, batch_episodes=batch_size))
+    if algo in VALUE_ALGOS:  # episodes per gradient step; one step per new episode, as the cluster runs them
+        cfg = replace(cfg, value=replace(cfg.value, batch_size=batch_size, updates_per_batch=1))
+    if sets:
+        cfg = validate(build_dataclass(Config, deep_merge(config_to_dict(cfg), overrides_to_dict(sets))))
+    return cfg
+
+
+def build(
+    shape: str, mode: str, algo: str, device: torch.device, batch_size: int, episodes: str, sets: list[str] = ()
+) -> tuple:
+    """(learner, batch, description) for one configuration, the learner warmed up by one ``train`` call.
+
+    A value learner's replay is filled with ``batch_size`` episodes first and each timed call brings one new
+    episode (one gradient step on ``batch_size`` sampled ones), as in a cluster where episodes arrive one by one.
+    """
+    n, a, o, s, t, _ = SHAPES[shape]
+    cfg = make_config(algo, mode, batch_size, list(sets))
     info = dict(n_agents=n, n_actions=a, obs_shape=o, state_shape=s, episode_limit=t, n_envs=batch_size)
     torch.manual_seed(0)
     learner = make_learner(cfg, info, device)
     batch = random_batch(n, a, o, s, t, batch_size, device, episodes)
+    if hasattr(learner, "replay"):
+        learner.replay.add(batch)
+        batch = one_episode(batch)
     learner.train(batch, 0, 0)  # warm-up (allocator, lazy init)
     about = {
         "shape": shape,
@@ -159,8 +200,15 @@ def build(shape: str, mode: str, algo: str, device: torch.device, batch_size: in
         "N": n,
         "filled_steps": int(batch.filled.sum()),
         "flops_per_update": update_flops(learner, batch, mode),
+        "set": list(sets),
     }
     return learner, batch, about
+
+
+def one_episode(batch: EpisodeBatch) -> EpisodeBatch:
+    """The first episode of ``batch`` as a batch of one."""
+    first = {f.name: getattr(batch, f.name) for f in fields(batch)}
+    return EpisodeBatch(**{k: v[:1] if isinstance(v, torch.Tensor) else v for k, v in first.items()})
 
 
 def time_calls(learner, batch: EpisodeBatch, device: torch.device, seconds: float, min_calls: int) -> list[float]:
@@ -184,9 +232,10 @@ def measure(
     episodes: str,
     seconds: float,
     min_calls: int = 3,
+    sets: list[str] = (),
 ) -> dict:
     """One configuration in this process: median seconds per update and what follows from it."""
-    learner, batch, about = build(shape, mode, algo, device, batch_size, episodes)
+    learner, batch, about = build(shape, mode, algo, device, batch_size, episodes, sets)
     per_update = statistics.median(time_calls(learner, batch, device, seconds, min_calls))
     return {
         **about,
@@ -221,7 +270,7 @@ def serve(args: argparse.Namespace, device: torch.device) -> None:
         i = req["case"]
         if i not in cases:
             shape, mode, b, ep = todo[i]
-            cases[i] = build(shape, mode, args.algo, device, b, ep)
+            cases[i] = build(shape, mode, args.algo, device, b, ep, args.set)
         learner, batch, about = cases[i]
         times = time_calls(learner, batch, device, req["seconds"], 1)
         print(json.dumps({"about": about, "times": times}), flush=True)
@@ -230,7 +279,7 @@ def serve(args: argparse.Namespace, device: torch.device) -> None:
 class Child:
     """A ``serve`` process running ``tree``'s ``coma_dist`` (this file, the tree first on the path)."""
 
-    def __init__(self, tree: Path, args: argparse.Namespace, env: dict[str, str]) -> None:
+    def __init__(self, tree: Path, args: argparse.Namespace, env: dict[str, str], sets: list[str]) -> None:
         cmd = [
             sys.executable,
             str(Path(__file__).resolve()),
@@ -249,6 +298,7 @@ class Child:
             *map(str, args.batch),
             "--episodes",
             *args.episodes,
+            *(f"--set={kv}" for kv in sets),
         ]
         self.tree = tree
         self.proc = subprocess.Popen(
@@ -289,7 +339,8 @@ def compare(args: argparse.Namespace) -> dict:
             trees = {"base": base_tree, "this": ROOT}
             for name, tree in trees.items():
                 check_tree(tree)
-                children[name] = Child(tree, args, child_env(tree, args.threads))
+                sets = args.set if name == "this" else []  # --set is what this tree tries: the base runs as it is
+                children[name] = Child(tree, args, child_env(tree, args.threads), sets)
             for i, key in enumerate(configs(args)):
                 times: dict[str, list[list[float]]] = {name: [] for name in trees}
                 for name in trees:
@@ -356,6 +407,13 @@ def main() -> None:
     )
     ap.add_argument("--base", help="also measure this commit (a temporary git worktree) and report the ratio")
     ap.add_argument("--rounds", type=int, default=5, help="with --base: turns of each tree per configuration")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for this tree only (with --base HEAD: the option's cost), e.g. value.lr=1e-3",
+    )
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the child of --base
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = ap.parse_args()
@@ -392,7 +450,10 @@ def main() -> None:
                 f"{r['this_flop_per_s'] / 1e9:>13.1f}"
             )
         return
-    rows = [measure(shape, mode, args.algo, device, b, ep, args.seconds) for shape, mode, b, ep in configs(args)]
+    rows = [
+        measure(shape, mode, args.algo, device, b, ep, args.seconds, sets=args.set)
+        for shape, mode, b, ep in configs(args)
+    ]
     if args.json:
         print(json.dumps({**head, "results": rows}))
         return

@@ -145,12 +145,13 @@ class QLearner:
 
     def joint_values(self, b: EpisodeBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``targets``, and the online agents' Q_a(tau^a_t, .) [B, T+1, N, A] (with grad) they came from."""
-        q = agent_qs(self.actor, b, self.cfg.actor, self.n_actions)  # [B, T+1, N, A]
+        inputs = agent_inputs(b, self.cfg.actor, self.n_actions)  # [B, T+1, N, in], built once for both networks
+        q = self.actor.unroll(inputs)  # [B, T+1, N, A]
         taken = q[:, :-1].gather(-1, b.actions[:, :-1].unsqueeze(-1)).squeeze(-1)  # [B, T, N]
         state = self.mixer_state(b)  # [B, T+1, S']
         q_tot = self.mixer(taken, state[:, :-1]).squeeze(-1)  # [B, T]
         with torch.no_grad():
-            q_target = agent_qs(self.target_actor, b, self.cfg.actor, self.n_actions)
+            q_target = self.target_actor.unroll(inputs)
             best = next_values(q, q_target, b.avail_actions, self.v.double_q)  # [B, T+1, N]
             y = self.td_targets(b, self.target_mixer(best, state))
         return q_tot, y, q

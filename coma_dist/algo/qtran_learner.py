@@ -37,7 +37,6 @@ from coma_dist.algo.episode import EpisodeBatch
 from coma_dist.algo.q_learner import QLearner, agent_inputs, available_or_all
 from coma_dist.config import Config
 from coma_dist.envs.protocol import EnvInfo
-from coma_dist.nn.actor import RNNActor
 from coma_dist.nn.inputs import actions_onehot
 from coma_dist.nn.qtran import QTranJoint
 
@@ -47,13 +46,6 @@ QTRAN_ALGOS = ("qtran_base", "qtran_alt")
 def greedy_actions(q: torch.Tensor, avail: torch.Tensor) -> torch.Tensor:
     """Each agent's argmax over its available actions [..., N] (the first on ties); any on padding rows."""
     return q.detach().masked_fill(~available_or_all(avail), float("-inf")).argmax(-1)
-
-
-def agent_qs_and_hidden(
-    net: RNNActor, batch: EpisodeBatch, cfg: Config, n_actions: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Q_a(tau^a_t, .) [B, T+1, N, A] and the GRU states they are read from [B, T+1, N, H]."""
-    return net.unroll_with_hidden(agent_inputs(batch, cfg.actor, n_actions))
 
 
 class QTranLearner(QLearner):
@@ -74,10 +66,11 @@ class QTranLearner(QLearner):
     def losses(self, b: EpisodeBatch) -> dict[str, torch.Tensor]:
         """The three losses and their total (with grad), Q_jt of the taken actions, y and V_jt ([B, T]), the mask."""
         n_act = self.n_actions
-        q, hidden = agent_qs_and_hidden(self.actor, b, self.cfg, n_act)  # [B, T+1, N, A], [B, T+1, N, H]
+        inputs = agent_inputs(b, self.cfg.actor, n_act)  # built once for both networks
+        q, hidden = self.actor.unroll_with_hidden(inputs)  # [B, T+1, N, A], [B, T+1, N, H]
         greedy = greedy_actions(q, b.avail_actions)  # [B, T+1, N]: u_bar, online
         with torch.no_grad():
-            q_target, hidden_target = agent_qs_and_hidden(self.target_actor, b, self.cfg, n_act)
+            q_target, hidden_target = self.target_actor.unroll_with_hidden(inputs)
             nxt = greedy if self.v.double_q else greedy_actions(q_target, b.avail_actions)
             target_jt = self.target_mixer(b.state, hidden_target, actions_onehot(nxt, n_act))  # [B, T+1, 1]
             y = self.td_targets(b, target_jt)

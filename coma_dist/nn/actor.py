@@ -120,7 +120,11 @@ class _GRUSequence(torch.autograd.Function):
     Forward, per step: r = sigmoid(gi_r + gh_r), z = sigmoid(gi_z + gh_z), n = tanh(gi_n + r gh_n),
     h_t = n + z (h_{t-1} - n), with gi = x W_ih^T + b_ih for all steps in one batched matmul and
     gh_g = h_{t-1} W_hg^T + b_hg per gate; the gates are kept gate-major ([3, T, M, H]) so that every
-    per-step op reads and writes contiguous [M, H] blocks, and saved for the backward. With dh the
+    per-step op reads and writes contiguous [M, H] blocks, and saved for the backward. Per step the
+    forward is five ops (measured on lbforaging's QMIX update, 96 rows: the GRU's forward 6.8 -> 4.6 ms):
+    r and z's matmuls in one batched call accumulating into gi (b_hr and b_hz are folded into gi's
+    bias, since they are only ever added), and tanh(a) taken as 2 sigmoid(2a) - 1 with the 2 folded
+    into gi_n's weights (torch's CPU tanh costs about five sigmoids; the two agree to 2e-7). With dh the
     gradient reaching h_t (output plus recurrence), the pre-activation gradients are dh times
     factors of the forward only,
 
@@ -139,22 +143,24 @@ class _GRUSequence(torch.autograd.Function):
         t_len, m, _ = x.shape
         hid = w_hh.shape[1]
         flat_x = x.reshape(t_len * m, -1)
-        # gi of each gate, [3, T, M, H]; overwritten in place by r, z and n
-        gates = torch.baddbmm(b_ih.view(3, 1, hid), flat_x.expand(3, -1, -1), w_ih.view(3, hid, -1).transpose(1, 2))
-        gates = gates.view(3, t_len, m, hid)
+        # gi of each gate, [3, T, M, H], with b_hh's r and z parts folded in (they are only ever added to gi) and
+        # the n part doubled (tanh(a) = 2 sigmoid(2a) - 1, below); overwritten in place by r, z and n
+        w_gi = torch.cat([w_ih[: 2 * hid], 2 * w_ih[2 * hid :]]).view(3, hid, -1).transpose(1, 2)
+        bias = torch.cat([b_ih[: 2 * hid] + b_hh[: 2 * hid], 2 * b_ih[2 * hid :]]).view(3, 1, hid)
+        gates = torch.baddbmm(bias, flat_x.expand(3, -1, -1), w_gi).view(3, t_len, m, hid)
         gh_n, out = x.new_empty(t_len, m, hid), x.new_empty(t_len, m, hid)
-        w_r, w_z, w_n = (w.t() for w in w_hh.view(3, hid, hid))
-        b_r, b_z, b_n = b_hh.view(3, hid)
+        w_rz = w_hh[: 2 * hid].view(2, hid, hid).transpose(1, 2)  # [2, H, H]: h W_hr^T and h W_hz^T in one call
+        w_n, b_n = w_hh[2 * hid :].t(), b_hh[2 * hid :]
+        minus_one = x.new_full((m, hid), -1.0)
         # per-step views, made once (indexing inside the loop would cost as much as the maths)
-        steps = zip(
-            gates[0].unbind(0), gates[1].unbind(0), gates[2].unbind(0), gh_n.unbind(0), out.unbind(0), strict=True
-        )
+        steps = zip(gates[:2].unbind(1), gates[2].unbind(0), gh_n.unbind(0), out.unbind(0), strict=True)
         h = h0
-        for r, z, n, ghn, h_next in steps:
-            r.add_(torch.addmm(b_r, h, w_r)).sigmoid_()
-            z.add_(torch.addmm(b_z, h, w_z)).sigmoid_()
-            n.addcmul_(r, torch.addmm(b_n, h, w_n, out=ghn)).tanh_()
-            h = torch.lerp(n, h, z, out=h_next)
+        for rz, n, ghn, h_next in steps:
+            rz.baddbmm_(h.expand(2, m, hid), w_rz).sigmoid_()
+            # n = tanh(gi_n + r gh_n) as 2 sigmoid(2 gi_n + 2 r gh_n) - 1: torch's CPU tanh costs 5x a sigmoid
+            n.addcmul_(rz[0], torch.addmm(b_n, h, w_n, out=ghn), value=2).sigmoid_()
+            torch.add(minus_one, n, alpha=2, out=n)
+            h = torch.lerp(n, h, rz[1], out=h_next)
         ctx.save_for_backward(x, h0, w_ih, w_hh, gates, gh_n, out)
         return out
 
