@@ -334,6 +334,8 @@ WEAPON: Spec = (
     ("random_delay_min", "RandomDelayMin", NEED),
     ("random_delay_max", "RandomDelayMax", NEED),
     ("range", "Range", NEED),
+    ("arc", "Arc", NOTE),
+    ("arc_slop", "ArcSlop", NEED),
     ("target_filters", "TargetFilters", NEED),
     ("melee", "Options[Melee]", SKIP),
 )

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coma_dist.sim import rng
-from coma_dist.sim.consts import EPS6, F32, HALF, LOOP_DT, LOOPS, ZERO, at, flight_time, jit
+from coma_dist.sim.consts import EPS6, F32, HALF, LOOP_DT, LOOPS, ZERO, at, flight_time, jit, turn_toward, wrap_angle
 from coma_dist.sim.enemy_ai import first_in_reach, retarget
 
 if TYPE_CHECKING:
@@ -124,6 +124,31 @@ def _within(k, b, s, t, loop, x0, y0, x, y, t_stop):
 
 
 @jit
+def _bearing(b, s, t, lt, x0, y0, x, y, t_stop):
+    """The direction from s to t at loop time lt, radians from +x."""
+    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
+    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    return np.arctan2(dy, dx)
+
+
+@jit
+def _aimed(k, b, s, t, start, loop, facing, x0, y0, x, y, t_stop):
+    """The loop s's attack on t starts, given its weapon first ready and in reach on ``loop`` and its aim turning
+    toward t from loop ``start`` on (the order's, or the re-acquisition's: a weapon faces its target while it
+    reloads, as the game's FaceTargetWhileInCooldown): once the aim is within its arc of t's bearing on ``loop``.
+    ``LOOPS`` when the turn outlasts the step, the aim then turned as far as the step allowed (turning=sc2)."""
+    bearing = _bearing(b, s, t, k.loop_t[loop], x0, y0, x, y, t_stop)
+    off = abs(wrap_angle(bearing - facing[b, s])) - k.aim_slop[s]
+    if off <= ZERO:
+        return loop
+    aimed = start + np.int32(np.ceil(off * k.aim_s[s] * F32(1.0 / LOOP_DT) - F32(1e-4)))
+    if aimed < LOOPS:
+        return max(aimed, loop)
+    facing[b, s] = turn_toward(facing[b, s], bearing, F32((LOOPS - start) * LOOP_DT) / k.aim_s[s])
+    return np.int32(LOOPS)
+
+
+@jit
 def _shots(
     k,
     ai,
@@ -148,8 +173,10 @@ def _shots(
     st_loop,
     st_target,
     refund,
+    facing,
 ):
     u, n, armed_flat, loop_t, reach2_flat, purpose = k.u, k.n, k.armed_flat, k.loop_t, k.reach2_flat, k.purpose
+    turning = k.turning
     simple, loss_flat, damage_flat, hits, max_hits = k.simple_hits, k.loss_flat, k.damage_flat, k.hits, k.max_hits
     armor, splash_kind, timed = k.armor, k.splash_kind, k.timed
     windup_loops, missile, hit_loops = k.windup_loops, k.missile, k.hit_loops
@@ -182,6 +209,8 @@ def _shots(
             lp = first_in_reach(
                 loop_t, b, i, t, max(ready[b, i], from_loop[b, i]), reach2_flat[i * u + t], x0, y0, x, y, t_stop
             )
+            if turning and lp < LOOPS:
+                lp = _aimed(k, b, i, t, from_loop[b, i], lp, facing, x0, y0, x, y, t_stop)
             if lp < LOOPS:
                 pending[i] = np.int64(lp) << np.int64(24)
                 n_events += 1
@@ -216,8 +245,11 @@ def _shots(
                         fire_loop[b, s] = LOOPS
                         if s >= n:
                             took, first = retarget(ai, b, s, loop, target, alive, ready, x0, y0, x, y, t_stop)
+                            first = max(first, loop)
+                            if took and turning and first < LOOPS:
+                                first = _aimed(k, b, s, target[b, s], loop, first, facing, x0, y0, x, y, t_stop)
                             if took:
-                                pending[s] = (np.int64(max(first, loop)) << np.int64(24)) | tie[s]
+                                pending[s] = (np.int64(first) << np.int64(24)) | tie[s]
                     continue
                 if not alive[b, t]:
                     continue
@@ -238,6 +270,8 @@ def _shots(
                 if not (alive[b, s] and alive[b, t]):
                     continue
                 fire_loop[b, s] = loop
+                if turning:  # the aim follows the target it fires at
+                    facing[b, s] = _bearing(b, s, t, loop_t[loop], x0, y0, x, y, t_stop)
                 if timed and windup_loops[s] > 0:
                     _effect_at(b, s, t, 1, loop + windup_loops[s], eff, eff_t, eff_s, tie, st_stage, st_loop, st_target)
                     continue
@@ -272,6 +306,8 @@ def _shots(
                 if tm < 0 or alive[b, tm] or not alive[b, me] or fire_loop[b, me] != LOOPS:
                     continue
                 took, first = retarget(ai, b, me, loop, target, alive, ready, x0, y0, x, y, t_stop)
+                if took and turning and first < LOOPS:
+                    first = _aimed(k, b, me, target[b, me], loop, first, facing, x0, y0, x, y, t_stop)
                 if took:
                     pending[me] = (np.int64(first) << np.int64(24)) | tie[me]
 
@@ -330,6 +366,7 @@ def combat(k: Consts, st: SimState, sc: Scratch) -> None:
         st.unit_effect_loop,
         st.unit_effect_target,
         refund,
+        st.unit_facing,
     )
     # a weapon that became ready after the last loop (cooldown in (7/16, 1/2]) fires at the next step's
     # loop 0 and keeps its negative remainder; a weapon ready earlier and not fired simply stays ready

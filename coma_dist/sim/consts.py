@@ -56,6 +56,24 @@ def at(a0, a1, t_stop, loop_t):
     return frac * (a1 - a0) + a0
 
 
+PI, TAU = F32(np.pi), F32(2 * np.pi)
+
+
+@jit
+def wrap_angle(a):
+    """An angle difference in radians brought into [-pi, pi)."""
+    return (a + PI) % TAU - PI
+
+
+@jit
+def turn_toward(facing, goal, by):
+    """``facing`` turned toward ``goal`` by at most ``by`` radians (the short way round)."""
+    d = wrap_angle(goal - facing)
+    if abs(d) <= by:
+        return goal
+    return facing + (by if d > ZERO else -by)
+
+
 def ready_loop(cooldown: np.ndarray) -> np.ndarray:
     """int32 first game loop of the step at which a weapon with this many seconds of cooldown left is ready."""
     return np.ceil(np.maximum(cooldown, 0.0) * np.float32(1 / LOOP_DT) - np.float32(1e-3)).astype(np.int32)
@@ -123,6 +141,10 @@ class Movement(NamedTuple):
     pair_wj: np.ndarray
     pair_full_i: np.ndarray  # [P] i is mobile: it takes all of it when j is anchored
     pair_full_j: np.ndarray
+    # turning (option turning=sc2): seconds per radian of a body turn where the body aims the weapon and moves
+    # (0: no turn, the facing not walked: the rule off, static units, turret units whose body is not tracked)
+    turning: bool
+    turn_s: np.ndarray  # [U] float32
 
 
 class EnemyAI(NamedTuple):
@@ -184,6 +206,11 @@ class Combat(NamedTuple):
     missile_vmax: np.ndarray  # [U] top speed
     hit_loops: np.ndarray  # [U] int32 loops between an attack's first and second hit (0: together)
     hit_reach2_flat: np.ndarray  # [U * U] squared centre distance within which a later hit lands
+    # turning (option turning=sc2): an attack starts once the weapon's aim (unit_facing) is within aim_slop of
+    # the target, turning at 1 / aim_s radians per second
+    turning: bool
+    aim_s: np.ndarray  # [U] float32 seconds per radian of the aim's turn
+    aim_slop: np.ndarray  # [U] float32 radians either side of the aim within which the weapon fires
 
 
 @dataclass
@@ -274,6 +301,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOpti
         pair_wj=sep_w[pj, pi].astype(f32),
         pair_full_i=mobile[pi].astype(f32),
         pair_full_j=mobile[pj].astype(f32),
+        **turning(t, options, mobile)["move"],
     )
     enemy = EnemyAI(
         n=n,
@@ -321,6 +349,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOpti
         splash_width=t.splash_width,
         purpose=np.uint64(rng.LOOP_TIES),
         **weapon_timing(t, options, armed),
+        **turning(t, options, mobile)["combat"],
     )
     return Consts(
         n=n,
@@ -361,6 +390,25 @@ def timing(t: UnitTables, name: str) -> np.ndarray:
     """[U] float32 of one timing field (zeros for tables built without timing)."""
     values = getattr(t, name)
     return values.astype(np.float32) if values.size else np.zeros(t.n_agents + t.n_enemies, np.float32)
+
+
+def turning(t: UnitTables, options: SimOptions, mobile: np.ndarray) -> dict[str, dict]:
+    """Movement's and combat's turning tables under ``options.turning`` (zeros and off under 'none')."""
+    on = options.turning == "sc2"
+    f32, u = np.float32, t.n_agents + t.n_enemies
+    per_rad = f32(180.0 / np.pi)  # degrees per radian
+    turn, aim, arc, turret = (timing(t, k) for k in ("turn_rate", "aim_rate", "aim_arc", "turret"))
+    missing = (turn <= 0) | (aim <= 0) & (t.damage.max(1) > 0)
+    if on and missing.any():
+        names = ", ".join(sorted({t.unit_names[i] for i in np.flatnonzero(missing)}))
+        raise ValueError(f"turning=sc2 needs turn rates from the game's data (a roster with timing:): {names}")
+    body = on & mobile & (turret == 0)
+    turn_s = np.where(body, per_rad / np.maximum(turn, f32(1e-9)), 0).astype(f32)
+    aim_s = np.where(on & (aim > 0), per_rad / np.maximum(aim, f32(1e-9)), 0).astype(f32)
+    return {
+        "move": dict(turning=on, turn_s=turn_s),
+        "combat": dict(turning=on, aim_s=aim_s, aim_slop=(arc / per_rad).astype(f32) if on else np.zeros(u, f32)),
+    }
 
 
 @jit

@@ -34,7 +34,7 @@ from coma_dist.sim.consts import (
 )
 from coma_dist.sim.enemy_ai import enemy_ai, enemy_midstep
 from coma_dist.sim.maps import Scenario, get_scenario
-from coma_dist.sim.movement import ally_orders, move_units, separate
+from coma_dist.sim.movement import ally_orders, facing_opponents, move_units, separate
 from coma_dist.sim.options import SimOptions, make_options
 from coma_dist.sim.reward import outcome, team_reward
 from coma_dist.sim.spawn import spawn_layout, spawn_positions
@@ -115,6 +115,7 @@ def zero_state(k: Consts, b: int) -> SimState:
         unit_effect_stage=(u, np.int8),
         unit_effect_loop=(u, np.int32),
         unit_effect_target=(u, np.int32),
+        unit_facing=(u, f),
     )
     return SimState(**{name: np.zeros((b, *shape), dtype) for name, (shape, dtype) in layout.items()})
 
@@ -206,6 +207,8 @@ class BatchedSim:
         st.unit_effect_stage[idx] = 0
         st.unit_effect_loop[idx] = 0
         st.unit_effect_target[idx] = -1
+        if self.k.combat.turning:  # read by nothing else
+            st.unit_facing[idx] = facing_opponents(pos, self.k.n)
         st.last_actions[idx] = -1  # no action yet: an all-zero one-hot in obs and state (SMAC)
         st.prev_hp_shield[idx] = t.health_max + t.shield_max
         st.step_count[idx] = 0

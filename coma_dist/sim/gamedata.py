@@ -21,7 +21,7 @@ from typing import Any
 from coma_dist.sim.errors import DataError, read_yaml
 
 DATA_DIR = Path(__file__).parent / "data"
-TIMING_FIELDS = (  # a unit's weapon timing fields (UnitType, UnitTables), in their order there
+TIMING_FIELDS = (  # a unit's weapon timing and turning fields (UnitType, UnitTables), in their order there
     "damage_point",
     "cooldown_delay_min",
     "cooldown_delay_max",
@@ -30,6 +30,10 @@ TIMING_FIELDS = (  # a unit's weapon timing fields (UnitType, UnitTables), in th
     "missile_max_speed",
     "hit_interval",
     "hit_max_range",
+    "turn_rate",
+    "aim_rate",
+    "aim_arc",
+    "turret",
 )
 
 
@@ -44,10 +48,11 @@ def _value(where: str, entry: Any, key: str, required: bool = True) -> Any:
     return node["value"]
 
 
-def _seconds(where: str, entry: Any, key: str, negative_ok: bool = False) -> float:
+def _seconds(where: str, entry: Any, key: str, negative_ok: bool = False, what: str = "seconds") -> float:
+    """A finite number (of seconds, or ``what``), >= 0 unless ``negative_ok``."""
     value = _value(where, entry, key)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise DataError(f"{where}.{key}: must be a number of seconds, got {value!r}")
+        raise DataError(f"{where}.{key}: must be a number of {what}, got {value!r}")
     if value < 0 and not negative_ok:
         raise DataError(f"{where}.{key}: must be >= 0, got {value!r}")
     return float(value)
@@ -78,11 +83,39 @@ def _mover(where: str, missile: Any, weapon_range: float) -> dict[str, float]:
     return {"missile_speed": speed, "missile_acceleration": acceleration, "missile_max_speed": top}
 
 
+def _rate(where: str, entry: Any, key: str) -> float:
+    """A turn rate in degrees per second: a number > 0 (a unit that could not turn could never aim)."""
+    value = _value(where, entry, key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise DataError(f"{where}.{key}: must be a turn rate > 0 degrees per second, got {value!r}")
+    return float(value)
+
+
+def turning(name: str, raw: Any, source: str) -> dict[str, float]:
+    """How fast a unit turns its body and what aims its weapon: ``turn_rate`` (its body, degrees per second),
+    ``aim_rate`` (its weapon's turret where it has one, else its body) and ``aim_arc`` (degrees either side of
+    its facing within which the weapon fires: half the weapon's Arc, 0 where the data set none, plus its ArcSlop);
+    ``turret`` 1.0 where a turret aims the weapon (it turns apart from the body)."""
+    where = f"{source}: units.{name}"
+    movement = raw.get("movement") if isinstance(raw, dict) else None
+    out = {"turn_rate": _rate(f"{where}.movement", movement, "turn_rate"), "aim_rate": 0.0, "aim_arc": 0.0}
+    out["turret"] = 0.0
+    weapon = raw.get("weapon") if isinstance(raw, dict) else None
+    if weapon:
+        turret = _value(f"{where}.weapon", weapon, "turret", required=False)
+        out["aim_rate"] = _rate(f"{where}.weapon", weapon, "turret_yaw_rate") if turret else out["turn_rate"]
+        out["turret"] = 1.0 if turret else 0.0
+        arc = _seconds(f"{where}.weapon", weapon, "arc", what="degrees") if "arc" in weapon else 0.0
+        out["aim_arc"] = arc / 2 + _seconds(f"{where}.weapon", weapon, "arc_slop", what="degrees")
+    return out
+
+
 def weapon_timing(name: str, raw: Any, source: str) -> dict[str, float]:
-    """The timing fields of one unit's table entry (all zero for a unit without a weapon)."""
+    """The timing and turning fields of one unit's table entry (timing all zero for a unit without a weapon)."""
     where = f"{source}: units.{name}.weapon"
     weapon = raw.get("weapon") if isinstance(raw, dict) else None
     out = dict.fromkeys(TIMING_FIELDS, 0.0)
+    out.update(turning(name, raw, source))
     if not weapon:
         return out
     out["damage_point"] = _seconds(where, weapon, "damage_point")

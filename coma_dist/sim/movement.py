@@ -13,11 +13,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from coma_dist.sim.consts import EPS6, ONE, ZERO, jit
+from coma_dist.sim.consts import DT, EPS6, F32, ONE, ZERO, jit, turn_toward, wrap_angle
 
 if TYPE_CHECKING:
     from coma_dist.sim.consts import Consts, Scratch
     from coma_dist.sim.state import SimState
+
+STEP_S = F32(DT)  # seconds in an agent step, as the kernels' float32
 
 
 @jit
@@ -93,9 +95,43 @@ def _move(k, live, moving, x, y, gx, gy, stop, x0, y0, t_stop, anchored):
             )
 
 
+@jit
+def _turn_bodies(k, live, x0, y0, x, y, t_stop, facing):
+    """Each walking body first turns to its heading (turning=sc2): the walk is cut to what the turn leaves of the
+    step, the facing follows (a separate pass, so that the walk's kernel stays as fast without the rule)."""
+    turn_s = k.turn_s
+    for b in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            dx, dy = x[b, i] - x0[b, i], y[b, i] - y0[b, i]
+            if turn_s[i] <= ZERO or not live[b, i] or (dx == ZERO and dy == ZERO):
+                continue
+            heading = np.arctan2(dy, dx)
+            turn_t = abs(wrap_angle(heading - facing[b, i])) * turn_s[i]
+            turn_t = turn_t if turn_t < STEP_S else STEP_S
+            facing[b, i] = turn_toward(facing[b, i], heading, turn_t / turn_s[i])
+            walk_t = t_stop[b, i]
+            left = STEP_S - turn_t
+            keep = ONE if walk_t <= left else left / walk_t
+            x[b, i], y[b, i] = x0[b, i] + dx * keep, y0[b, i] + dy * keep
+            t_stop[b, i] = walk_t * keep + turn_t
+
+
 def move_units(k: Consts, st: SimState, sc: Scratch) -> None:
-    """Every unit toward its goal by at most step_len, held at its stop distance: x0 / y0 the start, x / y the end."""
+    """Every unit toward its goal by at most step_len, held at its stop distance: x0 / y0 the start, x / y the end
+    (under turning=sc2 a body's turn to a new heading first: ``unit_facing`` follows it, the walk is what is left
+    of the step, and t_stop includes the turn, so positions inside the step spread the turn over the walk)."""
     _move(k.move, sc.live, sc.moving, sc.x, sc.y, sc.gx, sc.gy, sc.stop, sc.x0, sc.y0, sc.t_stop, sc.anchored)
+    if k.move.turning:
+        _turn_bodies(k.move, sc.live, sc.x0, sc.y0, sc.x, sc.y, sc.t_stop, st.unit_facing)
+
+
+def facing_opponents(pos: np.ndarray, n: int) -> np.ndarray:
+    """[B, U] radians: each unit facing the centre of the other team (spawned facing the battle; a modelling
+    choice, the game's spawn facing is the map's)."""
+    allies, enemies = pos[:, :n].mean(1), pos[:, n:].mean(1)  # [B, 2]
+    other = np.concatenate([np.repeat(enemies[:, None], n, 1), np.repeat(allies[:, None], pos.shape[1] - n, 1)], 1)
+    d = other - pos
+    return np.arctan2(d[..., 1], d[..., 0]).astype(np.float32)
 
 
 @jit

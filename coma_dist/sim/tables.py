@@ -75,6 +75,10 @@ class UnitTables:
     missile_max_speed: np.ndarray = _empty()
     hit_interval: np.ndarray = _empty()
     hit_max_range: np.ndarray = _empty()
+    turn_rate: np.ndarray = _empty()  # degrees per second (turning); 0: turns at once
+    aim_rate: np.ndarray = _empty()
+    aim_arc: np.ndarray = _empty()
+    turret: np.ndarray = _empty()  # 1.0 where a turret aims the weapon
 
 
 def build_tables(scenario: Scenario, death_value: float = 10.0, win: float = 200.0) -> UnitTables:

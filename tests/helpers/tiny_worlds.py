@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from coma_dist.sim.movement import facing_opponents
 from coma_dist.sim.state import SimState
 from coma_dist.sim.tables import UnitTables
 
@@ -118,6 +119,7 @@ def make_state(tables: UnitTables, pos: np.ndarray, batch: int = 1) -> SimState:
         unit_effect_stage=np.zeros((b, u), dtype=np.int8),
         unit_effect_loop=np.zeros((b, u), dtype=np.int32),
         unit_effect_target=np.full((b, u), -1, dtype=np.int32),
+        unit_facing=facing_opponents(pos, tables.n_agents),
     )
 
 

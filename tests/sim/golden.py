@@ -29,6 +29,7 @@ from tests.helpers.sim_worlds import map_text
 
 DATA = Path(__file__).parent / "data" / "golden.json"
 EFFECT_FIELDS = ("unit_effect_stage", "unit_effect_loop", "unit_effect_target")  # weapon timing's state
+TURNING_FIELDS = ("unit_facing",)  # turning's state
 
 # splash and suicide on both sides (no shipped map has a colossus or a baneling)
 SPLASH_MAPS = {
@@ -60,6 +61,7 @@ OPTION_VARIANTS = {
     "obs_state": {"obs_instead_of_state": True, "reward_scale": False},
     "keep_in_reach": {"enemy_targeting": "keep_in_reach"},
     "sc2_timing": {"attack_windup": "sc2", "missiles": "sc2", "hit_timing": "sc2", "cooldown_delay": "sc2"},
+    "turning": {"turning": "sc2"},
 }
 
 
@@ -72,6 +74,8 @@ def traces() -> list[tuple[str, str, int, dict, str, int]]:
             out.append((f"{m}/B{b}", m, b, {}, "random", steps))
     for m in ("3m", "MMM", "2s3z", "bw_2d_3z"):
         for name, opts in OPTION_VARIANTS.items():
+            if name == "turning" and m.startswith("bw_"):  # the bw roster has no turn rates (refused)
+                continue
             out.append((f"{m}/B5/{name}", m, 5, opts, "random", 80))
         out.append((f"{m}/B5/noop", m, 5, {"invalid_action": "noop"}, "any", 80))
     for policy, maps in {
@@ -107,6 +111,8 @@ def run_trace(map_name: str, n_envs: int, options: dict, actions: str, steps: in
     hashed = [f.name for f in fields(sim.state)]
     if not sim.k.combat.timed:  # the effect queue's fields stay empty: the traces from before it hold
         hashed = [name for name in hashed if name not in EFFECT_FIELDS]
+    if not sim.k.combat.turning:  # the facing is set at reset but read by nothing: the traces from before it hold
+        hashed = [name for name in hashed if name not in TURNING_FIELDS]
     for _ in range(steps):
         avail = sim.get_avail_actions()
         _digest(h, sim.get_obs(), sim.get_state(), avail)

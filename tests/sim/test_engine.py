@@ -156,7 +156,7 @@ def _trajectory(sim: BatchedSim, seeds: list[int], steps: int = 80) -> list:
 SC2_TIMING = {"attack_windup": "sc2", "missiles": "sc2", "hit_timing": "sc2", "cooldown_delay": "sc2"}
 
 
-@pytest.mark.parametrize("options", [{}, SC2_TIMING], ids=["rules_before", "sc2_timing"])
+@pytest.mark.parametrize("options", [{}, SC2_TIMING, {"turning": "sc2"}], ids=["rules_before", "sc2_timing", "turning"])
 def test_batch_equals_single_with_jitter(options: dict) -> None:
     batch = BatchedSim("2s3z", n_envs=3, seed=10, spawn_jitter=1.0, **options)
     traj = _trajectory(batch, [100, 101, 102])
@@ -168,6 +168,7 @@ def test_batch_equals_single_with_jitter(options: dict) -> None:
             np.testing.assert_array_equal(bs.unit_health[i], ss.unit_health[0])
             np.testing.assert_array_equal(bs.unit_cooldown[i], ss.unit_cooldown[0])
             np.testing.assert_array_equal(bs.unit_effect_loop[i], ss.unit_effect_loop[0])
+            np.testing.assert_array_equal(bs.unit_facing[i], ss.unit_facing[0])
             assert br[i] == sr[0]
 
 

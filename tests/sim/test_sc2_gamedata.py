@@ -93,7 +93,8 @@ def test_the_table_names_its_source(table: dict) -> None:
 
 WEAPONS = {
     "core": """<Catalog>
-        <CWeapon default="1"><Range value="5"/><Period value="0.8332"/><Backswing value="0.5"/></CWeapon>
+        <CWeapon default="1"><Range value="5"/><Period value="0.8332"/><Backswing value="0.5"/>
+            <ArcSlop value="11.25"/></CWeapon>
         <CWeaponLegacy default="1"><RandomDelayMin value="-0.0625"/><Effect value="##id##"/></CWeaponLegacy>
     </Catalog>""",
     "liberty": """<Catalog>
@@ -204,8 +205,12 @@ def test_the_table_builder_reads_a_unit_through_weapon_and_effect(tmp_path: Path
     assert weapon["backswing"] == {"value": 0.5, "from": "core WeaponData.xml CWeapon default=1 Backswing"}
     assert weapon["damage"]["value"] == 6 and weapon["delivery"]["value"] == "instant"
     assert units["marine"]["collision"]["radius"]["value"] == 0.375
+    assert weapon["arc_slop"] == {"value": 11.25, "from": "core WeaponData.xml CWeapon default=1 ArcSlop"}
     assert silent == {
-        "marine": ["movement.acceleration: CUnit id=Marine sets no Acceleration (nor do its parents, defaults)"]
+        "marine": [
+            "movement.acceleration: CUnit id=Marine sets no Acceleration (nor do its parents, defaults)",
+            "weapon.arc: CWeaponLegacy id=GuassRifle sets no Arc (nor do its parents, defaults)",
+        ]
     }
 
 

@@ -145,7 +145,9 @@ def test_the_shipped_timing_is_the_game_datas() -> None:
 
 def _entry(**weapon) -> dict:
     base = {"damage_point": 0.1, "random_delay_min": -0.06, "random_delay_max": 0.12, "delivery": "instant", "range": 5}
-    return {"weapon": {k: {"value": v, "from": "test"} for k, v in {**base, **weapon}.items() if v is not None}}
+    base["arc_slop"] = 11.25
+    entry = {"weapon": {k: {"value": v, "from": "test"} for k, v in {**base, **weapon}.items() if v is not None}}
+    return {**entry, "movement": {"turn_rate": {"value": 999.8437, "from": "test"}}}
 
 
 @pytest.mark.parametrize(

@@ -45,6 +45,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 5, from: core WeaponData.xml CWeapon default=1 Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=GuassRifle TargetFilters}
       effect: {value: GuassRifle, from: 'core WeaponData.xml CWeaponLegacy default=1 Effect = ##id##'}
       delivery: {value: instant, from: 'liberty EffectData.xml CEffectDamage id=GuassRifle: chain GuassRifle (CEffectDamage)'}
@@ -79,6 +80,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 6, from: liberty WeaponData.xml CWeaponLegacy id=PunisherGrenades Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=PunisherGrenades TargetFilters}
       effect: {value: PunisherGrenadesLM, from: liberty WeaponData.xml CWeaponLegacy id=PunisherGrenades Effect}
       delivery: {value: missile, from: liberty EffectData.xml CEffectLaunchMissile id=PunisherGrenadesLM (launches a missile)}
@@ -161,6 +163,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 6, from: liberty WeaponData.xml CWeaponLegacy id=ParticleDisruptors Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=ParticleDisruptors TargetFilters}
       effect: {value: ParticleDisruptors, from: 'core WeaponData.xml CWeaponLegacy default=1 Effect = ##id##'}
       delivery: {value: missile, from: liberty EffectData.xml CEffectLaunchMissile id=ParticleDisruptors (launches a missile)}
@@ -207,6 +210,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 0.1, from: liberty WeaponData.xml CWeaponLegacy id=PsiBlades Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=PsiBlades TargetFilters}
       melee: {value: 1, from: 'liberty WeaponData.xml CWeaponLegacy id=PsiBlades Options[Melee]'}
       effect: {value: PsiBladesBurst, from: liberty WeaponData.xml CWeaponLegacy id=PsiBlades Effect}
@@ -251,6 +255,8 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 7, from: voidmulti WeaponData.xml CWeaponLegacy id=ThermalLances Range}
+      arc: {value: 90, from: liberty WeaponData.xml CWeaponLegacy id=ThermalLances Arc}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=ThermalLances TargetFilters}
       effect: {value: ThermalLances, from: 'core WeaponData.xml CWeaponLegacy default=1 Effect = ##id##'}
       turret: {value: Colossus, from: 'liberty UnitData.xml CUnit id=Colossus WeaponArray[0].Turret'}
@@ -304,6 +310,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 0.1, from: liberty WeaponData.xml CWeaponLegacy id=Claws Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=Claws TargetFilters}
       melee: {value: 1, from: 'liberty WeaponData.xml CWeaponLegacy id=Claws Options[Melee]'}
       effect: {value: Claws, from: 'core WeaponData.xml CWeaponLegacy default=1 Effect = ##id##'}
@@ -340,6 +347,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 0.25, from: liberty WeaponData.xml CWeaponLegacy id=VolatileBurst Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=VolatileBurst TargetFilters}
       melee: {value: 1, from: 'liberty WeaponData.xml CWeaponLegacy id=VolatileBurst Options[Melee]'}
       effect: {value: VolatileBurst, from: 'core WeaponData.xml CWeaponLegacy default=1 Effect = ##id##'}
@@ -385,6 +393,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 5, from: core WeaponData.xml CWeapon default=1 Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=NeedleSpines TargetFilters}
       effect: {value: NeedleSpinesLaunchMissile, from: liberty WeaponData.xml CWeaponLegacy id=NeedleSpines Effect}
       delivery: {value: missile, from: liberty EffectData.xml CEffectLaunchMissile id=NeedleSpinesLaunchMissile (launches a missile)}
@@ -428,6 +437,7 @@ units:
       random_delay_min: {value: -0.0625, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMin}
       random_delay_max: {value: 0.125, from: core WeaponData.xml CWeaponLegacy default=1 RandomDelayMax}
       range: {value: 7, from: liberty WeaponData.xml CWeaponLegacy id=ImpalerTentacle Range}
+      arc_slop: {value: 11.25, from: core WeaponData.xml CWeapon default=1 ArcSlop}
       target_filters: {value: 'Ground,Visible;Missile,Stasis,Dead,Hidden,Invulnerable', from: liberty WeaponData.xml CWeaponLegacy id=ImpalerTentacle TargetFilters}
       effect: {value: ImpalerTentacleLM, from: liberty WeaponData.xml CWeaponLegacy id=ImpalerTentacle Effect}
       turret: {value: SpineCrawler, from: 'liberty UnitData.xml CUnit id=SpineCrawler WeaponArray[0].Turret'}
@@ -463,13 +473,25 @@ units:
                 acceleration: {value: 140, from: 'liberty MoverData.xml CMoverMissile id=SpineCrawlerTentacleExtendLong MotionPhases[0].Acceleration'}
                 max_speed: {value: 200, from: 'liberty MoverData.xml CMoverMissile id=SpineCrawlerTentacleExtendLong MotionPhases[0].MaxSpeed'}
 not_in_data:
+  marine:
+  - 'weapon.arc: CWeaponLegacy id=GuassRifle sets no Arc (nor do its parents, defaults)'
   marauder:
+  - 'weapon.arc: CWeaponLegacy id=PunisherGrenades sets no Arc (nor do its parents, defaults)'
   - 'weapon.missile.PunisherGrenadesWeapon.phases[0].speed: CMoverMissile id=PunisherGrenadesWeapon sets no MotionPhases[0].Speed (nor do its parents, defaults)'
   stalker:
+  - 'weapon.arc: CWeaponLegacy id=ParticleDisruptors sets no Arc (nor do its parents, defaults)'
   - 'weapon.missile.StalkerWeapon.phases[0].speed: CMoverMissile id=StalkerWeapon sets no MotionPhases[0].Speed (nor do its parents, defaults)'
+  zealot:
+  - 'weapon.arc: CWeaponLegacy id=PsiBlades sets no Arc (nor do its parents, defaults)'
+  zergling:
+  - 'weapon.arc: CWeaponLegacy id=Claws sets no Arc (nor do its parents, defaults)'
+  baneling:
+  - 'weapon.arc: CWeaponLegacy id=VolatileBurst sets no Arc (nor do its parents, defaults)'
   hydralisk:
+  - 'weapon.arc: CWeaponLegacy id=NeedleSpines sets no Arc (nor do its parents, defaults)'
   - 'weapon.missile.NeedleSpinesWeapon.phases[0].acceleration: CMoverMissile id=NeedleSpinesWeapon sets no MotionPhases[0].Acceleration (nor do its parents, defaults)'
   spine_crawler:
   - 'movement.speed: CUnit id=SpineCrawler sets no Speed (nor do its parents, defaults)'
   - 'movement.acceleration: CUnit id=SpineCrawler sets no Acceleration (nor do its parents, defaults)'
+  - 'weapon.arc: CWeaponLegacy id=ImpalerTentacle sets no Arc (nor do its parents, defaults)'
   - 'weapon.missile.SpineCrawlerTentacleExtendShort.phases[1].speed: CMoverMissile id=SpineCrawlerTentacleExtendShort sets no MotionPhases[1].Speed (nor do its parents, defaults)'
