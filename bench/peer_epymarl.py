@@ -7,7 +7,9 @@
 ``--config=<algo>`` (``src/config/algs/<algo>.yaml``) for EPyMARL. EPyMARL (github.com/uoe-agents/epymarl) is
 run from its checkout with its own interpreter (a venv with its requirements, without their torch lines, and
 the task packages), with its defaults for the algorithm (COMA: ten parallel env processes, n-step critic,
-standardised rewards; QMIX and VDN: one env, epsilon 1 -> 0.05 over 50k steps, a 5,000-episode replay) and
+standardised rewards; QMIX and VDN: one env, epsilon 1 -> 0.05 over 50k steps, a 5,000-episode replay) but
+its GRU agent (``--epymarl-agent rnn``, the default here: EPyMARL's QMIX and VDN files choose a feed-forward agent,
+``use_rnn: False``, whose update skips the recurrence that coma-dist's and pymarl's agents run) and
 its wrappers (``gymma``, ``smaclite``); coma-dist with its defaults (``coma train --inline``, or with
 ``--mode cluster`` the local cluster of a learner and workers). Both are evaluated on the same schedule for
 the comparison (every ``--eval-interval`` env steps, by default the task's,
@@ -165,8 +167,12 @@ def ours(task: Task, algo: str, budget: float, interval: int, work: Path, mode: 
     return {**stats, "env_steps": steps, "curve": curve}
 
 
-def theirs(task: Task, algo: str, budget: float, interval: int, work: Path, checkout: Path, python: str) -> dict:
-    """EPyMARL's main.py; its curve from the sacred observer's info.json (the same keys for every algorithm)."""
+def theirs(
+    task: Task, algo: str, budget: float, interval: int, work: Path, checkout: Path, python: str, agent: str = "rnn"
+) -> dict:
+    """EPyMARL's main.py; its curve from the sacred observer's info.json (the same keys for every algorithm).
+    ``agent``: 'rnn' runs its GRU agent (``use_rnn=True``), the network coma-dist trains; 'default' keeps the
+    algorithm file's (EPyMARL's QMIX and VDN: a feed-forward agent, ``use_rnn: False``)."""
     results = checkout / "results" / "sacred"  # where EPyMARL's sacred observer writes, whatever the options
     before = set(results.glob("*/*/*/info.json"))
     cmd = [
@@ -180,6 +186,7 @@ def theirs(task: Task, algo: str, budget: float, interval: int, work: Path, chec
         "test_nepisode=32",
         "test_greedy=True",
         "save_model=False",
+        *(["use_rnn=True"] if agent == "rnn" else []),
     ]
     stats = run_for(cmd, checkout, budget, signal.SIGTERM, work / "epymarl.log")
     info_files = sorted(set(results.glob("*/*/*/info.json")) - before, key=lambda p: p.stat().st_mtime)
@@ -246,6 +253,13 @@ def main() -> int:
     ap.add_argument(
         "--ours-python", default=sys.executable, help="coma-dist's interpreter (SMAClite: a venv that has it)"
     )
+    ap.add_argument(
+        "--epymarl-agent",
+        choices=("rnn", "default"),
+        default="rnn",
+        help="EPyMARL's agent network: rnn (use_rnn=True: a GRU, as coma-dist's) or its algorithm file's default "
+        "(QMIX and VDN: feed-forward)",
+    )
     ap.add_argument("--out", type=Path, default=Path("runs/peer_epymarl"))
     args = ap.parse_args()
     if not (args.epymarl / "src" / "main.py").is_file():
@@ -268,8 +282,11 @@ def main() -> int:
         print(f"{say} coma-dist for {args.budget:.0f} s", file=sys.stderr, flush=True)
         mine = ours(task, args.algo, args.budget, interval, work, args.mode, args.ours_python)
         print(f"{say} EPyMARL for {args.budget:.0f} s", file=sys.stderr, flush=True)
-        other = theirs(task, args.algo, args.budget, interval, work, args.epymarl, args.epymarl_python)
+        other = theirs(
+            task, args.algo, args.budget, interval, work, args.epymarl, args.epymarl_python, args.epymarl_agent
+        )
         setting = {"algo": args.algo, "eval_interval": interval}  # in each tool's row: report.json keeps its shape
+        other["agent"] = args.epymarl_agent
         mine["mode"] = args.mode
         results[key] = {"coma-dist": {**mine, **setting}, "EPyMARL": {**other, **setting}}
         (args.out / "report.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -65,4 +65,7 @@ missile_speed  # TIMING_FIELDS
 missile_acceleration  # TIMING_FIELDS
 missile_max_speed  # TIMING_FIELDS
 hit_interval  # TIMING_FIELDS
+turn_rate  # TIMING_FIELDS (turning), read by consts.turning through timing()
+aim_rate  # TIMING_FIELDS (turning)
+aim_arc  # TIMING_FIELDS (turning)
 hit_max_range  # TIMING_FIELDS

@@ -69,3 +69,25 @@ def test_ours_runs_inline_or_as_the_local_cluster_with_the_interpreter_given(tmp
     inline, cluster = seen
     assert inline[:4] == ["/venv/bin/python", "-m", "coma_dist.cli", "train"] and "--inline" in inline
     assert "--inline" not in cluster and "algo=qmix" in cluster and "eval.sampled=false" in cluster
+
+
+def test_epymarl_runs_its_gru_agent_unless_told_to_keep_its_default(tmp_path, monkeypatch):
+    seen = []
+    info = tmp_path / "results" / "sacred" / "qmix" / "task" / "1" / "info.json"
+
+    def fake_run(cmd, cwd, budget, stop_signal, log):
+        seen.append(cmd)
+        info.parent.mkdir(parents=True, exist_ok=True)
+        info.write_text(
+            '{"test_return_mean": [0.5], "test_return_mean_T": [100], "return_mean": [], "return_mean_T": []}'
+        )
+        return {"wall_s": 1.0, "peak_rss_bytes": 0, "returncode": 0}
+
+    monkeypatch.setattr(peer_epymarl, "run_for", fake_run)
+    task = peer_epymarl.TASKS["lbforaging"]
+    for agent in ("rnn", "default"):
+        info.unlink(missing_ok=True)
+        got = peer_epymarl.theirs(task, "qmix", 1.0, 100, tmp_path, tmp_path, "/epy/bin/python", agent)
+        assert got["curve"] == [(100, 0.5, None)]
+    rnn, default = seen
+    assert "use_rnn=True" in rnn and "--config=qmix" in rnn and not any("use_rnn" in a for a in default)
