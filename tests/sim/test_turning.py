@@ -117,3 +117,21 @@ def test_the_turn_rates_come_from_the_game_data_and_bad_entries_are_refused() ->
         turning("gun", turret, "t.yaml")
     with pytest.raises(DataError, match=r"units.gun.weapon.arc_slop: must be >= 0"):
         turning("gun", {**entry, "weapon": {"arc_slop": {"value": -1, "from": "x"}}}, "t.yaml")
+
+
+def test_an_enemy_that_re_acquires_turns_to_its_new_target_from_the_loop_it_lost_the_old_one() -> None:
+    # 3m: enemy 3 kills ally 0 (1 HP) on loop 0; enemy 4, whose weapon is ready on loop 2, had aimed at ally 0
+    # (east of it) and re-acquires ally 1 behind it (west, 5.2 away): a half turn, 2.7 loops, so loop 3
+    sim = world("3m", {0: (15, 16), 1: (4.8, 16), 3: (20, 16), 4: (10, 16)}, turning="sc2")
+    st = sim.state
+    st.unit_health[0, 0] = 1.0
+    st.unit_cooldown[0, 4] = 2 * LOOP_DT
+    st.unit_facing[0, [3, 4]] = (math.pi, 0.0)
+    act(sim, 1, 1)
+    assert not st.unit_alive[0, 0] and st.unit_target[0, 4] == 1 and st.unit_shot[0, 4] == 1
+    assert fire_loop(sim, 4) == pytest.approx(3.0, abs=1e-4)
+    assert abs(wrap_angle(st.unit_facing[0, 4] - np.float32(math.pi))) < 1e-5
+    sim = world("3m", {0: (15, 16), 1: (4.8, 16), 3: (20, 16), 4: (10, 16)})  # the rule off: on its ready loop
+    sim.state.unit_health[0, 0], sim.state.unit_cooldown[0, 4] = 1.0, 2 * LOOP_DT
+    act(sim, 1, 1)
+    assert sim.state.unit_shot[0, 4] == 1 and fire_loop(sim, 4) == pytest.approx(2.0, abs=1e-4)
