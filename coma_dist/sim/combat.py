@@ -102,12 +102,18 @@ def _effect_at(b, s, t, stage, when, eff, eff_t, eff_s, tie, st_stage, st_loop, 
 
 
 @jit
+def _offset(b, s, t, lt, x0, y0, x, y, t_stop):
+    """t's position less s's at loop time lt (both walking as ``at`` places them)."""
+    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
+    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    return dx, dy
+
+
+@jit
 def _launch(k, b, s, t, loop, x0, y0, x, y, t_stop):
     """The loop a missile launched by s at t on ``loop`` lands on: its flight over the centre distance less
     t's radius at launch (the target's later motion is not followed)."""
-    lt = k.loop_t[loop]
-    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
-    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    dx, dy = _offset(b, s, t, k.loop_t[loop], x0, y0, x, y, t_stop)
     d = np.sqrt(dx * dx + dy * dy) - k.radius[t]
     d = d if d > ZERO else ZERO
     fly = flight_time(d, k.missile_v0[s], k.missile_acc[s], k.missile_vmax[s])
@@ -117,17 +123,14 @@ def _launch(k, b, s, t, loop, x0, y0, x, y, t_stop):
 @jit
 def _within(k, b, s, t, loop, x0, y0, x, y, t_stop):
     """t is close enough to s on ``loop`` for a later hit of s's attack."""
-    lt = k.loop_t[loop]
-    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
-    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    dx, dy = _offset(b, s, t, k.loop_t[loop], x0, y0, x, y, t_stop)
     return dx * dx + dy * dy <= k.hit_reach2_flat[s * k.u + t]
 
 
 @jit
 def _bearing(b, s, t, lt, x0, y0, x, y, t_stop):
     """The direction from s to t at loop time lt, radians from +x."""
-    dx = at(x0[b, t], x[b, t], t_stop[b, t], lt) - at(x0[b, s], x[b, s], t_stop[b, s], lt)
-    dy = at(y0[b, t], y[b, t], t_stop[b, t], lt) - at(y0[b, s], y[b, s], t_stop[b, s], lt)
+    dx, dy = _offset(b, s, t, lt, x0, y0, x, y, t_stop)
     return np.arctan2(dy, dx)
 
 

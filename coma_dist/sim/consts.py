@@ -275,6 +275,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOpti
     reach_base = (t.attack_range + t.radius).astype(f32)
     reach = reach_base[:, None] + t.radius[None, :] + f32(1e-4)  # weapon reach edge to edge (+ EPS)
     loop_t = np.arange(LOOPS, dtype=f32) * f32(LOOP_DT)
+    turns = turning(t, options, mobile)  # movement's and combat's halves
     scan_ee = (t.scan_range[n:, None] + t.radius[None, n:]).astype(f32)
     team = np.arange(u) < n
     move = Movement(
@@ -301,7 +302,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOpti
         pair_wj=sep_w[pj, pi].astype(f32),
         pair_full_i=mobile[pi].astype(f32),
         pair_full_j=mobile[pj].astype(f32),
-        **turning(t, options, mobile)["move"],
+        **turns["move"],
     )
     enemy = EnemyAI(
         n=n,
@@ -349,7 +350,7 @@ def make_consts(t: UnitTables, scenario: Scenario, n_envs: int, options: SimOpti
         splash_width=t.splash_width,
         purpose=np.uint64(rng.LOOP_TIES),
         **weapon_timing(t, options, armed),
-        **turning(t, options, mobile)["combat"],
+        **turns["combat"],
     )
     return Consts(
         n=n,
